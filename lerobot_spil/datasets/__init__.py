@@ -1,0 +1,1 @@
+"""Datasets in the project schema: schema, play collector, CALVIN converter, language annotation."""

@@ -1,0 +1,149 @@
+"""The project's one dataset schema (LeRobotDataset v3, 30 fps).
+
+Written by the play collector (``lerobot-spil-collect``) and the CALVIN converter
+(``lerobot-spil-convert-calvin``), read by both SPIL stages. One dataset holds two kinds of episodes:
+
+- *play episodes*: long continuous streams whose every frame carries ``task = NO_INSTRUCTION``;
+- *language episodes*: each language-annotated window copied as its own short episode whose frames carry
+  the instruction as ``task``. Uniform frame sampling in ``lerobot-train`` then draws play and language
+  windows in a ratio close to the paper's 1:1, and a language window never leaves its annotation.
+
+Which source frames a language episode copies, and its task id, are recorded one JSON line per episode in
+``meta/spil_language_episodes.jsonl`` (see :class:`LanguageEpisodeRecord`).
+"""
+
+import json
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+FPS = 30
+
+STATIC_IMAGE = "observation.images.static"
+GRIPPER_IMAGE = "observation.images.gripper"
+STATE = "observation.state"  # CALVIN robot_obs (15)
+ENV_STATE = "observation.environment_state"  # CALVIN scene_obs (24)
+ACTION = "action"  # CALVIN rel_actions (7): world-frame deltas in [-1, 1], gripper ±1
+ABS_ACTION = "action.absolute"  # CALVIN actions (7): TCP position, TCP euler xyz, gripper ±1 (world frame)
+
+STATIC_SHAPE = (200, 200, 3)
+GRIPPER_SHAPE = (84, 84, 3)
+ROBOT_OBS_DIM = 15
+SCENE_OBS_DIM = 24
+ACTION_DIM = 7
+
+# The task value of every play frame: "no instruction". Policies treat a frame whose task equals this
+# sentinel as unannotated play (visual goal); any other task string is a language instruction.
+NO_INSTRUCTION = "<play: no instruction>"
+
+LANGUAGE_RECORDS_FILE = "meta/spil_language_episodes.jsonl"
+
+ROBOT_OBS_NAMES = [
+    "tcp_x", "tcp_y", "tcp_z", "tcp_ex", "tcp_ey", "tcp_ez", "gripper_width",
+    "joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6", "joint_7", "gripper_action",
+]  # fmt: skip
+SCENE_OBS_NAMES = [
+    "slider", "drawer", "button", "switch", "lightbulb", "green_led",
+    *[f"{block}_{k}" for block in ("block_0", "block_1", "block_2") for k in ("x", "y", "z", "ex", "ey", "ez")],
+]
+ACTION_NAMES = ["x", "y", "z", "ex", "ey", "ez", "gripper"]
+
+
+def dataset_features(use_videos: bool = True, static_shape=STATIC_SHAPE, gripper_shape=GRIPPER_SHAPE) -> dict:
+    """LeRobot feature spec of the schema. ``use_videos=False`` stores the cameras as PNG in parquet."""
+    image_dtype = "video" if use_videos else "image"
+    camera_names = ["height", "width", "channels"]
+    return {
+        STATIC_IMAGE: {"dtype": image_dtype, "shape": tuple(static_shape), "names": camera_names},
+        GRIPPER_IMAGE: {"dtype": image_dtype, "shape": tuple(gripper_shape), "names": camera_names},
+        STATE: {"dtype": "float32", "shape": (ROBOT_OBS_DIM,), "names": ROBOT_OBS_NAMES},
+        ENV_STATE: {"dtype": "float32", "shape": (SCENE_OBS_DIM,), "names": SCENE_OBS_NAMES},
+        ACTION: {"dtype": "float32", "shape": (ACTION_DIM,), "names": ACTION_NAMES},
+        ABS_ACTION: {"dtype": "float32", "shape": (ACTION_DIM,), "names": ACTION_NAMES},
+    }
+
+
+def make_frame(
+    rgb_static: np.ndarray,
+    rgb_gripper: np.ndarray,
+    robot_obs: np.ndarray,
+    scene_obs: np.ndarray,
+    rel_action: np.ndarray,
+    abs_action: np.ndarray,
+    task: str,
+) -> dict:
+    """One frame for ``LeRobotDataset.add_frame`` in the schema's keys and dtypes."""
+    return {
+        STATIC_IMAGE: np.asarray(rgb_static, dtype=np.uint8),
+        GRIPPER_IMAGE: np.asarray(rgb_gripper, dtype=np.uint8),
+        STATE: np.asarray(robot_obs, dtype=np.float32),
+        ENV_STATE: np.asarray(scene_obs, dtype=np.float32),
+        ACTION: np.asarray(rel_action, dtype=np.float32),
+        ABS_ACTION: np.asarray(abs_action, dtype=np.float32),
+        "task": task,
+    }
+
+
+def is_language_task(task: str) -> bool:
+    """True when a frame's task is an instruction, False for unannotated play."""
+    return task != NO_INSTRUCTION
+
+
+@dataclass
+class LanguageEpisodeRecord:
+    """Provenance of one language episode: which source frames it copies and which CALVIN task it shows."""
+
+    episode_index: int  # index of the language episode in this dataset
+    task_id: str  # CALVIN task name, e.g. "open_drawer"
+    instruction: str  # the sentence stored as the episode's task
+    source: str  # where the frames come from, e.g. "play_episode:3" (collector) or "calvin:training" (converter)
+    source_start: int  # first copied source frame (play-episode frame index, or CALVIN frame id)
+    source_end: int  # last copied source frame, inclusive
+
+
+def language_records_path(root: str | Path) -> Path:
+    return Path(root) / LANGUAGE_RECORDS_FILE
+
+
+def append_language_record(root: str | Path, record: LanguageEpisodeRecord) -> None:
+    """Append one record durably (flushed and fsynced), after its episode was saved."""
+    path = language_records_path(root)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a", encoding="utf-8") as f:
+        f.write(json.dumps(asdict(record)) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def load_language_records(root: str | Path, num_episodes: int | None = None) -> list[LanguageEpisodeRecord]:
+    """Records of a dataset; with ``num_episodes``, records of episodes that were never saved are dropped."""
+    path = language_records_path(root)
+    if not path.exists():
+        return []
+    records = []
+    for line_no, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            record = LanguageEpisodeRecord(**json.loads(line))
+        except (json.JSONDecodeError, TypeError) as e:
+            # A line cut by an interruption is the only expected damage; anything else is reported.
+            if line_no == len(path.read_text(encoding="utf-8").splitlines()):
+                continue
+            raise ValueError(f"{path}: line {line_no} is not a LanguageEpisodeRecord: {e}") from e
+        if num_episodes is None or record.episode_index < num_episodes:
+            records.append(record)
+    return records
+
+
+def truncate_language_records(root: str | Path, num_episodes: int) -> None:
+    """Keep only records of saved episodes (used on --resume after an interruption)."""
+    records = load_language_records(root, num_episodes)
+    path = language_records_path(root)
+    if not path.exists():
+        return
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text("".join(json.dumps(asdict(r)) + "\n" for r in records), encoding="utf-8")
+    os.replace(tmp, path)

@@ -1,0 +1,3 @@
+"""Environments; importing registers their EnvConfigs with LeRobot."""
+
+from lerobot_spil.envs import calvin  # noqa: F401
