@@ -1,0 +1,35 @@
+#!/usr/bin/env bash
+# The whole SPIL pipeline on a tiny embedded default — local data, the MuJoCo CALVIN env, no Hub:
+# collect play in scene D -> stage 1 (skill prior) -> stage 2 (SPIL) -> lerobot-eval on calvin_d -> Table I row.
+# Tiny settings so it finishes in well under 30 minutes on a 2-core CPU; see the README to scale it up.
+set -euo pipefail
+OUT=${DEMO_OUT:-outputs/demo}
+FRAMES=${DEMO_FRAMES:-3000}
+PRIOR_STEPS=${DEMO_PRIOR_STEPS:-1500}
+SPIL_STEPS=${DEMO_SPIL_STEPS:-300}
+CHAINS=${DEMO_CHAINS:-3}
+DATA=$OUT/data/calvin_d_play
+COMMON=(--policy.device=cpu --policy.push_to_hub=false --wandb.enable=false --num_workers=0 --save_freq=100000 --log_freq=50)
+
+rm -rf "$OUT"; mkdir -p "$OUT"
+echo "== 1/5 collect $FRAMES frames of scripted play in scene D"
+lerobot-spil-collect --scene D --frames "$FRAMES" --repo-id local/calvin_d_play --root "$DATA" --lang-fraction 0.05 --seed 0
+
+echo "== 2/5 stage 1: skill prior (eq. 2)"
+lerobot-train --policy.type=spil_skill_prior --dataset.repo_id=local/calvin_d_play --dataset.root="$DATA" \
+  --steps="$PRIOR_STEPS" --batch_size=256 --output_dir="$OUT/prior" --job_name=demo_prior "${COMMON[@]}"
+PRIOR=$OUT/prior/checkpoints/last/pretrained_model
+lerobot-spil-viz-skills --policy.path="$PRIOR" --dataset.repo_id=local/calvin_d_play --dataset.root="$DATA" --output="$OUT/latent_space.png"
+
+echo "== 3/5 stage 2: SPIL (eq. 5)"
+lerobot-train --policy.type=spil --policy.skill_prior_path="$PRIOR" --dataset.repo_id=local/calvin_d_play --dataset.root="$DATA" \
+  --steps="$SPIL_STEPS" --batch_size=8 --output_dir="$OUT/spil" --job_name=demo_spil "${COMMON[@]}"
+
+echo "== 4/5 lerobot-eval: LH-MTLC on calvin_d, $CHAINS chains"
+lerobot-eval --policy.path="$OUT/spil/checkpoints/last/pretrained_model" --env.type=calvin_d \
+  --eval.n_episodes="$CHAINS" --eval.batch_size=1 --eval.use_async_envs=false --policy.device=cpu --output_dir="$OUT/eval"
+
+echo "== 5/5 Table I row"
+lerobot-spil-report "$OUT/eval"
+echo "videos:       $OUT/eval/videos"
+echo "latent space: $OUT/latent_space.png"
