@@ -1,0 +1,246 @@
+"""SPIL stage 1: skill VAE with base skill priors (paper eq. 2, Algorithm 1) as a LeRobot policy.
+
+- ``SkillEncoder``      q_φ(z|x): action window → Gaussian skill embedding.
+- ``SkillGenerator``    f_θ = p_θ(x|z): skill embedding → N_h actions (in ``config.action_frame``, raw units).
+- ``BaseSkillLocator``  f_κ = p_κ(z|y): one Gaussian per base skill (translation, rotation, grasp).
+- ``SkillPriorPolicy``  the thin LeRobot wrapper: batch → eq. 2 loss and logs; save/load via safetensors.
+"""
+
+import logging
+
+import torch
+import torch.nn.functional as F  # noqa: N812
+from lerobot.policies.pretrained import PreTrainedPolicy
+from torch import Tensor, nn
+from torch.distributions import Independent, Normal, kl_divergence
+
+from lerobot_spil.action_frames import frame_to_world
+from lerobot_spil.skills import BASE_SKILLS, label_base_skills
+
+from .configuration_skill_prior import SkillPriorConfig
+from .windows import pad_after, prepare_windows, robot_obs_reference
+
+logger = logging.getLogger(__name__)
+
+
+def _make_rnn(kind: str, input_size: int, hidden_size: int, num_layers: int) -> nn.Module:
+    if kind == "rnn":  # the original code's `rnn_decoder`: ReLU Elman RNN
+        return nn.RNN(input_size, hidden_size, num_layers, nonlinearity="relu", batch_first=True)
+    rnn_cls = {"gru": nn.GRU, "lstm": nn.LSTM}[kind]
+    return rnn_cls(input_size, hidden_size, num_layers, batch_first=True)
+
+
+def _mlp(in_dim: int, hidden_dim: int, hidden_layers: int, out_dim: int) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    dim = in_dim
+    for _ in range(hidden_layers):
+        layers += [nn.Linear(dim, hidden_dim), nn.ReLU()]
+        dim = hidden_dim
+    layers.append(nn.Linear(dim, out_dim))
+    return nn.Sequential(*layers)
+
+
+class SkillEncoder(nn.Module):
+    """q_φ(z|x): a unidirectional RNN over the window; its output at the last real step gives (mu, scale)."""
+
+    def __init__(self, config: SkillPriorConfig):
+        super().__init__()
+        self.rnn = _make_rnn(config.rnn_type, config.action_dim, config.encoder_hidden_dim, config.encoder_layers)
+        self.mu = nn.Linear(config.encoder_hidden_dim, config.latent_dim)
+        self.scale = nn.Sequential(nn.Linear(config.encoder_hidden_dim, config.latent_dim), nn.Softplus())
+        self.min_scale = config.min_scale
+
+    def forward(self, x: Tensor, lengths: Tensor) -> tuple[Tensor, Tensor]:
+        """x (B, T, 7), lengths (B,) → mu, scale (B, N_z). Steps after ``lengths`` never reach the output."""
+        out = self.rnn(x)[0]  # (B, T, H)
+        last = out[torch.arange(x.shape[0], device=x.device), lengths - 1]
+        return self.mu(last), self.scale(last) + self.min_scale
+
+
+class SkillGenerator(nn.Module):
+    """f_θ = p_θ(x|z): z tiled over the N_h steps, an RNN, and a linear head to 7-D actions."""
+
+    def __init__(self, config: SkillPriorConfig):
+        super().__init__()
+        self.skill_horizon = config.skill_horizon
+        self.rnn = _make_rnn(config.rnn_type, config.latent_dim, config.decoder_hidden_dim, config.decoder_layers)
+        self.head = nn.Linear(config.decoder_hidden_dim, config.action_dim)
+
+    def forward(self, z: Tensor) -> Tensor:
+        """z (B, N_z) → actions (B, N_h, 7) in the prior's action frame."""
+        tiled = z[:, None, :].expand(-1, self.skill_horizon, -1).contiguous()
+        return self.head(self.rnn(tiled)[0])
+
+
+class BaseSkillLocator(nn.Module):
+    """f_κ = p_κ(z|y): two MLPs on the one-hot base-skill codes give the mean and scale of each Gaussian."""
+
+    def __init__(self, config: SkillPriorConfig):
+        super().__init__()
+        n = len(BASE_SKILLS)
+        self.register_buffer("one_hot", torch.eye(n), persistent=False)
+        self.mu = _mlp(n, config.locator_hidden_dim, config.locator_layers, config.latent_dim)
+        self.scale = nn.Sequential(
+            _mlp(n, config.locator_hidden_dim, config.locator_layers, config.latent_dim), nn.Softplus()
+        )
+        self.min_scale = config.min_scale
+
+    def forward(self) -> tuple[Tensor, Tensor]:
+        """(mu, scale), each (3, N_z), rows in ``BASE_SKILLS`` order."""
+        return self.mu(self.one_hot), self.scale(self.one_hot) + self.min_scale
+
+
+class SkillPriorModel(nn.Module):
+    """Encoder, skill generator and base skill locator (the three networks of Algorithm 1)."""
+
+    def __init__(self, config: SkillPriorConfig):
+        super().__init__()
+        self.encoder = SkillEncoder(config)
+        self.generator = SkillGenerator(config)
+        self.locator = BaseSkillLocator(config)
+
+
+def _kl(q: Independent, p: Independent, balance: float | None) -> Tensor:
+    """KL(q‖p); with KL balancing α: α·KL(q‖sg(p)) + (1−α)·KL(sg(q)‖p) (same value, split gradients)."""
+    if balance is None:
+        return kl_divergence(q, p)
+
+    def detached(d: Independent) -> Independent:
+        return Independent(Normal(d.base_dist.loc.detach(), d.base_dist.scale.detach()), 1)
+
+    return balance * kl_divergence(q, detached(p)) + (1 - balance) * kl_divergence(detached(q), p)
+
+
+class SkillPriorPolicy(PreTrainedPolicy):
+    """Skill prior of SPIL stage 1, trained with ``lerobot-train --policy.type=spil_skill_prior``.
+
+    It is not a controller: it has no observation-conditioned head. Stage 2 (``spil``) loads
+    ``model.generator`` and ``model.locator`` frozen and selects skill embeddings from observations.
+    """
+
+    config_class = SkillPriorConfig
+    name = "spil_skill_prior"
+
+    def __init__(self, config: SkillPriorConfig, dataset_meta=None, **kwargs):
+        super().__init__(config)
+        # Images are never used: keep only the inputs the prior reads, so config.json and the processors
+        # describe exactly that (and stage 2 does not mistake them for the prior's inputs).
+        config.input_features = {k: v for k, v in config.input_features.items() if k == "observation.state"}
+        config.validate_features()
+        if dataset_meta is not None:
+            self._check_episode_lengths(dataset_meta)
+        self.config = config
+        self.model = SkillPriorModel(config)
+
+    def _check_episode_lengths(self, dataset_meta) -> None:
+        lengths = [int(n) for n in dataset_meta.episodes["length"]]
+        horizon = self.config.skill_horizon
+        if lengths and max(lengths) < horizon:
+            raise ValueError(
+                f"a skill window of skill_horizon={horizon} actions is longer than every episode of dataset "
+                f"'{dataset_meta.repo_id}' (longest: {max(lengths)} frames); lower --policy.skill_horizon"
+            )
+        short = [i for i, n in enumerate(lengths) if n < horizon]
+        if short:
+            what = "are never sampled" if self.config.drop_incomplete_windows else "give padded windows (masked)"
+            logger.warning(
+                "%d episode(s) of '%s' are shorter than skill_horizon=%d and %s: episodes %s",
+                len(short), dataset_meta.repo_id, horizon, what, short[:10],
+            )  # fmt: skip
+
+    def get_optim_params(self) -> dict:
+        return self.parameters()
+
+    def reset(self) -> None:
+        """Nothing to reset: the prior keeps no state between calls."""
+
+    def _posterior(self, x: Tensor, lengths: Tensor) -> Independent:
+        mu, scale = self.model.encoder(x, lengths)
+        return Independent(Normal(mu, scale), 1)
+
+    def encode(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
+        """Posterior mean and scale (B, N_z) of the batch's action windows, and their labels q(y|x) (B, 3)."""
+        x, lengths = prepare_windows(batch, self.config)
+        mu, scale = self.model.encoder(x, lengths)
+        return mu, scale, self._labels(x, lengths)
+
+    def _labels(self, x: Tensor, lengths: Tensor) -> Tensor:
+        is_pad = torch.arange(x.shape[1], device=x.device)[None, :] >= lengths[:, None]
+        c = self.config
+        return label_base_skills(
+            x, is_pad, variant=c.label_variant, weights=tuple(c.label_weights),
+            gripper_measure=c.label_gripper, rotation_eps=c.label_rotation_eps,
+        )  # fmt: skip
+
+    def _augment(self, x: Tensor, lengths: Tensor) -> Tensor:
+        """Window augmentation of the original code: keep the first L ~ U{min_skill_len … N_h} actions."""
+        c = self.config
+        keep = torch.randint(c.min_skill_len, c.skill_horizon + 1, lengths.shape, device=x.device)
+        apply = torch.rand(lengths.shape, device=x.device) < c.augment_prob
+        keep = torch.where(apply, torch.minimum(keep, lengths), lengths)
+        return pad_after(x, keep)
+
+    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
+        """eq. 2 loss of a batch of action windows and its logs (plain floats)."""
+        c = self.config
+        x, lengths = prepare_windows(batch, c)
+        if self.training and c.window_augmentation:
+            x = self._augment(x, lengths)
+        steps = torch.arange(c.skill_horizon, device=x.device)
+        valid = steps[None, :] < lengths[:, None]  # (B, T): the loss ignores steps past the episode end
+        labels = self._labels(x, lengths)  # eq. 1: q(y=k|x)
+
+        q = self._posterior(x, lengths)
+        z = q.rsample()
+        x_hat = self.model.generator(z)
+        if c.reconstruction_loss == "huber":
+            err = F.huber_loss(x_hat, x, reduction="none", delta=c.huber_delta)
+        else:
+            err = F.mse_loss(x_hat, x, reduction="none")
+        mask = valid[..., None].to(err.dtype)
+        rec = (err * mask).sum() / (mask.sum() * err.shape[-1]).clamp_min(1)
+
+        # eq. 2 regulariser: KL(q_φ(z|x) ‖ N(0, I)).
+        standard = Independent(Normal(torch.zeros_like(q.mean), torch.ones_like(q.mean)), 1)
+        kl_reg = _kl(q, standard, c.kl_balance).mean()
+        # eq. 2 base-skill regulariser: Σ_k q(y=k|x) KL(q_φ(z|x) ‖ p_κ(z|y=k)).
+        p_mu, p_scale = self.model.locator()
+        q_k = Independent(Normal(q.mean[:, None], q.stddev[:, None]), 1)  # (B, 1) batch shape
+        p_k = Independent(Normal(p_mu[None], p_scale[None]), 1)  # (1, 3)
+        kl_k = _kl(q_k, p_k, c.kl_balance)  # (B, 3)
+        weights = labels
+        if c.locator_class_weights is not None:
+            weights = weights * torch.as_tensor(c.locator_class_weights, dtype=weights.dtype, device=weights.device)
+        kl_skill = (weights * kl_k).sum(-1).mean()
+
+        # eq. 2 (skill ELBO, negated): reconstruction + β1 L_reg + β2 L_skill.
+        loss = rec + c.kl_beta * kl_reg + c.skill_beta * kl_skill
+        logs = {
+            "reconstruction_loss": rec.item(),
+            "kl_loss": kl_reg.item(),
+            "skill_kl_loss": kl_skill.item(),
+            **{f"label_share_{name}": share.item() for name, share in zip(BASE_SKILLS, labels.mean(0), strict=True)},
+        }
+        return loss, logs
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        """Reconstruction of the batch's action windows (posterior mean → generator), in the world frame.
+
+        This is what the prior makes of a given skill: (B, N_h, 7) world-frame rel actions, converted back with
+        the same robot_obs that put the window into the skill frame.
+        """
+        x, lengths = prepare_windows(batch, self.config)
+        mu, _ = self.model.encoder(x, lengths)
+        x_hat = self.model.generator(mu)
+        if self.config.action_frame == "world":
+            return x_hat
+        return frame_to_world(x_hat, robot_obs_reference(batch, self.config), "tcp", self.config.euler_convention)
+
+    def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        """The prior has no observation-conditioned head, so it cannot act in an environment."""
+        raise RuntimeError(
+            "spil_skill_prior is SPIL's stage-1 skill prior (a VAE over action windows); it does not choose actions "
+            "from observations. Train stage 2 on top of it (`lerobot-train --policy.type=spil` with this checkpoint "
+            "as its skill prior) and evaluate that policy instead."
+        )

@@ -1,0 +1,94 @@
+"""Action windows of a LeRobot batch, as the skill prior sees them: checked, in the skill frame, padded.
+
+Used by the policy's training forward, by its reconstruction (``predict_action_chunk``), by the latent-space
+plot and by stage 2's tests, so that every consumer turns dataset windows into skill-space windows the same way.
+"""
+
+import torch
+from lerobot.utils.constants import ACTION, OBS_STATE
+from torch import Tensor
+
+from lerobot_spil.action_frames import world_to_frame
+
+from .configuration_skill_prior import SkillPriorConfig
+
+
+def pad_after(x: Tensor, lengths: Tensor) -> Tensor:
+    """Steps at and after ``lengths`` (B,) replaced by "no motion, gripper held": zeros in dims 0..5, the last
+    kept gripper value in dim 6 — the original code's padding of short skills."""
+    steps = torch.arange(x.shape[1], device=x.device)
+    keep = steps[None, :] < lengths[:, None]  # (B, T)
+    last = x[torch.arange(x.shape[0], device=x.device), (lengths - 1).clamp_min(0)]  # (B, 7)
+    fill = torch.zeros_like(x)
+    fill[..., 6] = last[:, None, 6]
+    return torch.where(keep[..., None], x, fill)
+
+
+def robot_obs_reference(batch: dict[str, Tensor], config: SkillPriorConfig) -> Tensor:
+    """The raw robot_obs that converts each window: (B,1,D) for "first", (B,T,D) for "per_step"."""
+    if OBS_STATE not in batch:
+        raise KeyError(
+            f"action_frame='tcp' needs '{OBS_STATE}' (raw robot_obs) in the batch; got keys {sorted(batch)}"
+        )
+    state = batch[OBS_STATE]
+    if state.ndim == 2:
+        state = state[:, None]
+    if config.frame_reference == "first":
+        return state[:, :1]
+    if state.shape[1] != config.skill_horizon:
+        raise ValueError(
+            f"frame_reference='per_step' needs {config.skill_horizon} states per window, got '{OBS_STATE}' "
+            f"of shape {tuple(batch[OBS_STATE].shape)}"
+        )
+    return state
+
+
+def _describe_frames(batch: dict[str, Tensor], rows: Tensor) -> str:
+    parts = []
+    for key in ("episode_index", "index"):
+        if key in batch:
+            values = batch[key].reshape(-1)[rows].tolist()
+            parts.append(f"{key}={values[:5]}{' …' if len(values) > 5 else ''}")
+    return ", ".join(parts) if parts else f"batch rows {rows.tolist()[:5]}"
+
+
+def prepare_windows(batch: dict[str, Tensor], config: SkillPriorConfig) -> tuple[Tensor, Tensor]:
+    """Skill-frame windows and their valid lengths from a LeRobot batch.
+
+    Args:
+        batch: ``action`` (B, N_h, 7) world-frame rel actions (from ``action_delta_indices``), optional
+            ``action_is_pad`` (B, N_h), and ``observation.state`` (B, [T,] 15) when ``action_frame="tcp"``.
+
+    Returns:
+        x: (B, N_h, 7) windows in ``config.action_frame``; steps past the episode end padded (see ``pad_after``).
+        lengths: (B,) number of real (non-padded) steps of each window, >= 1.
+    """
+    if ACTION not in batch:
+        raise KeyError(f"the skill prior needs '{ACTION}' windows in the batch; got keys {sorted(batch)}")
+    actions = batch[ACTION]
+    if actions.ndim != 3 or actions.shape[1:] != (config.skill_horizon, config.action_dim):
+        raise ValueError(
+            f"'{ACTION}' must be (batch, skill_horizon={config.skill_horizon}, {config.action_dim}) windows, got shape "
+            f"{tuple(actions.shape)} (are the windows built from the config's action_delta_indices?)"
+        )
+    is_pad = batch.get(f"{ACTION}_is_pad")
+    if is_pad is None:
+        is_pad = torch.zeros(actions.shape[:2], dtype=torch.bool, device=actions.device)
+    valid = ~is_pad.to(torch.bool)
+    # LeRobot pads only past the episode end, so the valid steps are a prefix of the window.
+    lengths = valid.sum(1).clamp_min(1)
+    bad = ~torch.isfinite(actions) & valid[..., None]
+    if bad.any():
+        rows = bad.any(-1).any(-1).nonzero().squeeze(-1)
+        raise ValueError(
+            f"'{ACTION}' holds NaN/inf values in {len(rows)} window(s) of this batch ({_describe_frames(batch, rows)}); "
+            "the skill prior cannot train on them — clean the dataset's actions"
+        )
+    x = torch.nan_to_num(actions, nan=0.0, posinf=0.0, neginf=0.0)  # padded steps only; replaced below
+    if config.action_frame == "tcp":
+        robot_obs = robot_obs_reference(batch, config)
+        if not torch.isfinite(robot_obs[..., :6]).all():
+            rows = (~torch.isfinite(robot_obs[..., :6])).any(-1).any(-1).nonzero().squeeze(-1)
+            raise ValueError(f"'{OBS_STATE}' holds NaN/inf TCP poses ({_describe_frames(batch, rows)})")
+        x = world_to_frame(x, robot_obs, "tcp", config.euler_convention)
+    return pad_after(x, lengths), lengths
