@@ -9,7 +9,9 @@ Written by the play collector (``lerobot-spil-collect``) and the CALVIN converte
   windows in a ratio close to the paper's 1:1, and a language window never leaves its annotation.
 
 Which source frames a language episode copies, and its task id, are recorded one JSON line per episode in
-``meta/spil_language_episodes.jsonl`` (see :class:`LanguageEpisodeRecord`).
+``meta/spil_language_episodes.jsonl`` (see :class:`LanguageEpisodeRecord`); where each play episode comes
+from (and in which scene it was recorded) in ``meta/spil_play_episodes.jsonl`` (see :class:`PlayEpisodeRecord`).
+Both files are written by :class:`lerobot_spil.datasets.writer.SpilDatasetWriter`.
 """
 
 import json
@@ -39,6 +41,7 @@ ACTION_DIM = 7
 NO_INSTRUCTION = "<play: no instruction>"
 
 LANGUAGE_RECORDS_FILE = "meta/spil_language_episodes.jsonl"
+PLAY_RECORDS_FILE = "meta/spil_play_episodes.jsonl"
 
 ROBOT_OBS_NAMES = [
     "tcp_x", "tcp_y", "tcp_z", "tcp_ex", "tcp_ey", "tcp_ez", "gripper_width",
@@ -101,6 +104,56 @@ class LanguageEpisodeRecord:
     source: str  # where the frames come from, e.g. "play_episode:3" (collector) or "calvin:training" (converter)
     source_start: int  # first copied source frame (play-episode frame index, or CALVIN frame id)
     source_end: int  # last copied source frame, inclusive
+    scene: str | None = None  # scene the frames were recorded in ("A".."D"), None when unknown
+    annotation_index: int | None = None  # index of the entry in CALVIN's auto_lang_ann (converter only)
+
+
+@dataclass
+class PlayEpisodeRecord:
+    """Provenance of one play episode: the source stream it copies and the scene it was recorded in."""
+
+    episode_index: int  # index of the play episode in this dataset
+    source: str  # e.g. "calvin:training" (converter) or "mujoco:D:seed=3" (collector)
+    source_start: int  # first source frame (CALVIN frame id, or collector step)
+    source_end: int  # last source frame, inclusive
+    scene: str | None = None  # "A".."D", None when unknown
+
+
+def _append_record(path: Path, record) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a", encoding="utf-8") as f:
+        f.write(json.dumps(asdict(record)) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _load_records(path: Path, cls, num_episodes: int | None) -> list:
+    if not path.exists():
+        return []
+    lines = path.read_text(encoding="utf-8").splitlines()
+    records = []
+    for line_no, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            record = cls(**json.loads(line))
+        except (json.JSONDecodeError, TypeError) as e:
+            # A line cut by an interruption is the only expected damage; anything else is reported.
+            if line_no == len(lines):
+                continue
+            raise ValueError(f"{path}: line {line_no} is not a {cls.__name__}: {e}") from e
+        if num_episodes is None or record.episode_index < num_episodes:
+            records.append(record)
+    return records
+
+
+def _truncate_records(path: Path, cls, num_episodes: int) -> None:
+    if not path.exists():
+        return
+    records = _load_records(path, cls, num_episodes)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text("".join(json.dumps(asdict(r)) + "\n" for r in records), encoding="utf-8")
+    os.replace(tmp, path)
 
 
 def language_records_path(root: str | Path) -> Path:
@@ -109,41 +162,33 @@ def language_records_path(root: str | Path) -> Path:
 
 def append_language_record(root: str | Path, record: LanguageEpisodeRecord) -> None:
     """Append one record durably (flushed and fsynced), after its episode was saved."""
-    path = language_records_path(root)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "a", encoding="utf-8") as f:
-        f.write(json.dumps(asdict(record)) + "\n")
-        f.flush()
-        os.fsync(f.fileno())
+    _append_record(language_records_path(root), record)
 
 
 def load_language_records(root: str | Path, num_episodes: int | None = None) -> list[LanguageEpisodeRecord]:
     """Records of a dataset; with ``num_episodes``, records of episodes that were never saved are dropped."""
-    path = language_records_path(root)
-    if not path.exists():
-        return []
-    records = []
-    for line_no, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
-        if not line.strip():
-            continue
-        try:
-            record = LanguageEpisodeRecord(**json.loads(line))
-        except (json.JSONDecodeError, TypeError) as e:
-            # A line cut by an interruption is the only expected damage; anything else is reported.
-            if line_no == len(path.read_text(encoding="utf-8").splitlines()):
-                continue
-            raise ValueError(f"{path}: line {line_no} is not a LanguageEpisodeRecord: {e}") from e
-        if num_episodes is None or record.episode_index < num_episodes:
-            records.append(record)
-    return records
+    return _load_records(language_records_path(root), LanguageEpisodeRecord, num_episodes)
 
 
 def truncate_language_records(root: str | Path, num_episodes: int) -> None:
     """Keep only records of saved episodes (used on --resume after an interruption)."""
-    records = load_language_records(root, num_episodes)
-    path = language_records_path(root)
-    if not path.exists():
-        return
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text("".join(json.dumps(asdict(r)) + "\n" for r in records), encoding="utf-8")
-    os.replace(tmp, path)
+    _truncate_records(language_records_path(root), LanguageEpisodeRecord, num_episodes)
+
+
+def play_records_path(root: str | Path) -> Path:
+    return Path(root) / PLAY_RECORDS_FILE
+
+
+def append_play_record(root: str | Path, record: PlayEpisodeRecord) -> None:
+    """Append one play-episode record durably, after its episode was saved."""
+    _append_record(play_records_path(root), record)
+
+
+def load_play_records(root: str | Path, num_episodes: int | None = None) -> list[PlayEpisodeRecord]:
+    """Play-episode records; with ``num_episodes``, records of episodes never saved are dropped."""
+    return _load_records(play_records_path(root), PlayEpisodeRecord, num_episodes)
+
+
+def truncate_play_records(root: str | Path, num_episodes: int) -> None:
+    """Keep only play records of saved episodes."""
+    _truncate_records(play_records_path(root), PlayEpisodeRecord, num_episodes)

@@ -1,0 +1,253 @@
+"""SpilDatasetWriter: episodes and records, interruption by SIGTERM/SIGKILL in a subprocess, resume, hub push."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+from lerobot_spil.datasets import schema
+from lerobot_spil.datasets.schema import NO_INSTRUCTION, make_frame
+from lerobot_spil.datasets.writer import (
+    DatasetCardFacts,
+    DatasetWriteInterrupted,
+    SpilDatasetWriter,
+    build_dataset_card,
+    push_dataset_to_hub,
+)
+
+REPO = "local/writer_test"
+
+
+def frame(i: int) -> dict:
+    """A frame whose every value encodes ``i`` (images too), so a read-back can be checked exactly."""
+    rng = np.random.default_rng(i)
+    return make_frame(
+        rgb_static=rng.integers(0, 256, (200, 200, 3), dtype=np.uint8),
+        rgb_gripper=rng.integers(0, 256, (84, 84, 3), dtype=np.uint8),
+        robot_obs=np.full(15, i, np.float32),
+        scene_obs=np.full(24, -i, np.float32),
+        rel_action=np.linspace(-1, 1, 7) * (i % 3),
+        abs_action=np.arange(7) + i,
+        task=NO_INSTRUCTION,
+    )
+
+
+def assert_frame(item: dict, i: int) -> None:
+    expected = frame(i)
+    assert float(item[schema.STATE][0]) == i
+    assert float(item[schema.ENV_STATE][0]) == -i
+    np.testing.assert_allclose(item[schema.ABS_ACTION].numpy(), expected[schema.ABS_ACTION])
+    static = (item[schema.STATIC_IMAGE].numpy().transpose(1, 2, 0) * 255).round().astype(np.uint8)
+    np.testing.assert_array_equal(static, expected[schema.STATIC_IMAGE])  # PNG: lossless
+
+
+def test_play_and_language_episodes_with_records(tmp_path):
+    root = tmp_path / "ds"
+    with SpilDatasetWriter(REPO, root, use_videos=False, checkpoint_every=2) as w:
+        for e in range(3):
+            w.start_play_episode("unit", source_start=100 * e, scene="D")
+            for i in range(4):
+                w.add_frame(frame(10 * e + i))
+            assert w.end_episode() == e
+        w.write_language_episode(
+            (frame(10 + i) for i in range(2, 4)), "open_drawer", "open the drawer", "play_episode:1", 2, 3, "D", 7
+        )
+        assert w.num_play_episodes == 3 and w.num_language_episodes == 1
+
+    ds = LeRobotDataset(REPO, root=root)
+    assert ds.num_episodes == 4 and ds.num_frames == 14
+    for e in range(3):
+        for i in range(4):
+            item = ds[4 * e + i]
+            assert item["task"] == NO_INSTRUCTION and int(item["episode_index"]) == e
+            assert_frame(item, 10 * e + i)
+    for j, i in enumerate(range(12, 14)):
+        assert ds[i]["task"] == "open the drawer"
+        assert_frame(ds[i], 10 + 2 + j)
+    play = schema.load_play_records(root)
+    assert [(r.episode_index, r.source_start, r.source_end, r.scene) for r in play] == [
+        (0, 0, 3, "D"), (1, 100, 103, "D"), (2, 200, 203, "D")
+    ]  # fmt: skip
+    (lang,) = schema.load_language_records(root)
+    assert (lang.episode_index, lang.task_id, lang.instruction, lang.source_start, lang.source_end) == (
+        3, "open_drawer", "open the drawer", 2, 3
+    )  # fmt: skip
+    assert lang.annotation_index == 7
+
+    with SpilDatasetWriter(REPO, root, use_videos=False, resume=True) as w:
+        r = w.resume_report
+        assert (r.num_episodes, r.num_frames, r.num_play_episodes, r.num_language_episodes) == (4, 14, 3, 1)
+        assert r.rolled_back_episodes == 0
+        w.start_play_episode("unit", 300)
+        w.add_frame(frame(99))
+        assert w.end_episode() == 4
+    ds = LeRobotDataset(REPO, root=root)
+    assert ds.num_episodes == 5
+    assert_frame(ds[14], 99)
+
+
+def test_bad_use_is_rejected_with_clear_messages(tmp_path):
+    root = tmp_path / "ds"
+    with SpilDatasetWriter(REPO, root, use_videos=False) as w:
+        w.start_language_episode("open_drawer", "open the drawer", "calvin:training", 10, 12)
+        w.add_frame(frame(0))
+        with pytest.raises(ValueError, match=r"has 1 frames, expected 3"):
+            w.end_episode()
+        with pytest.raises(ValueError, match=r"has task 'close the drawer', expected 'open the drawer'"):
+            w.add_frame({**frame(1), "task": "close the drawer"})
+        with pytest.raises(RuntimeError, match="still open"):
+            w.start_play_episode("unit")
+        w.discard_episode()
+        with pytest.raises(ValueError, match="instruction"):
+            w.start_language_episode("open_drawer", NO_INSTRUCTION, "x", 0, 1)
+    with pytest.raises(FileExistsError, match="resume"):
+        SpilDatasetWriter(REPO, root, use_videos=False)
+    with pytest.raises(ValueError, match=r"observation.images.static.*expected \('video'"):
+        SpilDatasetWriter(REPO, root, use_videos=True, resume=True)
+
+
+def test_exception_in_loop_drops_open_episode_and_keeps_saved_ones(tmp_path):
+    root = tmp_path / "ds"
+    with pytest.raises(RuntimeError, match="corrupt source"):
+        with SpilDatasetWriter(REPO, root, use_videos=False, checkpoint_every=100) as w:
+            for e in range(2):
+                w.start_play_episode("unit", 10 * e)
+                for i in range(3):
+                    w.add_frame(frame(i))
+                w.end_episode()
+            w.start_play_episode("unit", 20)
+            w.add_frame(frame(5))
+            raise RuntimeError("corrupt source")
+    ds = LeRobotDataset(REPO, root=root)
+    assert ds.num_episodes == 2 and ds.num_frames == 6
+    assert not (root / "images").exists()
+    assert len(schema.load_play_records(root)) == 2
+
+
+CHILD = textwrap.dedent(
+    """
+    import sys, time
+    sys.path.insert(0, {tests!r})
+    from test_writer import frame
+    from lerobot_spil.datasets.writer import SpilDatasetWriter, DatasetWriteInterrupted
+    resume = sys.argv[2] == "resume"
+    try:
+        with SpilDatasetWriter("local/writer_test", sys.argv[1], use_videos=False, resume=resume,
+                               checkpoint_every=int(sys.argv[3])) as w:
+            start = w.num_episodes
+            for e in range(start, start + 100):
+                w.start_play_episode("unit", 10 * e)
+                w.add_frame(frame(e)); w.add_frame(frame(e + 1))
+                print("mid", e, flush=True)
+                if e >= start + 3:
+                    time.sleep(60)  # the parent signals us here, inside an open episode
+                w.add_frame(frame(e + 2))
+                w.end_episode()
+    except DatasetWriteInterrupted as e:
+        sys.exit(e.exit_code)
+    """
+)
+
+
+def run_child_until(root: Path, mode: str, checkpoint_every: int, sig: int) -> int:
+    code = CHILD.format(tests=str(Path(__file__).parent))
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code, str(root), mode, str(checkpoint_every)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        env={**os.environ, "HF_HUB_OFFLINE": "1"},
+    )
+    seen = 0
+    for line in proc.stdout:
+        seen += line.startswith("mid")
+        if seen == 4:  # 3 episodes of this run saved, the 4th open with 2 frames
+            proc.send_signal(sig)
+            break
+    return proc.wait(timeout=120)
+
+
+@pytest.mark.timeout(300)
+def test_sigterm_finalizes_finished_episodes_and_resume_continues(tmp_path):
+    root = tmp_path / "ds"
+    assert run_child_until(root, "new", checkpoint_every=1000, sig=signal.SIGTERM) == 128 + signal.SIGTERM
+    ds = LeRobotDataset(REPO, root=root)  # loads without any repair
+    assert ds.num_episodes == 3 and ds.num_frames == 9
+    assert_frame(ds[8], 2 + 2)
+    assert not (root / "images").exists()
+
+    assert run_child_until(root, "resume", checkpoint_every=1000, sig=signal.SIGINT) == 128 + signal.SIGINT
+    ds = LeRobotDataset(REPO, root=root)
+    assert ds.num_episodes == 6
+    assert [r.source_start for r in schema.load_play_records(root)] == [0, 10, 20, 30, 40, 50]
+    assert_frame(ds[9], 3)  # first frame of the resumed run's first episode (e=3)
+
+
+@pytest.mark.timeout(300)
+def test_sigkill_rolls_back_to_last_checkpoint_on_resume(tmp_path):
+    root = tmp_path / "ds"
+    assert run_child_until(root, "new", checkpoint_every=2, sig=signal.SIGKILL) == -signal.SIGKILL
+    # Episodes 0, 1 are checkpointed; episode 2 was saved after it into a parquet file without footer.
+    info = json.loads((root / "meta/info.json").read_text())
+    assert info["total_episodes"] == 3
+    with SpilDatasetWriter(REPO, root, use_videos=False, resume=True) as w:
+        report = w.resume_report
+        assert (report.num_episodes, report.rolled_back_episodes, report.dropped_records) == (2, 1, 1)
+        w.start_play_episode("unit", 20)
+        for i in range(3):
+            w.add_frame(frame(2 + i))
+        w.end_episode()
+    ds = LeRobotDataset(REPO, root=root)
+    assert ds.num_episodes == 3 and ds.num_frames == 9
+    assert [r.episode_index for r in schema.load_play_records(root)] == [0, 1, 2]
+    for i in range(3):
+        assert_frame(ds[6 + i], 2 + i)
+
+
+def test_sigterm_in_process_raises_in_loop(tmp_path):
+    root = tmp_path / "ds"
+    with pytest.raises(DatasetWriteInterrupted) as info:
+        with SpilDatasetWriter(REPO, root, use_videos=False, on_interrupt="save") as w:
+            w.start_play_episode("unit", 0)
+            w.add_frame(frame(0))
+            os.kill(os.getpid(), signal.SIGTERM)
+            w.add_frame(frame(1))  # not reached: the signal is raised right after the frame being added
+    assert info.value.exit_code == 143
+    ds = LeRobotDataset(REPO, root=root)  # on_interrupt="save" kept the open play episode
+    assert ds.num_episodes == 1 and ds.num_frames == 1
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+
+
+def test_push_to_hub_uses_lerobot_upload_with_card(tmp_path, monkeypatch):
+    root = tmp_path / "ds"
+    with SpilDatasetWriter(REPO, root, use_videos=False) as w:
+        w.start_play_episode("unit")
+        w.add_frame(frame(0))
+        w.end_episode()
+    facts = DatasetCardFacts(source="CALVIN task_D_D, training split", url="http://calvin.cs.uni-freiburg.de")
+    card = build_dataset_card(REPO, root, facts)
+    assert "CALVIN task_D_D, training split" in card.content and NO_INSTRUCTION in card.content
+    assert "calvin.cs.uni-freiburg.de" in card.content and "spil" in card.data.tags
+
+    calls = []
+
+    class FakeApi:
+        def __getattr__(self, name):
+            return lambda *a, **k: calls.append((name, k))
+
+    import lerobot.datasets.lerobot_dataset as lerobot_dataset
+
+    monkeypatch.setattr(lerobot_dataset, "HfApi", FakeApi)
+    monkeypatch.setattr(type(card), "push_to_hub", lambda self, **k: calls.append(("card", self.content)))
+    push_dataset_to_hub(REPO, root, facts)
+    names = [c[0] for c in calls]
+    assert names[:2] == ["create_repo", "upload_folder"] and "card" in names
+    assert Path(calls[1][1]["folder_path"]) == root
+    assert "CALVIN task_D_D, training split" in dict(calls)["card"]
