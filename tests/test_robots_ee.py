@@ -195,7 +195,7 @@ def test_pipeline_save_load_round_trip(tmp_path):
     ]  # fmt: skip
     from_fields = make_arm(tmp_path, safety=safety)
     from_file = make_arm(tmp_path, action_pipeline_path=str(tmp_path / "pipe"))  # default `safety` is ignored
-    assert [s.get_config() for s in from_file.action_pipeline.steps] == [s.get_config() for s in from_fields.action_pipeline.steps]
+    assert [s.get_config() for s in from_file.commander.pipeline.steps] == [s.get_config() for s in from_fields.commander.pipeline.steps]
     actions = [rel(1, 0.5, 0, 0, 0, 0.2, 1)] * 3 + [rel(0, 0, -1, 0.4, 0, 0, -1)]
     for a in actions:
         from_fields.send_action(a)

@@ -7,14 +7,18 @@ Importing this package registers, with ``RobotConfig.register_subclass``:
 
 and, with ``ProcessorStepRegistry``, the robot-side action steps of :mod:`.ee_action_processor`.
 LeRobot's ``make_robot_from_config`` finds each robot class from its config class name
-(``FrankaEEConfig`` -> ``FrankaEE``) in this package.
+(``CalvinSimRobotConfig`` -> ``CalvinSimRobot``, ``FrankaEEConfig`` -> ``FrankaEE``) in this package.
 """
 
+from lerobot_spil.robots.calvin_sim_robot import CalvinSimRobot
+from lerobot_spil.robots.config_calvin_sim_robot import CalvinSimRobotConfig
 from lerobot_spil.robots.config_franka_ee import EECameraConfig, FrankaEEConfig
 from lerobot_spil.robots.ee_action_processor import EESafetyConfig, UnsafeActionError, make_ee_action_pipeline
 from lerobot_spil.robots.franka_ee import FrankaEE
 
 __all__ = [
+    "CalvinSimRobot",
+    "CalvinSimRobotConfig",
     "EECameraConfig",
     "EESafetyConfig",
     "FrankaEE",

@@ -430,3 +430,46 @@ def commanded_pose_observation(pose: np.ndarray | None) -> dict[str, float]:
     if pose is None:
         return {}
     return {k: float(v) for k, v in zip(COMMANDED_POSE_KEYS, pose, strict=True)}
+
+
+@dataclass
+class EETarget:
+    """One safe absolute command (CALVIN world frame) and the relative action it amounts to."""
+
+    position: np.ndarray  # (3,) m
+    euler: np.ndarray  # (3,) rad, extrinsic xyz (summed like CALVIN: not wrapped)
+    gripper_width: float  # m
+    gripper_close: bool
+    executed_action: np.ndarray  # (7,) relative action actually executed (after clipping), gripper ±1
+
+
+class EETargetCommander:
+    """Runs the robot-side pipeline and remembers the last commanded target (the ``ee_target.*`` input).
+
+    Shared by ``spil_franka_ee`` and ``calvin_sim --robot.control=ee_pipeline``. Call :meth:`reset` on connect.
+    """
+
+    def __init__(self, pipeline: RobotProcessorPipeline):
+        self.pipeline = pipeline
+        scale = [s for s in pipeline.steps if isinstance(s, ScaleRelativeActionStep)]
+        if not scale:
+            raise ValueError(f"pipeline {pipeline} has no spil_scale_relative_action step")
+        self.scale = scale[0]
+        self.reference = next((s.reference for s in pipeline.steps if isinstance(s, AccumulateEETargetStep)), "commanded")
+        self.commanded_pose: np.ndarray | None = None
+
+    def reset(self) -> None:
+        self.commanded_pose = None
+        self.pipeline.reset()
+
+    def command(self, action: dict[str, float], measured_pose: np.ndarray) -> EETarget:
+        """Relative action dict + measured 6-D TCP pose -> target; raises UnsafeActionError (state untouched)."""
+        observation = {k: float(v) for k, v in zip(MEASURED_POSE_KEYS, measured_pose, strict=True)}
+        observation.update(commanded_pose_observation(self.commanded_pose))
+        ref = reference_pose(observation, self.reference)
+        pos, euler, width, close = pose_target_from_output(self.pipeline((dict(action), observation)))
+        self.commanded_pose = np.concatenate([pos, euler])
+        executed = np.concatenate(
+            [(pos - ref[:3]) / self.scale.pos_step_m, (euler - ref[3:]) / self.scale.rot_step_rad, [-1.0 if close else 1.0]]
+        )
+        return EETarget(pos, euler, width, close, executed)

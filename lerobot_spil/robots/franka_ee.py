@@ -24,14 +24,9 @@ from scipy.spatial.transform import Rotation
 
 from lerobot_spil.robots.config_franka_ee import FrankaEEConfig
 from lerobot_spil.robots.ee_action_processor import (
-    MEASURED_POSE_KEYS,
-    AccumulateEETargetStep,
-    ScaleRelativeActionStep,
-    commanded_pose_observation,
+    EETargetCommander,
     load_ee_action_pipeline,
     make_ee_action_pipeline,
-    pose_target_from_output,
-    reference_pose,
 )
 from lerobot_spil.robots.ee_arm_client import ArmState, EEArmClient, EEPoseTarget, make_client
 from lerobot_spil.robots.robot_features import (
@@ -76,15 +71,11 @@ class FrankaEE(Robot):
         self.config = config
         self.base_position = np.asarray(config.base_position, dtype=float)
         if config.action_pipeline_path:
-            self.action_pipeline = load_ee_action_pipeline(config.action_pipeline_path)
+            pipeline = load_ee_action_pipeline(config.action_pipeline_path)
         else:
-            self.action_pipeline = make_ee_action_pipeline(config.safety)
-        self._scale = next(s for s in self.action_pipeline.steps if isinstance(s, ScaleRelativeActionStep))
-        self._reference = next(
-            (s.reference for s in self.action_pipeline.steps if isinstance(s, AccumulateEETargetStep)), "commanded"
-        )
+            pipeline = make_ee_action_pipeline(config.safety)
+        self.commander = EETargetCommander(pipeline)
         self.client: EEArmClient | None = None
-        self._commanded_pose: np.ndarray | None = None  # last sent target, world frame, (xyz, Euler xyz)
         self._gripper_action = float(config.initial_gripper_action)
 
     # ------------------------------------------------------------------ features
@@ -123,9 +114,8 @@ class FrankaEE(Robot):
         client = make_client(self.config.client_factory, self.config)
         client.connect()
         self.client = client
-        self._commanded_pose = None
         self._gripper_action = float(self.config.initial_gripper_action)
-        self.action_pipeline.reset()
+        self.commander.reset()
         logger.info("%s connected through %s", self, self.config.client_factory)
 
     def disconnect(self) -> None:
@@ -135,7 +125,7 @@ class FrankaEE(Robot):
             self.client.disconnect()
         finally:
             self.client = None
-        logger.info("%s disconnected after %s", self, "commands" if self._commanded_pose is not None else "no commands")
+        logger.info("%s disconnected", self)
 
     # -------------------------------------------------------------- state / obs
     def _world_robot_obs(self, state: ArmState) -> np.ndarray:
@@ -181,25 +171,19 @@ class FrankaEE(Robot):
         robot_obs = self._world_robot_obs(self.client.read_state())
         if is_state_target(action):
             action = rel_action_to_features(
-                state_target_to_rel_action(action, robot_obs[:3], self._scale.pos_step_m)
+                state_target_to_rel_action(action, robot_obs[:3], self.commander.scale.pos_step_m)
             )
         elif set(action) != set(REL_ACTION_KEYS):
             raise ValueError(f"{self.name}.send_action got keys {sorted(action)}, expected {REL_ACTION_KEYS}")
-        observation = {k: float(v) for k, v in zip(MEASURED_POSE_KEYS, robot_obs[:6], strict=True)}
-        observation.update(commanded_pose_observation(self._commanded_pose))
-        reference = reference_pose(observation, self._reference)
-
-        out = self.action_pipeline((dict(action), observation))  # raises UnsafeActionError before sending
-        pos, euler, width, close = pose_target_from_output(out)
-        quat_wxyz = np.roll(Rotation.from_euler("xyz", euler).as_quat(), 1)
+        target = self.commander.command(action, robot_obs[:6])  # raises UnsafeActionError before sending
+        quat_wxyz = np.roll(Rotation.from_euler("xyz", target.euler).as_quat(), 1)
         self.client.send_target(
-            EEPoseTarget(position=pos - self.base_position, quaternion=quat_wxyz, gripper_width=width, gripper_close=close)
+            EEPoseTarget(
+                position=target.position - self.base_position,
+                quaternion=quat_wxyz,
+                gripper_width=target.gripper_width,
+                gripper_close=target.gripper_close,
+            )
         )
-        self._commanded_pose = np.concatenate([pos, euler])
-        self._gripper_action = -1.0 if close else 1.0
-
-        executed = np.empty(7)
-        executed[:3] = (pos - reference[:3]) / self._scale.pos_step_m
-        executed[3:6] = (euler - reference[3:6]) / self._scale.rot_step_rad
-        executed[6] = self._gripper_action
-        return rel_action_to_features(executed)
+        self._gripper_action = float(target.executed_action[6])
+        return rel_action_to_features(target.executed_action)
