@@ -1,0 +1,823 @@
+"""A scripted expert for the 34 CALVIN tasks, acting through the env's own 7-D relative action interface.
+
+Every task is a short plan of TCP waypoints (position, yaw, gripper), grasps and releases, computed from
+the *current* state of the scene: block poses from ``sim.scene_obs()``, the articulated parts from the
+model's named bodies at their current joint values, sizes from ``sim.scene_params`` and the block geoms.
+Nothing is written per scene beyond what the scene parameters say, so the same plan works in A–D.
+
+Plans are generators: each ``next()`` yields one 7-D rel action (CALVIN semantics: ``xyz · 0.02 m``,
+``euler · 0.05 rad`` added to the target pose, gripper ``+1`` open / ``-1`` close) computed from the
+observation at that moment, so they react to what actually happened (a block that slid, a drawer that
+stuck). A waypoint is reached when the TCP is within tolerance, or abandoned after a step budget.
+
+Variation, so that demonstrations are not all alike (``ExpertConfig``): a per-plan speed (fraction of the
+maximal step), temporally correlated action noise, and path variation (random approach heights, via points
+and grasp offsets drawn per plan).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from lerobot_spil.envs.calvin.tasks import TASK_NAMES, check_task_names
+
+MAX_REL_POS = 0.02  # m per step at |a| = 1 (calvin_env robot.py max_rel_pos)
+MAX_REL_ORN = 0.05  # rad per step at |a| = 1 (max_rel_orn)
+GRIPPER_OPEN = 1.0
+GRIPPER_CLOSE = -1.0
+# The TCP sits 0.14 m from the hand, the longer fingertips reach ~0.155 m: fingertips are this far below it.
+FINGERTIP_BELOW_TCP = 0.015
+# The closed finger pair is a 2.1 cm × 5.4 cm column: half thickness across the fingers, half length along them.
+FINGER_HALF_THICKNESS = 0.0105
+FINGER_HALF_LENGTH = 0.027
+BUTTON_PRESS_DEPTH = 0.016  # m below the button's top: past the 0.01 toggle point of its 0.02 travel
+
+
+class TaskNotFeasible(RuntimeError):
+    """The expert cannot carry out the task from the current state (e.g. no block where the task needs one)."""
+
+
+@dataclass
+class ExpertConfig:
+    """Options of the scripted expert.
+
+    Args:
+        speed: fraction of the maximal step (0.02 m, 0.05 rad) used for free motions, in (0, 1].
+        speed_range: when set, each plan draws its speed uniformly from this range instead (collection).
+        contact_speed: fraction of the maximal step for motions in contact (pushing, pulling, pressing).
+        action_noise: std of the noise added to the translation/rotation action components (action units,
+            i.e. ×0.02 m / ×0.05 rad); noise is an Ornstein–Uhlenbeck process so it drifts smoothly.
+        noise_correlation: OU coefficient in [0, 1): 0 = white noise, 0.9 = strongly correlated.
+        path_variation: scale (m) of the random offsets of approach heights, via points and grasp points.
+        pos_tol: a waypoint counts as reached within this TCP distance (m).
+        yaw_tol: ... and this yaw error (rad).
+        waypoint_steps: step budget of one free-motion waypoint before the plan moves on.
+    """
+
+    speed: float = 1.0
+    speed_range: tuple[float, float] | None = None
+    contact_speed: float = 0.5
+    action_noise: float = 0.0
+    noise_correlation: float = 0.7
+    path_variation: float = 0.0
+    pos_tol: float = 0.006
+    yaw_tol: float = 0.05
+    waypoint_steps: int = 80
+
+    def __post_init__(self):
+        for name in ("speed", "contact_speed"):
+            v = getattr(self, name)
+            if not 0.0 < v <= 1.0:
+                raise ValueError(f"ExpertConfig.{name} must be in (0, 1], got {v}")
+        if self.speed_range is not None:
+            lo, hi = self.speed_range
+            if not 0.0 < lo <= hi <= 1.0:
+                raise ValueError(f"ExpertConfig.speed_range must satisfy 0 < low <= high <= 1, got {self.speed_range}")
+        if self.action_noise < 0 or self.path_variation < 0:
+            raise ValueError(
+                f"ExpertConfig.action_noise and path_variation must be >= 0, got {self.action_noise}, {self.path_variation}"
+            )
+        if not 0.0 <= self.noise_correlation < 1.0:
+            raise ValueError(f"ExpertConfig.noise_correlation must be in [0, 1), got {self.noise_correlation}")
+        if self.pos_tol <= 0 or self.yaw_tol <= 0 or self.waypoint_steps < 1:
+            raise ValueError(
+                f"ExpertConfig tolerances must be > 0 and waypoint_steps >= 1, got pos_tol={self.pos_tol}, "
+                f"yaw_tol={self.yaw_tol}, waypoint_steps={self.waypoint_steps}"
+            )
+
+
+def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
+    """Angle(s) wrapped to [-π, π)."""
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def euler_of_yaw(yaw: float) -> np.ndarray:
+    """CALVIN TCP euler xyz (extrinsic) of the top-down grasp with the given yaw (fingers close along
+    the world direction (sin yaw, -cos yaw, 0))."""
+    return np.array([np.pi, 0.0, yaw])
+
+
+def block_grasp_yaw(block_yaw: float, near: float) -> float:
+    """TCP yaw that closes the fingers across a block's short (local y) side, the candidate (mod π) nearest
+    ``near`` (so the wrist turns little and joint 7 stays inside its range)."""
+    k = np.round((near - block_yaw) / np.pi)
+    return float(block_yaw + k * np.pi)
+
+
+@dataclass
+class _Waypoint:
+    """A TCP target: position (m, world), yaw (rad; None = keep the current yaw), gripper ±1."""
+
+    pos: np.ndarray
+    yaw: float | None
+    gripper: float
+    speed: float
+    tol: float
+    max_steps: int
+
+
+class ScriptedExpert:
+    """Scripted controller of the 34 CALVIN tasks for one :class:`CalvinSim`.
+
+    ``plan(task)`` returns a generator of 7-D rel actions that the caller feeds to ``sim.step(a, "rel")``
+    one by one (it reads the sim's state before each action); ``run(task)`` does that loop itself and
+    reports success with the task oracle. Raises :class:`TaskNotFeasible` when the current state offers
+    no way to do the task (e.g. ``lift_red_block_drawer`` with the red block on the table).
+    """
+
+    def __init__(self, sim, config: ExpertConfig | None = None, seed: int | None = None):
+        self.sim = sim
+        self.config = config or ExpertConfig()
+        self.rng = np.random.default_rng(seed)
+        self.geometry = SceneGeometry(sim)
+        self._noise = np.zeros(6)
+        self._speed = self.config.speed
+        self._var = self.config.path_variation
+        self._sync_target()
+
+    # ── observation helpers ──────────────────────────────────────────────────────────────────
+
+    def tcp(self) -> tuple[np.ndarray, np.ndarray]:
+        """Measured TCP position (3,) and CALVIN euler xyz (3,)."""
+        obs = self.sim.robot_obs()
+        return obs[:3].copy(), obs[3:6].copy()
+
+    def gripper_width(self) -> float:
+        return float(self.sim.robot_obs()[6])
+
+    def _jitter(self, scale: float = 1.0) -> np.ndarray:
+        """A path-variation offset (3,) of std ``path_variation · scale`` (zero without variation)."""
+        if self._var <= 0:
+            return np.zeros(3)
+        return self.rng.normal(0.0, self._var * scale, size=3)
+
+    # ── action primitives (generators of rel actions) ────────────────────────────────────────
+
+    def reset(self) -> None:
+        """Re-read the controller's target pose: call after ``sim.reset()`` or after actions not from this expert.
+
+        calvin_env adds rel actions to a stored *target* pose that runs ahead of the measured TCP (the
+        joints follow at their speed limit). Steering the target (not the measured TCP) to a waypoint gives
+        no overshoot and no wind-up in contact. The expert mirrors the sim's update
+        ``target += clip(a) · (0.02 m, 0.05 rad)`` exactly; ``sim.reset()`` sets the target to the measured
+        TCP, which is where this mirror starts (or the sim's ``target_pose()``, when it offers one).
+        """
+        self._sync_target()
+
+    def _sync_target(self) -> None:
+        target = getattr(self.sim, "target_pose", None)
+        if callable(target):
+            target = target()
+        if target is not None:
+            pos, eul = np.asarray(target[0], dtype=float), np.asarray(target[1], dtype=float)
+            if eul.shape == (4,):  # a quaternion (wxyz, MuJoCo's order) instead of CALVIN euler
+                eul = Rotation.from_quat(np.roll(eul, -1)).as_euler("xyz")
+            self._target = (pos.copy(), eul.copy())
+        else:
+            self._target = self.tcp()
+
+    def _action(self, pos: np.ndarray, yaw: float | None, gripper: float, speed: float, free: bool) -> np.ndarray:
+        t_pos, t_eul = self._target
+        cur_pos, _ = self.tcp()
+        d = (np.asarray(pos) - t_pos) / MAX_REL_POS
+        n = np.abs(d).max()
+        if n > speed:
+            d *= speed / n
+        target_eul = np.array([np.pi, 0.0, t_eul[2] if yaw is None else yaw])
+        e = np.clip(wrap_angle(target_eul - t_eul) / MAX_REL_ORN, -speed, speed)
+        a = np.concatenate([d, e, [gripper]])
+        if free and self.config.action_noise > 0:
+            rho = self.config.noise_correlation
+            self._noise = rho * self._noise + np.sqrt(1 - rho**2) * self.rng.normal(0, self.config.action_noise, 6)
+            # noise fades near the waypoint, so demonstrations vary in their paths but still reach their goals
+            fade = min(1.0, float(np.linalg.norm(np.asarray(pos) - cur_pos)) / 0.05)
+            a[:6] += fade * self._noise
+        a[:6] = np.clip(a[:6], -1.0, 1.0)
+        self._target = (t_pos + a[:3] * MAX_REL_POS, t_eul + a[3:6] * MAX_REL_ORN)
+        return a
+
+    def move(
+        self,
+        pos,
+        yaw: float | None = None,
+        gripper: float | None = None,
+        speed: float | None = None,
+        tol: float | None = None,
+        max_steps: int | None = None,
+        free: bool = True,
+    ) -> Iterator[np.ndarray]:
+        """Drive the TCP to ``pos`` (and ``yaw``) with the gripper held at ``gripper`` (default: as it is)."""
+        gripper = self._gripper_cmd() if gripper is None else gripper
+        speed = self._speed if speed is None else speed
+        tol = self.config.pos_tol if tol is None else tol
+        max_steps = self.config.waypoint_steps if max_steps is None else max_steps
+        pos = np.asarray(pos, dtype=float)
+        for _ in range(max_steps):
+            cur_pos, cur_eul = self.tcp()
+            yaw_ok = yaw is None or abs(wrap_angle(yaw - cur_eul[2])) < self.config.yaw_tol
+            if np.linalg.norm(pos - cur_pos) < tol and yaw_ok:
+                return
+            yield self._action(pos, yaw, gripper, speed, free)
+
+    def push(self, pos, yaw: float | None = None, gripper: float = GRIPPER_CLOSE, steps: int = 60, tol: float = 0.004):
+        """A motion in contact (pushing, pulling, pressing): slow, noise-free, ends on arrival or budget."""
+        yield from self.move(pos, yaw, gripper, speed=self.config.contact_speed, tol=tol, max_steps=steps, free=False)
+
+    def set_gripper(self, gripper: float, steps: int = 12) -> Iterator[np.ndarray]:
+        """Open or close the gripper in place, waiting until the fingers stop (or ``steps``)."""
+        hold_pos = self._target[0].copy()
+        last = self.gripper_width()
+        for i in range(steps):
+            yield self._action(hold_pos, None, gripper, self.config.contact_speed, free=False)
+            w = self.gripper_width()
+            if i >= 3 and abs(w - last) < 2e-4:
+                return
+            last = w
+
+    def wait(self, steps: int) -> Iterator[np.ndarray]:
+        """Stay in place (a pause of play)."""
+        hold_pos = self._target[0].copy()
+        for _ in range(steps):
+            yield self._action(hold_pos, None, self._gripper_cmd(), self.config.contact_speed, free=False)
+
+    def _gripper_cmd(self) -> float:
+        return GRIPPER_OPEN if self.sim.robot_obs()[14] > 0 else GRIPPER_CLOSE
+
+    def retreat(self, dz: float = 0.08, gripper: float | None = None) -> Iterator[np.ndarray]:
+        """Straight up by ``dz`` from where the TCP is."""
+        pos, _ = self.tcp()
+        yield from self.move(pos + np.array([0.0, 0.0, dz]), gripper=gripper, max_steps=40, tol=0.01)
+
+    def free_motion(self, steps: int | None = None) -> Iterator[np.ndarray]:
+        """A random move through the free space above the desk (play between tasks)."""
+        lo, hi = self.geometry.free_space()
+        target = self.rng.uniform(lo, hi)
+        yaw = float(self.rng.uniform(0.6, 2.4))
+        yield from self.move(target, yaw=yaw, max_steps=steps or 60, tol=0.02)
+
+    # ── tasks ─────────────────────────────────────────────────────────────────────────────────
+
+    def plan(self, task: str) -> Iterator[np.ndarray]:
+        """Rel actions that carry out ``task`` from the state at the first ``next()`` (a generator).
+
+        Feasibility is checked before the first action: an infeasible task raises :class:`TaskNotFeasible`
+        from that first ``next()``, with nothing done.
+        """
+        check_task_names([task])
+        self._speed = float(self.rng.uniform(*self.config.speed_range)) if self.config.speed_range else self.config.speed
+        self._noise = np.zeros(6)
+        yield from self._task_plan(task)
+
+    def _task_plan(self, task: str) -> Iterator[np.ndarray]:
+        parts = task.split("_")
+        if task.startswith(("rotate_", "push_")) and task != "push_into_drawer":
+            kind, color, direction = parts[0], parts[1], parts[3]
+            block = f"block_{color}"
+            if kind == "rotate":
+                return self._rotate(block, +1 if direction == "left" else -1)
+            return self._push_block(block, +1 if direction == "right" else -1)
+        if task.startswith("lift_"):
+            return self._lift(f"block_{parts[1]}", parts[3])
+        method = {
+            "move_slider_left": lambda: self._slider(+1),
+            "move_slider_right": lambda: self._slider(-1),
+            "open_drawer": lambda: self._drawer(+1),
+            "close_drawer": lambda: self._drawer(-1),
+            "place_in_slider": lambda: self._place("slider"),
+            "place_in_drawer": lambda: self._place("drawer"),
+            "stack_block": self._stack,
+            "unstack_block": self._unstack,
+            "turn_on_lightbulb": lambda: self._switch(+1),
+            "turn_off_lightbulb": lambda: self._switch(-1),
+            "turn_on_led": self._button,
+            "turn_off_led": self._button,
+            "push_into_drawer": self._push_into_drawer,
+        }[task]
+        return method()
+
+    def run(self, task: str, max_steps: int = 360, oracle=None, stop_on_success: bool = True) -> bool:
+        """Carry out ``task`` in the sim (at most ``max_steps`` steps); True when the oracle saw it done."""
+        from lerobot_spil.envs.calvin.tasks import TaskOracle
+
+        oracle = oracle or TaskOracle()
+        start = self.sim.get_info()
+        done = False
+        for i, action in enumerate(self.plan(task)):
+            if i >= max_steps:
+                break
+            self.sim.step(action, mode="rel")
+            if task in oracle.completed(start, self.sim.get_info(), [task]):
+                done = True
+                if stop_on_success:
+                    break
+        return done
+
+    # ── blocks ───────────────────────────────────────────────────────────────────────────────
+
+    def _grasp(self, block: str, yaw_near: float | None = None) -> Iterator[np.ndarray]:
+        """Open, come over ``block``, descend around it, close: ends with the block between the fingers."""
+        g = self.geometry
+        pos, close_dir, half = g.block_grasp(block)
+        _, eul = self.tcp()
+        yaw = block_grasp_yaw(float(np.arctan2(close_dir[0], -close_dir[1])), eul[2] if yaw_near is None else yaw_near)
+        yaw = g.clamp_yaw(yaw)
+        above = pos + np.array([0.0, 0.0, 0.09]) + self._jitter() * np.array([1, 1, 0.5])
+        above[2] = max(above[2], pos[2] + 0.05)
+        yield from self.move(self._via(above), gripper=GRIPPER_OPEN, tol=0.03)
+        yield from self.move(above, yaw=yaw, gripper=GRIPPER_OPEN, tol=0.01)
+        # the TCP goes a little below the block centre, the fingertips stay above the support
+        grasp = pos + np.array([0.0, 0.0, min(0.0, FINGERTIP_BELOW_TCP - half[2] + 0.006)])
+        grasp[2] = max(grasp[2], pos[2] - half[2] + FINGERTIP_BELOW_TCP + 0.004)
+        yield from self.move(grasp, yaw=yaw, gripper=GRIPPER_OPEN, speed=min(self._speed, 0.6), tol=0.005, max_steps=50)
+        yield from self.set_gripper(GRIPPER_CLOSE, steps=15)
+
+    def _via(self, goal: np.ndarray) -> np.ndarray:
+        """A via point on the way to ``goal``: above the midpoint, shifted by the path variation."""
+        cur, _ = self.tcp()
+        mid = 0.5 * (cur + goal)
+        mid[2] = max(cur[2], goal[2]) + 0.02
+        return mid + self._jitter(1.5) * np.array([1, 1, 0.3])
+
+    def _lift(self, block: str, surface: str) -> Iterator[np.ndarray]:
+        where = self.geometry.block_support(block)
+        if where != surface:
+            raise TaskNotFeasible(f"lift_{block[6:]}_block_{surface}: {block} is on {where!r}, not on {surface!r}")
+        yield from self._grasp(block)
+        pos, _ = self.tcp()
+        yield from self.move(pos + np.array([0.0, 0.0, 0.10]) + self._jitter(0.5) * np.array([1, 1, 0]),
+                             gripper=GRIPPER_CLOSE, speed=min(self._speed, 0.6), tol=0.01, max_steps=40)
+        yield from self.wait(4)
+
+    def _rotate(self, block: str, sign: int) -> Iterator[np.ndarray]:
+        if self.geometry.block_support(block) != "table":
+            raise TaskNotFeasible(f"rotate: {block} is not on the table")
+        _, eul = self.tcp()
+        turn = sign * (np.pi / 2 + self.rng.uniform(-0.1, 0.25) * (self._var > 0))
+        # grasp at the yaw candidate that leaves room to turn the wrist by `turn`
+        yield from self._grasp(block, yaw_near=self.geometry.neutral_yaw - 0.5 * turn)
+        pos, eul = self.tcp()
+        lift = pos + np.array([0.0, 0.0, 0.03])
+        yield from self.move(lift, gripper=GRIPPER_CLOSE, speed=0.5, tol=0.006, max_steps=30, free=False)
+        yield from self.move(lift, yaw=eul[2] + turn, gripper=GRIPPER_CLOSE, speed=min(self._speed, 0.8),
+                             max_steps=60, free=False)
+        yield from self.move(pos + np.array([0.0, 0.0, 0.004]), gripper=GRIPPER_CLOSE, speed=0.4, tol=0.004,
+                             max_steps=30, free=False)
+        yield from self.set_gripper(GRIPPER_OPEN, steps=12)
+        yield from self.retreat(0.08, gripper=GRIPPER_OPEN)
+
+    def _push_block(self, block: str, sign: int) -> Iterator[np.ndarray]:
+        g = self.geometry
+        if g.block_support(block) != "table":
+            raise TaskNotFeasible(f"push: {block} is not on the table")
+        pos, _, _ = g.block_grasp(block)
+        r = g.block_extent_along(block, np.array([1.0, 0.0, 0.0]))
+        z = g.table_height + FINGERTIP_BELOW_TCP + 0.012
+        y = pos[1] + self._jitter(0.1)[1]
+        start = np.array([pos[0] - sign * (r + 0.03), y, z])
+        end = np.array([pos[0] + sign * (0.125 + 0.015 * self.rng.random() * (self._var > 0)) - sign * r, y, z])
+        yaw = g.neutral_yaw  # fingers closed along x: the flat of the finger pair pushes
+        yield from self.move(self._via(start + [0, 0, 0.08]), gripper=GRIPPER_CLOSE, tol=0.03)
+        yield from self.move(start + [0, 0, 0.08], yaw=yaw, gripper=GRIPPER_CLOSE, tol=0.01)
+        yield from self.move(start, yaw=yaw, gripper=GRIPPER_CLOSE, speed=0.6, tol=0.005, max_steps=40)
+        yield from self.push(end, yaw=yaw, steps=80, tol=0.005)
+        yield from self.retreat(0.08, gripper=GRIPPER_CLOSE)
+
+    def _place_at(self, spot: np.ndarray, half_z: float) -> Iterator[np.ndarray]:
+        """With a block in hand: carry it above ``spot`` (the block's resting centre), lower, release, leave."""
+        above = spot + np.array([0.0, 0.0, 0.08])
+        cur, _ = self.tcp()
+        above[2] = max(above[2], cur[2])
+        yield from self.move(self._via(above), gripper=GRIPPER_CLOSE, tol=0.03)
+        yield from self.move(above, gripper=GRIPPER_CLOSE, tol=0.01)
+        yield from self.move(spot + np.array([0.0, 0.0, 0.008]), gripper=GRIPPER_CLOSE, speed=0.4, tol=0.005,
+                             max_steps=50, free=False)
+        yield from self.set_gripper(GRIPPER_OPEN, steps=12)
+        yield from self.retreat(0.08, gripper=GRIPPER_OPEN)
+
+    def _held_block(self) -> str:
+        block = self.geometry.held_block()
+        if block is None:
+            raise TaskNotFeasible("the robot holds no block")
+        return block
+
+    def _place(self, where: str) -> Iterator[np.ndarray]:
+        block = self._held_block()
+        g = self.geometry
+        spot = g.free_spot(where, block, self.rng)
+        if spot is None:
+            raise TaskNotFeasible(f"place_in_{where}: no free spot")
+        _, _, half = g.block_grasp(block)
+        yield from self._place_at(spot + self._tcp_offset(block), half[2])
+
+    def _tcp_offset(self, block: str) -> np.ndarray:
+        """TCP minus block centre while it is held (so the block, not the TCP, lands on the spot)."""
+        tcp, _ = self.tcp()
+        return tcp - self.geometry.block_pose(block)[0]
+
+    def _stack(self) -> Iterator[np.ndarray]:
+        g = self.geometry
+        held = g.held_block()
+        on_table = [b for b in g.block_names if b != held and g.block_support(b) == "table"]
+        if held is None:
+            if len(on_table) < 2:
+                raise TaskNotFeasible("stack_block: fewer than two blocks on the table")
+            top = on_table[int(self.rng.integers(len(on_table)))]
+            yield from self._grasp(top)
+            pos, _ = self.tcp()
+            yield from self.move(pos + [0, 0, 0.08], gripper=GRIPPER_CLOSE, tol=0.01, max_steps=40)
+            held = top
+            on_table = [b for b in on_table if b != top]
+        if not on_table:
+            raise TaskNotFeasible("stack_block: no block on the table to stack on")
+        base = on_table[int(self.rng.integers(len(on_table)))]
+        bpos, _, bhalf = g.block_grasp(base)
+        _, _, hhalf = g.block_grasp(held)
+        spot = bpos + np.array([0.0, 0.0, bhalf[2] + hhalf[2]])
+        yield from self._place_at(spot + self._tcp_offset(held), hhalf[2])
+
+    def _unstack(self) -> Iterator[np.ndarray]:
+        g = self.geometry
+        top = g.stacked_block()
+        if top is None:
+            raise TaskNotFeasible("unstack_block: no block lies on another")
+        yield from self._grasp(top)
+        pos, _ = self.tcp()
+        yield from self.move(pos + [0, 0, 0.06], gripper=GRIPPER_CLOSE, speed=0.5, tol=0.01, max_steps=40, free=False)
+        spot = g.free_spot("table", top, self.rng)
+        if spot is None:
+            raise TaskNotFeasible("unstack_block: no free spot on the table")
+        yield from self._place_at(spot + self._tcp_offset(top), g.block_grasp(top)[2][2])
+
+    def _push_into_drawer(self) -> Iterator[np.ndarray]:
+        g = self.geometry
+        if g.drawer_state() < 0.12:
+            raise TaskNotFeasible("push_into_drawer: the drawer is not open")
+        lo, hi = g.drawer_x_range()
+        blocks = [b for b in g.block_names if g.block_support(b) == "table"
+                  and lo + 0.03 < g.block_pose(b)[0][0] < hi - 0.03]
+        if not blocks:
+            raise TaskNotFeasible("push_into_drawer: no block on the table in front of the drawer")
+        block = blocks[int(self.rng.integers(len(blocks)))]
+        pos, _, _ = g.block_grasp(block)
+        r = g.block_extent_along(block, np.array([0.0, 1.0, 0.0]))
+        z = g.table_height + FINGERTIP_BELOW_TCP + 0.012
+        start = np.array([pos[0], pos[1] + r + 0.03, z])
+        end = np.array([pos[0], g.table_front_y - 0.06, z])
+        yaw = g.neutral_yaw + np.pi / 2  # finger pair across y: its flat pushes towards the robot
+        yaw = g.clamp_yaw(yaw)
+        yield from self.move(self._via(start + [0, 0, 0.08]), gripper=GRIPPER_CLOSE, tol=0.03)
+        yield from self.move(start + [0, 0, 0.08], yaw=yaw, gripper=GRIPPER_CLOSE, tol=0.01)
+        yield from self.move(start, yaw=yaw, gripper=GRIPPER_CLOSE, speed=0.6, tol=0.005, max_steps=40)
+        yield from self.push(end, yaw=yaw, steps=80, tol=0.006)
+        yield from self.retreat(0.10, gripper=GRIPPER_CLOSE)
+        yield from self.wait(10)
+
+    # ── articulated parts ────────────────────────────────────────────────────────────────────
+
+    def _drawer(self, sign: int) -> Iterator[np.ndarray]:
+        """Hook the closed finger pair between the handle bar and the drawer front and pull (open), or push
+        the bar from the robot's side (close).
+
+        The finger pair is turned so its long side runs along the bar (fingers closing along x), which keeps
+        the hand's narrow side towards the desk's front edge.
+        """
+        g = self.geometry
+        state, (lo, hi) = g.drawer_state(), g.drawer_range()
+        if sign > 0 and state > hi - 0.12 - 0.005:
+            raise TaskNotFeasible(f"open_drawer: the drawer is already at {state:.3f} of {hi:.3f}")
+        if sign < 0 and state < lo + 0.12 + 0.005:
+            raise TaskNotFeasible(f"close_drawer: the drawer is only at {state:.3f}")
+        bar, r = g.drawer_handle(), g.drawer_handle_radius()
+        front = g.drawer_front()
+        yaw = g.neutral_yaw
+        # fingertips just below the bar's axis, hand bottom (0.08 m above the TCP) clear of the desk top
+        z = max(bar[2] - 0.004 + FINGERTIP_BELOW_TCP, g.table_height - 0.08 + 0.003 if state < 0.04 else 0.0)
+        x = bar[0] + self._jitter(0.5)[0]
+        if sign > 0:
+            hook = np.array([x, 0.5 * (bar[1] + r + front[1]), z])  # in the gap between bar and front
+            goal = hook + np.array([0.0, -(min(hi - state, 0.17 + 0.03 * self.rng.random() * (self._var > 0))), 0.0])
+        else:
+            hook = np.array([x, bar[1] - r - FINGER_HALF_THICKNESS - 0.012, z])  # in front of the bar
+            goal = hook + np.array([0.0, state - lo + 0.01, 0.0])
+        above = hook + np.array([0.0, 0.0, 0.07])
+        yield from self.move(self._via(above), gripper=GRIPPER_CLOSE, tol=0.03)
+        yield from self.move(above, yaw=yaw, gripper=GRIPPER_CLOSE, tol=0.006)
+        yield from self.move(hook, yaw=yaw, gripper=GRIPPER_CLOSE, speed=0.5, tol=0.004, max_steps=40, free=False)
+        yield from self.push(goal, yaw=yaw, steps=80, tol=0.006)
+        back = goal + np.array([0.0, 0.012 if sign > 0 else -0.02, 0.0])
+        yield from self.move(back, speed=0.5, tol=0.006, max_steps=15, free=False)
+        yield from self.move(back + [0, 0, 0.08], speed=0.7, tol=0.01, max_steps=30, free=False)
+
+    def _slider(self, sign: int) -> Iterator[np.ndarray]:
+        """Push the sliding door's handle sideways with the closed finger pair.
+
+        ``sign`` +1 = "move_slider_left" (the joint grows, the door goes to -x), -1 = right. The fingers stand
+        beside the handle's upper half, where the handle stands farthest out of the slope.
+        """
+        g = self.geometry
+        state, (lo, hi) = g.slider_state(), g.slider_range()
+        if sign > 0 and state > hi - 0.15 - 0.005 or sign < 0 and state < lo + 0.15 + 0.005:
+            raise TaskNotFeasible(f"move_slider: the door at {state:.3f} cannot move 0.15 that way in [{lo}, {hi}]")
+        handle = g.slider_handle()
+        travel = (hi - state) if sign > 0 else (state - lo)
+        direction = np.array([-1.0, 0.0, 0.0]) * sign  # joint + = world -x
+        yaw = g.neutral_yaw  # finger pair long along x: pushes with its end
+        side = handle + np.array([0.0, 0.004, -0.010]) - direction * (0.01 + FINGER_HALF_LENGTH + 0.012)
+        side[1] += self._jitter(0.1)[1]
+        goal = side + direction * min(travel + 0.005, 0.2 + 0.04 * self.rng.random() * (self._var > 0))
+        above = side + np.array([0.0, -0.01, 0.07])
+        yield from self.move(self._via(above), gripper=GRIPPER_CLOSE, tol=0.03)
+        yield from self.move(above, yaw=yaw, gripper=GRIPPER_CLOSE, tol=0.006)
+        yield from self.move(side, yaw=yaw, gripper=GRIPPER_CLOSE, speed=0.5, tol=0.004, max_steps=40, free=False)
+        yield from self.push(goal, yaw=yaw, steps=90, tol=0.006)
+        back = goal - direction * 0.02
+        yield from self.move(back, speed=0.5, tol=0.006, max_steps=15, free=False)
+        yield from self.move(back + [0, -0.03, 0.07], speed=0.7, tol=0.01, max_steps=30, free=False)
+
+    def _button(self) -> Iterator[np.ndarray]:
+        """Press the button down with the closed fingers (the LED toggles on the press), then come back up."""
+        g = self.geometry
+        top = g.button_top() + self._jitter(0.1) * np.array([1, 1, 0])
+        above = top + np.array([0.0, 0.0, 0.06])
+        yield from self.move(self._via(above), gripper=GRIPPER_CLOSE, tol=0.03)
+        yield from self.move(above, gripper=GRIPPER_CLOSE, tol=0.008)
+        press = top + np.array([0.0, 0.0, FINGERTIP_BELOW_TCP - BUTTON_PRESS_DEPTH])
+        yield from self.push(press, steps=40, tol=0.003)
+        yield from self.wait(2)
+        yield from self.move(above, gripper=GRIPPER_CLOSE, speed=0.6, tol=0.01, max_steps=30, free=False)
+
+    def _switch(self, sign: int) -> Iterator[np.ndarray]:
+        """Slide the switch along its slot: up the slope to light the bulb, down to put it out.
+
+        Up: the finger pair's side catches the knob's lower outer edge from in front and moves along the slot.
+        Down: the fingertips press on the knob's upper face and move down the slot.
+        """
+        g = self.geometry
+        state, (lo, hi) = g.switch_state(), g.switch_range()
+        mid = 0.5 * (lo + hi)
+        if sign > 0 and state > mid or sign < 0 and state < mid:
+            raise TaskNotFeasible(f"turn_{'on' if sign > 0 else 'off'}_lightbulb: the switch is already at {state:.3f}")
+        centre, half, rot = g.switch_knob_frame()
+        axis = g.switch_axis()
+        outward = rot[:, 2]  # the knob's outward normal (out of the slope)
+        travel = (hi - state) if sign > 0 else (state - lo)
+        yaw = g.neutral_yaw  # finger pair long along x, like the knob
+        x = centre[0] + self._jitter(0.3)[0]
+        if sign > 0:
+            edge = centre - axis * half[1] + outward * half[2]  # lower outer edge of the knob
+            start = np.array([x, edge[1] - FINGER_HALF_THICKNESS - 0.004, edge[2] - 0.012 + FINGERTIP_BELOW_TCP])
+        else:
+            face = centre + axis * half[1]  # middle of the knob's upper face
+            start = np.array([x, face[1], face[2] + FINGERTIP_BELOW_TCP + 0.004])
+        goal = start + sign * axis * (travel + 0.012)
+        approach = start + np.array([0.0, -0.04, 0.05]) if sign > 0 else start + np.array([0.0, 0.0, 0.06])
+        yield from self.move(self._via(approach), gripper=GRIPPER_CLOSE, tol=0.03)
+        yield from self.move(approach, yaw=yaw, gripper=GRIPPER_CLOSE, tol=0.006)
+        yield from self.move(start, yaw=yaw, gripper=GRIPPER_CLOSE, speed=0.5, tol=0.004, max_steps=40, free=False)
+        yield from self.push(goal, yaw=yaw, steps=60, tol=0.006)
+        pos, _ = self.tcp()
+        yield from self.move(pos + np.array([0.0, -0.05, 0.05]), speed=0.6, tol=0.01, max_steps=25, free=False)
+
+
+class SceneGeometry:
+    """Where things are now, read from the sim: block poses and supports, handles, button, switch, free spots.
+
+    Everything comes from ``sim.scene_obs()``, ``sim.get_info()`` contacts, ``sim.scene_params`` and the
+    model's named bodies/geoms at their current poses — no per-scene numbers.
+    """
+
+    def __init__(self, sim):
+        self.sim = sim
+        self.params = sim.scene_params
+        self.model, self.data = sim.model, sim.data
+        self.block_names = list(sim.block_names)
+        m = self.model
+        self._half = {b: np.array(m.geom_size[m.geom(b).id]) for b in self.block_names}
+        self._jnt = {n: m.joint(n).id for n in ("base__drawer", "base__slide", "base__switch", "base__button")}
+        self.table_height = float(self._geom_top("top_front"))
+        self.table_front_y = float(self._geom_box("top_front")[0][1])
+        self.neutral_yaw = float(np.pi / 2 - 0.07)  # CALVIN's start pose yaw (≈1.50 rad)
+
+    # ── model lookups ────────────────────────────────────────────────────────────────────────
+
+    def _geom_box(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """World AABB (lo, hi) of an axis-aligned box geom of a fixed body."""
+        g = self.model.geom(name).id
+        c, h = self.data.geom_xpos[g], np.abs(self.data.geom_xmat[g].reshape(3, 3)) @ self.model.geom_size[g]
+        return c - h, c + h
+
+    def _geom_top(self, name: str) -> float:
+        return float(self._geom_box(name)[1][2])
+
+    def _joint_range(self, name: str) -> tuple[float, float]:
+        lo, hi = self.model.jnt_range[self._jnt[name]]
+        return float(lo), float(hi)
+
+    def _capsule_centre(self, name: str) -> np.ndarray:
+        return self.data.geom_xpos[self.model.geom(name).id].copy()
+
+    # ── articulated parts ────────────────────────────────────────────────────────────────────
+
+    def drawer_state(self) -> float:
+        return float(self.sim.scene_obs()[1])
+
+    def drawer_range(self) -> tuple[float, float]:
+        return self._joint_range("base__drawer")
+
+    def drawer_handle(self) -> np.ndarray:
+        """Centre of the drawer's handle bar (world)."""
+        return self._capsule_centre("drawer_handle")
+
+    def drawer_handle_radius(self) -> float:
+        return float(self.model.geom_size[self.model.geom("drawer_handle").id][0])
+
+    def drawer_front(self) -> np.ndarray:
+        """Centre of the drawer front panel's outer face (world)."""
+        lo, hi = self._geom_box("drawer_front")
+        return np.array([0.5 * (lo[0] + hi[0]), lo[1], 0.5 * (lo[2] + hi[2])])
+
+    def drawer_x_range(self) -> tuple[float, float]:
+        lo, hi = self._geom_box("drawer_bottom")
+        return float(lo[0]), float(hi[0])
+
+    def drawer_floor(self) -> tuple[np.ndarray, np.ndarray]:
+        """World AABB of the drawer's floor (its top face is where blocks rest)."""
+        return self._geom_box("drawer_bottom")
+
+    def slider_state(self) -> float:
+        return float(self.sim.scene_obs()[0])
+
+    def slider_range(self) -> tuple[float, float]:
+        return self._joint_range("base__slide")
+
+    def slider_handle(self) -> np.ndarray:
+        return self._capsule_centre("slide_handle")
+
+    def slider_panel_x(self) -> tuple[float, float]:
+        lo, hi = self._geom_box_rotated("slide_panel")
+        return float(lo[0]), float(hi[0])
+
+    def _geom_box_rotated(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        return self._geom_box(name)
+
+    def button_top(self) -> np.ndarray:
+        """Centre of the button's top face, at its current press depth (world)."""
+        g = self.model.geom("button").id
+        c = self.data.geom_xpos[g].copy()
+        c[2] += self.model.geom_size[g][1]
+        return c
+
+    def button_state(self) -> float:
+        return float(self.sim.scene_obs()[2])
+
+    def switch_state(self) -> float:
+        return float(self.sim.scene_obs()[3])
+
+    def switch_range(self) -> tuple[float, float]:
+        return self._joint_range("base__switch")
+
+    def switch_axis(self) -> np.ndarray:
+        """World direction in which the switch joint grows (up the slope)."""
+        j = self._jnt["base__switch"]
+        return self.data.xaxis[j].copy()
+
+    def switch_knob_frame(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Knob box: centre, half sizes (local), rotation (local → world)."""
+        g = self.model.geom("switch").id
+        return self.data.geom_xpos[g].copy(), self.model.geom_size[g].copy(), self.data.geom_xmat[g].reshape(3, 3).copy()
+
+    # ── blocks ───────────────────────────────────────────────────────────────────────────────
+
+    def block_pose(self, block: str) -> tuple[np.ndarray, np.ndarray]:
+        """Centre (3,) and rotation matrix (3, 3) of a block, world frame."""
+        b = self.model.body(block).id
+        return self.data.xpos[b].copy(), self.data.xmat[b].reshape(3, 3).copy()
+
+    def block_half(self, block: str) -> np.ndarray:
+        return self._half[block].copy()
+
+    def block_grasp(self, block: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Centre, closing direction (unit, horizontal) and (grasp width/2, length/2, height/2) of a top grasp.
+
+        The fingers close along the block's shortest horizontal side; the height is the block's vertical extent.
+        """
+        pos, rot = self.block_pose(block)
+        half = self._half[block]
+        vertical = int(np.argmax(np.abs(rot[2, :])))  # local axis closest to world z
+        horizontal = [i for i in range(3) if i != vertical]
+        narrow = min(horizontal, key=lambda i: half[i])
+        other = max(horizontal, key=lambda i: half[i]) if half[horizontal[0]] != half[horizontal[1]] else [
+            i for i in horizontal if i != narrow][0]
+        d = rot[:, narrow].copy()
+        d[2] = 0.0
+        d /= max(np.linalg.norm(d), 1e-9)
+        return pos, d, np.array([half[narrow], half[other], half[vertical]])
+
+    def block_extent_along(self, block: str, direction: np.ndarray) -> float:
+        """Half extent of a block's footprint along a world direction."""
+        _, rot = self.block_pose(block)
+        return float(np.sum(np.abs(rot.T @ direction) * self._half[block]))
+
+    def _contacts(self, block: str) -> set[tuple[str, str]]:
+        return self.sim.get_info()["scene_info"]["movable_objects"][block]["contacts"]
+
+    def block_support(self, block: str) -> str:
+        """What a block rests on: "table", "slider", "drawer", "stacked", "grasped", "floor" or "air"."""
+        contacts = self._contacts(block)
+        bodies = {b for b, _ in contacts}
+        if ("table", "drawer_link") in contacts:
+            return "drawer"
+        if ("table", "plank_link") in contacts:
+            return "slider"
+        if ("table", "base_link") in contacts:
+            return "table"
+        if "floor" in bodies:
+            return "floor"
+        if bodies and bodies <= set(self.block_names):
+            return "stacked"
+        if bodies == {"robot"}:
+            return "grasped"
+        if bodies & set(self.block_names):
+            return "stacked"
+        return "air"
+
+    def held_block(self) -> str | None:
+        """The block touching only the robot and lifted off every support, if any."""
+        for b in self.block_names:
+            if self.block_support(b) == "grasped":
+                return b
+        return None
+
+    def stacked_block(self) -> str | None:
+        """A block resting on other blocks only (the top of a stack), if any."""
+        for b in self.block_names:
+            contacts = {x for x, _ in self._contacts(b)}
+            if contacts and contacts <= set(self.block_names):
+                return b
+        return None
+
+    # ── places ───────────────────────────────────────────────────────────────────────────────
+
+    def clamp_yaw(self, yaw: float) -> float:
+        """A yaw equivalent for a parallel gripper (mod π) inside the wrist's comfortable range."""
+        lo, hi = self.neutral_yaw - 0.5 * np.pi - 0.35, self.neutral_yaw + 0.5 * np.pi + 0.35
+        while yaw > hi:
+            yaw -= np.pi
+        while yaw < lo:
+            yaw += np.pi
+        return float(yaw)
+
+    def free_space(self) -> tuple[np.ndarray, np.ndarray]:
+        """Box (lo, hi) of TCP positions above the desk where free play motions go."""
+        lo, hi = self.params.surfaces["table"]
+        return np.array([lo[0] - 0.05, -0.25, 0.52]), np.array([hi[0] + 0.05, 0.0, 0.62])
+
+    def shelf_free_x(self) -> tuple[float, float]:
+        """x interval of the cabinet opening not covered by the sliding door (the reachable part of the shelf)."""
+        olo, ohi = self.params.opening_x
+        dlo, dhi = self.slider_panel_x()
+        left, right = (olo, min(dlo, ohi)), (max(dhi, olo), ohi)
+        return left if left[1] - left[0] >= right[1] - right[0] else right
+
+    def free_spot(self, where: str, block: str, rng: np.random.Generator, tries: int = 200) -> np.ndarray | None:
+        """A resting centre for ``block`` on the table, the shelf ("slider") or in the drawer, clear of the
+        other blocks (and, for the table, of the button), or None."""
+        half = self._half[block]
+        others = [self.block_pose(b)[0] for b in self.block_names if b != block]
+        if where == "table":
+            (x0, y0), (x1, y1) = self.params.surfaces["table"]
+            z = self.table_height + half[2]
+            keep_out = [np.array([*self.params.button_xy, 0.0])]
+            margin = 0.09
+        elif where == "slider":
+            lo, hi = self.shelf_free_x()
+            # the hand is 0.2 m long across the grasp: keep it inside the free part of the opening
+            x0, x1 = lo + 0.11, hi - 0.11
+            if x0 > x1:
+                x0 = x1 = 0.5 * (lo + hi)
+            plank_lo, plank_hi = self._geom_box("plank")
+            y0 = y1 = 0.5 * (plank_lo[1] + plank_hi[1]) + 0.0
+            z = plank_hi[2] + half[2]
+            keep_out = []
+            margin = 0.07
+        elif where == "drawer":
+            lo, hi = self.drawer_floor()
+            x0, x1 = lo[0] + 0.06, hi[0] - 0.06
+            y0, y1 = lo[1] + 0.05, min(hi[1] - 0.05, self.table_front_y - 0.06)
+            z = hi[2] + half[2]
+            keep_out = []
+            margin = 0.08
+        else:
+            raise ValueError(f"free_spot: unknown place {where!r}, expected 'table', 'slider' or 'drawer'")
+        for _ in range(tries):
+            p = np.array([rng.uniform(x0, x1), rng.uniform(y0, y1) if y1 > y0 else y0, z])
+            if all(np.linalg.norm(p[:2] - o[:2]) > margin for o in others) and all(
+                np.linalg.norm(p[:2] - k[:2]) > 0.08 for k in keep_out
+            ):
+                return p
+        return None

@@ -1,0 +1,177 @@
+"""``lerobot-spil-expert-table``: success of the scripted expert on every CALVIN task in every scene.
+
+For each (task, scene) it runs N seeded episodes (physics only, no rendering). Each episode starts from a state
+where the task's precondition holds — one of CALVIN's evaluation initial states that satisfies the task's
+symbolic precondition (``chains.initial_scene_states`` / ``initial_condition_to_obs``), completed where the
+task needs more than CALVIN's initial states offer (a block in the drawer, a stack, a block in hand: the latter
+made by the expert itself lifting a block first). The expert then has CALVIN's 360 steps; success is the task
+oracle seeing the task done at any step (as in CALVIN's evaluation). Prints and saves the 34 × 4 table in
+markdown.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from lerobot_spil.envs.calvin.chains import SCENES, check_scene, initial_condition_to_obs, initial_scene_states
+from lerobot_spil.envs.calvin.expert import ExpertConfig, ScriptedExpert, TaskNotFeasible
+from lerobot_spil.envs.calvin.tasks import TASK_NAMES, TaskOracle, check_task_names, symbolic_preconditions_hold
+
+EPISODE_STEPS = 360  # CALVIN's EP_LEN per subtask
+SETTLE_STEPS = 5  # zero-action steps after a reset, so blocks rest on their supports (contacts exist)
+HOLD = np.array([0, 0, 0, 0, 0, 0, 1.0])
+
+
+def _symbolic_requirement(task: str) -> tuple[str, dict]:
+    """(task whose symbolic precondition the initial state must meet, extra needs) for ``task``."""
+    if task.startswith("lift_") and task.endswith("_drawer"):
+        color = task.split("_")[1]
+        return f"lift_{color}_block_table", {"drawer": "open", "into_drawer": f"block_{color}"}
+    if task in ("place_in_slider", "place_in_drawer", "stack_block"):
+        needs = {"hold": True}
+        if task == "place_in_drawer":
+            needs["drawer"] = "open"
+        return "lift_red_block_table", needs  # any block on the table; the held one is chosen at run time
+    if task == "unstack_block":
+        return "stack_block", {"stack": True}
+    return task, {}
+
+
+def _settle(sim, steps: int = SETTLE_STEPS) -> None:
+    for _ in range(steps):
+        sim.step(HOLD.copy())
+
+
+def prepare_episode(sim, task: str, rng: np.random.Generator, expert_config: ExpertConfig | None = None) -> None:
+    """Reset ``sim`` to a random state in which ``task``'s precondition holds (see module doc).
+
+    Raises TaskNotFeasible when the preparation (e.g. the preliminary lift) did not reach such a state.
+    """
+    base_task, needs = _symbolic_requirement(task)
+    states = [s for s in initial_scene_states() if symbolic_preconditions_hold(base_task, s)]
+    if "drawer" in needs:
+        states = [s for s in states if s["drawer"] == needs["drawer"]]
+    if needs.get("hold") or needs.get("stack"):
+        states = [s for s in states if [s[f"{c}_block"] for c in ("red", "blue", "pink")].count("table") == 2]
+    if task == "place_in_slider":  # CALVIN: the free shelf side must be empty for a place there
+        states = [s for s in states if not any(
+            s[f"{c}_block"] == f"slider_{s['slider']}" for c in ("red", "blue", "pink"))]
+    if not states:
+        raise TaskNotFeasible(f"no CALVIN initial state fits task {task!r}")
+    state = states[int(rng.integers(len(states)))]
+    robot_obs, scene_obs = initial_condition_to_obs(state, sim.scene, sim.block_names)
+    if "into_drawer" in needs:
+        _put_block_in_drawer(sim, scene_obs, needs["into_drawer"], rng)
+    if needs.get("stack"):
+        on_table = [b for b in sim.block_names if state[b.replace("block_", "") + "_block"] == "table"]
+        top, bottom = rng.permutation(on_table)[:2]
+        i, j = sim.block_names.index(top), sim.block_names.index(bottom)
+        scene_obs[6 + 6 * i: 9 + 6 * i] = scene_obs[6 + 6 * j: 9 + 6 * j] + np.array([0.0, 0.0, 0.04 + 0.001])
+    sim.reset(robot_obs, scene_obs)
+    _settle(sim, 15 if needs.get("stack") else SETTLE_STEPS)
+    if needs.get("hold"):
+        expert = ScriptedExpert(sim, expert_config, seed=int(rng.integers(2**31)))
+        on_table = [b for b in sim.block_names if expert.geometry.block_support(b) == "table"]
+        block = on_table[int(rng.integers(len(on_table)))]
+        for action in expert.plan(f"lift_{block.replace('block_', '')}_block_table"):
+            sim.step(action)
+        if expert.geometry.held_block() is None:
+            raise TaskNotFeasible(f"preparing {task!r}: the preliminary lift of {block} failed")
+
+
+def _put_block_in_drawer(sim, scene_obs: np.ndarray, block: str, rng: np.random.Generator) -> None:
+    """Move ``block``'s pose in ``scene_obs`` to a free spot of the (open) drawer."""
+    from lerobot_spil.envs.calvin.expert import SceneGeometry
+
+    sim.reset(None, scene_obs)  # the drawer's geometry at its state
+    spot = SceneGeometry(sim).free_spot("drawer", block, rng)
+    if spot is None:
+        raise TaskNotFeasible(f"no room for {block} in the drawer")
+    i = sim.block_names.index(block)
+    scene_obs[6 + 6 * i: 9 + 6 * i] = spot + np.array([0.0, 0.0, 0.001])
+
+
+def run_episode(sim, task: str, seed: int, expert_config: ExpertConfig | None = None,
+                oracle: TaskOracle | None = None, max_steps: int = EPISODE_STEPS) -> bool:
+    """One seeded episode: prepare a start state for ``task``, let the expert try; True on oracle success."""
+    rng = np.random.default_rng(seed)
+    prepare_episode(sim, task, rng, expert_config)
+    expert = ScriptedExpert(sim, expert_config, seed=int(rng.integers(2**31)))
+    return expert.run(task, max_steps=max_steps, oracle=oracle)
+
+
+def success_table(tasks: Sequence[str], scenes: Sequence[str], episodes: int, seed: int = 0,
+                  expert_config: ExpertConfig | None = None, progress: bool = True) -> dict[str, dict[str, float]]:
+    """``{task: {scene: success rate}}`` over ``episodes`` seeded episodes per cell."""
+    from lerobot_spil.envs.calvin.sim import CalvinSim
+
+    oracle = TaskOracle()
+    table: dict[str, dict[str, float]] = {t: {} for t in tasks}
+    bar = tqdm(total=len(tasks) * len(scenes) * episodes, desc="expert episodes", disable=not progress)
+    for scene in scenes:
+        sim = CalvinSim(scene, render=False)
+        for ti, task in enumerate(tasks):
+            wins = 0
+            for e in range(episodes):
+                episode_seed = int(np.random.SeedSequence([seed, SCENES.index(scene), TASK_NAMES.index(task), e])
+                                   .generate_state(1)[0])
+                try:
+                    wins += run_episode(sim, task, episode_seed, expert_config, oracle)
+                except TaskNotFeasible:
+                    pass  # a failed preparation counts as a failure of the expert
+                bar.update(1)
+            table[task][scene] = wins / episodes
+            bar.set_postfix_str(f"{scene} {task} {wins}/{episodes}")
+        sim.close()
+    bar.close()
+    return table
+
+
+def format_table(table: dict[str, dict[str, float]], scenes: Sequence[str], episodes: int) -> str:
+    """Markdown table: one row per task, one column per scene, success in %, and a mean row."""
+    lines = [f"| task ({episodes} episodes per cell) | " + " | ".join(scenes) + " |",
+             "|---|" + "---:|" * len(scenes)]
+    for task, row in table.items():
+        lines.append(f"| {task} | " + " | ".join(f"{100 * row[s]:.0f}" for s in scenes) + " |")
+    means = [np.mean([row[s] for row in table.values()]) for s in scenes]
+    lines.append("| **mean** | " + " | ".join(f"**{100 * m:.1f}**" for m in means) + " |")
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--episodes", type=int, default=20, help="seeded episodes per (task, scene) cell")
+    parser.add_argument("--scenes", default="A,B,C,D", help="comma-separated scenes")
+    parser.add_argument("--tasks", default="all", help="comma-separated CALVIN task names, or 'all'")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--noise", type=float, default=0.0, help="expert action noise (ExpertConfig.action_noise)")
+    parser.add_argument("--path-variation", type=float, default=0.0, help="ExpertConfig.path_variation (m)")
+    parser.add_argument("--output", type=Path, default=None, help="write the markdown table (and a .json) here")
+    args = parser.parse_args(argv)
+    if args.episodes < 1:
+        parser.error(f"--episodes must be >= 1, got {args.episodes}")
+    try:
+        scenes = [check_scene(s) for s in args.scenes.split(",")]
+        tasks = list(TASK_NAMES) if args.tasks == "all" else check_task_names(args.tasks.split(","))
+        config = ExpertConfig(action_noise=args.noise, path_variation=args.path_variation)
+    except ValueError as e:
+        parser.error(str(e))
+    table = success_table(tasks, scenes, args.episodes, args.seed, config)
+    text = format_table(table, scenes, args.episodes)
+    print(text)
+    if args.output is not None:
+        args.output.parent.mkdir(parents=True, exist_ok=True)
+        args.output.write_text(text + "\n", encoding="utf-8")
+        args.output.with_suffix(".json").write_text(json.dumps(table, indent=1), encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
