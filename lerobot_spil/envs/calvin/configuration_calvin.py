@@ -1,0 +1,177 @@
+"""LeRobot ``EnvConfig`` types for the MuJoCo CALVIN benchmark: ``calvin`` (any scene) and ``calvin_a`` … ``calvin_d``.
+
+``lerobot-eval --env.type=calvin_d --policy.path=...`` runs CALVIN's LH-MTLC evaluation (chains of 5
+instructions; ``--eval.n_episodes=1000`` for the full official set); ``--env.task=open_drawer`` evaluates one
+task alone. Observations reach the policy as ``observation.images.static``, ``observation.images.gripper``,
+``observation.state`` (robot_obs, 15) and ``observation.environment_state`` (scene_obs, 24) — the keys of
+the project's dataset schema — and the instruction as ``task``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import partial
+from typing import Any, ClassVar
+
+import gymnasium as gym
+from lerobot.configs import FeatureType, PolicyFeature
+from lerobot.envs.configs import EnvConfig
+from lerobot.envs.utils import _LazyAsyncVectorEnv, freeze_after_episode_end
+from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGES, OBS_STATE
+
+from lerobot_spil.envs.calvin.chains import NUM_CALVIN_CHAINS, SCENES, check_scene
+from lerobot_spil.envs.calvin.env import EP_LEN, FPS, LH_MTLC, CalvinEnv, check_protocol
+
+
+@EnvConfig.register_subclass("calvin")
+@dataclass
+class CalvinEnvConfig(EnvConfig):
+    """MuJoCo CALVIN evaluation.
+
+    Args:
+        task: ``"lh_mtlc"`` (default): CALVIN's long-horizon chains of 5 subtasks, one chain per episode, reward
+            +1 per subtask done in a row (``avg_sum_reward`` = CALVIN's average length); or one of the 34 task
+            names for single-task evaluation from a state where its precondition holds.
+        scene: "A", "B", "C" or "D" (CALVIN evaluates in D; the ``calvin_x`` types fix it).
+        subtask_steps: steps allowed per subtask, at 30 Hz (CALVIN: 360 = 12 s). Smaller only for smoke tests.
+        num_chains: size of the chain list; episode ``k`` plays chain ``k % num_chains``.
+        chain_seed: seed of the chain list; 0 with 1000 chains is CALVIN's official evaluation set (any other
+            seed or size is generated on first reset, about a minute for 1000 chains).
+        instructions_path: YAML/JSON file ``task -> [sentences]`` to ask with instead of CALVIN's evaluation
+            sentences (the first sentence of each task is used unless ``sample_instructions``).
+        sample_instructions: draw one of a task's sentences per subtask (seeded by the episode's seed).
+        static_size, gripper_size: square camera image sizes in pixels (CALVIN: 200 and 84).
+        render_scale: upscaling of the static camera in the eval videos, which also show the instruction.
+        fast_render: no shadows/reflections/skybox (much faster on CPU).
+        strict_push_into: push_into_drawer also requires the robot not to touch the block (calvin_env's
+            docstring); default False is what calvin_env's code does (see ``tasks.push_object_into``).
+    """
+
+    task: str | None = LH_MTLC
+    scene: str = "D"
+    fps: int = FPS
+    subtask_steps: int = EP_LEN
+    num_chains: int = NUM_CALVIN_CHAINS
+    chain_seed: int = 0
+    instructions_path: str | None = None
+    sample_instructions: bool = False
+    static_size: int = 200
+    gripper_size: int = 84
+    render_scale: int = 2
+    fast_render: bool = True
+    strict_push_into: bool = False
+    features: dict[str, PolicyFeature] = field(default_factory=dict)
+    features_map: dict[str, str] = field(
+        default_factory=lambda: {
+            ACTION: ACTION,
+            "agent_pos": OBS_STATE,
+            "environment_state": OBS_ENV_STATE,
+            "pixels/static": f"{OBS_IMAGES}.static",
+            "pixels/gripper": f"{OBS_IMAGES}.gripper",
+        }
+    )
+
+    # Scene of a preset type (calvin_a … calvin_d); None for the generic ``calvin`` type.
+    preset_scene: ClassVar[str | None] = None
+
+    def __post_init__(self):
+        self.task = check_protocol(LH_MTLC if self.task is None else self.task)
+        self.scene = check_scene(self.scene)
+        if self.preset_scene is not None and self.scene != self.preset_scene:
+            raise ValueError(
+                f"env type {self.type} is scene {self.preset_scene}; got --env.scene={self.scene!r} "
+                "(use --env.type=calvin --env.scene=... for another scene)"
+            )
+        if self.fps != FPS:
+            raise ValueError(f"CALVIN runs at {FPS} Hz (8 physics substeps of 1/240 s); got fps={self.fps}")
+        for name in ("subtask_steps", "num_chains", "static_size", "gripper_size", "render_scale"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"env.{name} must be >= 1, got {getattr(self, name)}")
+        self.features = {
+            ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(7,)),
+            "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(15,)),
+            "environment_state": PolicyFeature(type=FeatureType.ENV, shape=(24,)),
+            "pixels/static": PolicyFeature(type=FeatureType.VISUAL, shape=(self.static_size, self.static_size, 3)),
+            "pixels/gripper": PolicyFeature(type=FeatureType.VISUAL, shape=(self.gripper_size, self.gripper_size, 3)),
+        }
+
+    @property
+    def gym_kwargs(self) -> dict[str, Any]:
+        return {
+            "scene": self.scene,
+            "task": self.task,
+            "num_chains": self.num_chains,
+            "chain_seed": self.chain_seed,
+            "subtask_steps": self.subtask_steps,
+            "instructions_path": self.instructions_path,
+            "sample_instructions": self.sample_instructions,
+            "static_size": self.static_size,
+            "gripper_size": self.gripper_size,
+            "render_scale": self.render_scale,
+            "fast_render": self.fast_render,
+            "strict_push_into": self.strict_push_into,
+        }
+
+    def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, Any]]:
+        """``{task: {0: vector env of n_envs CalvinEnv}}``; sub-env ``i`` plays episodes i, i + n_envs, ...
+
+        Every sub-env is wrapped in LeRobot's ``FreezeAfterEpisodeEnd``, so a finished chain is neither
+        stepped nor auto-reset (which would skip a chain) while the other sub-envs finish theirs.
+        """
+        if n_envs < 1:
+            raise ValueError(f"n_envs must be >= 1, got {n_envs}")
+        fns = [partial(CalvinEnv, episode_index=i, n_envs=n_envs, **self.gym_kwargs) for i in range(n_envs)]
+        if use_async_envs and n_envs > 1:
+            probe = fns[0]()  # cheap: the simulator is built on first reset
+            vec = _LazyAsyncVectorEnv(fns, probe.observation_space, probe.action_space, probe.metadata)
+            probe.close()
+        else:
+            vec = gym.vector.SyncVectorEnv(
+                [freeze_after_episode_end(fn) for fn in fns], autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP
+            )
+        return {self.task: {0: vec}}
+
+
+@EnvConfig.register_subclass("calvin_a")
+@dataclass
+class CalvinAEnvConfig(CalvinEnvConfig):
+    """Scene A (training scene of the ABC→D split)."""
+
+    scene: str = "A"
+    preset_scene: ClassVar[str | None] = "A"
+
+
+@EnvConfig.register_subclass("calvin_b")
+@dataclass
+class CalvinBEnvConfig(CalvinEnvConfig):
+    """Scene B (training scene of the ABC→D split)."""
+
+    scene: str = "B"
+    preset_scene: ClassVar[str | None] = "B"
+
+
+@EnvConfig.register_subclass("calvin_c")
+@dataclass
+class CalvinCEnvConfig(CalvinEnvConfig):
+    """Scene C (training scene of the ABC→D split)."""
+
+    scene: str = "C"
+    preset_scene: ClassVar[str | None] = "C"
+
+
+@EnvConfig.register_subclass("calvin_d")
+@dataclass
+class CalvinDEnvConfig(CalvinEnvConfig):
+    """Scene D: CALVIN's evaluation scene (D→D and ABC→D)."""
+
+    scene: str = "D"
+    preset_scene: ClassVar[str | None] = "D"
+
+
+PRESETS: dict[str, type[CalvinEnvConfig]] = {
+    "A": CalvinAEnvConfig,
+    "B": CalvinBEnvConfig,
+    "C": CalvinCEnvConfig,
+    "D": CalvinDEnvConfig,
+}
+assert set(PRESETS) == set(SCENES)
