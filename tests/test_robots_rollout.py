@@ -1,0 +1,98 @@
+"""End to end: LeRobot's own ``lerobot-rollout`` drives ``calvin_sim`` with a (tiny) SPIL checkpoint.
+
+What must hold (issue 7): the command runs, actions reach the simulator, and the ``--task`` instruction
+reaches the policy. The robot's summary JSON records every action the simulator received; the test then
+replays the first observation through LeRobot's own inference engine in-process, which reproduces those
+actions with the same instruction and not with another one — so the instruction the policy acted on was
+the one given on the command line. With ``--strategy.type=episodic`` the attempt is saved as a LeRobotDataset.
+"""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from _deploy_helpers import build_tiny_spil_checkpoint, run_console
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+from lerobot.policies import make_pre_post_processors
+from lerobot.rollout.inference.sync import SyncInferenceEngine
+from lerobot.utils.feature_utils import build_dataset_frame, hw_to_dataset_features
+
+from lerobot_spil.policies.spil.modeling_spil import SPILPolicy
+from lerobot_spil.robots import CalvinSimRobot, CalvinSimRobotConfig
+from lerobot_spil.robots.robot_features import REL_ACTION_KEYS
+
+INSTRUCTION = "open the drawer"
+OTHER_INSTRUCTION = "push the sliding door to the left side"
+ROBOT_FLAGS = ["--robot.type=calvin_sim", "--robot.initial_state=eval", "--robot.eval_state_index=3", f"--robot.task={INSTRUCTION}"]
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    return build_tiny_spil_checkpoint(tmp_path_factory.mktemp("tiny_spil"))
+
+
+def first_actions(checkpoint, task: str, n: int, tmp_path) -> np.ndarray:
+    """The first ``n`` actions LeRobot's SyncInferenceEngine computes on the twin's first observation."""
+    policy = SPILPolicy.from_pretrained(checkpoint)
+    pre, post = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
+    robot = CalvinSimRobot(CalvinSimRobotConfig(initial_state="eval", eval_state_index=3, calibration_dir=tmp_path))
+    robot.connect()
+    try:
+        features = {**hw_to_dataset_features(robot.observation_features, "observation"), **hw_to_dataset_features(robot.action_features, "action")}
+        engine = SyncInferenceEngine(policy, pre, post, features, REL_ACTION_KEYS, task, "cpu", robot.name)
+        engine.reset()
+        frame = build_dataset_frame(features, robot.get_observation(), prefix="observation")
+        return torch.stack([engine.get_action(dict(frame)) for _ in range(n)]).numpy()
+    finally:
+        robot.disconnect()
+
+
+@pytest.mark.slow
+def test_lerobot_rollout_drives_calvin_sim_with_the_instruction(checkpoint, tmp_path):
+    summary_path = tmp_path / "summary.json"
+    proc = run_console([
+        "lerobot-rollout", "--strategy.type=base", f"--policy.path={checkpoint}", *ROBOT_FLAGS,
+        f"--robot.summary_path={summary_path}", f"--task={INSTRUCTION}", "--duration=4", "--play_sounds=false",
+    ])  # fmt: skip
+    logs = proc.stdout + proc.stderr
+    assert proc.returncode == 0, logs[-4000:]
+    summary = json.loads(summary_path.read_text())
+    steps = summary["steps"]
+    assert steps >= 5, f"only {steps} policy steps reached the simulator:\n{logs[-3000:]}"
+    assert f"calvin_sim oracle after {steps} steps: task 'open_drawer'" in logs
+    assert summary["target_task"] == "open_drawer" and isinstance(summary["target_task_done"], bool)
+    assert summary["return_steps"] > 0  # LeRobot's return-to-initial-position went through send_action
+    received = np.array(summary["actions"])
+    assert received.shape == (steps, 7) and np.all(np.isfinite(received))
+    assert set(np.unique(received[:, 6])) <= {-1.0, 1.0}
+
+    # The first skill (N_h actions) is decoded from the first observation: replay it in-process.
+    n = 5
+    same = first_actions(checkpoint, INSTRUCTION, n, tmp_path)
+    other = first_actions(checkpoint, OTHER_INSTRUCTION, n, tmp_path)
+    np.testing.assert_allclose(received[:n], same, atol=1e-5)
+    assert np.abs(other - same).max() > 1e-4, "the instruction does not change the policy's actions"
+
+
+@pytest.mark.slow
+def test_lerobot_rollout_episodic_records_the_attempt_as_a_dataset(checkpoint, tmp_path):
+    root, summary_path = tmp_path / "rollout_ds", tmp_path / "summary.json"
+    proc = run_console([
+        "lerobot-rollout", "--strategy.type=episodic", f"--policy.path={checkpoint}", *ROBOT_FLAGS,
+        f"--robot.summary_path={summary_path}", f"--task={INSTRUCTION}", "--dataset.repo_id=local/rollout_calvin_sim",
+        f"--dataset.root={root}", "--dataset.num_episodes=1", "--dataset.episode_time_s=6", "--dataset.video=false",
+        "--dataset.push_to_hub=false", "--play_sounds=false", "--return_to_initial_position=false",
+    ])  # fmt: skip
+    assert proc.returncode == 0, (proc.stdout + proc.stderr)[-4000:]
+    ds = LeRobotDataset("local/rollout_calvin_sim", root=root)
+    summary = json.loads(summary_path.read_text())
+    assert ds.meta.total_episodes == 1 and ds.num_frames == summary["steps"] >= 3
+    assert ds.meta.features["observation.images.static"]["shape"] == (200, 200, 3)
+    assert ds.meta.features["observation.images.gripper"]["shape"] == (84, 84, 3)
+    assert ds.meta.features["observation.state"]["shape"] == (15,)
+    frames = [ds[i] for i in range(ds.num_frames)]
+    assert {f["task"] for f in frames} == {INSTRUCTION}
+    recorded = torch.stack([f["action"] for f in frames]).numpy()
+    np.testing.assert_allclose(recorded, np.array(summary["actions"]), atol=1e-6)  # what was saved was sent
+    np.testing.assert_allclose(frames[0]["observation.state"].numpy(), summary["initial_robot_obs"], atol=1e-5)
