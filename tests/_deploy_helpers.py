@@ -27,8 +27,12 @@ TINY_SPIL = dict(
 TINY_PRIOR = dict(encoder_hidden_dim=16, decoder_hidden_dim=16, locator_hidden_dim=8)
 
 
-def build_tiny_spil_checkpoint(root: Path, seed: int = 0, **spil_overrides) -> Path:
-    """Stage 1 (random) -> stage 2 (random, ``plan_sampling="mode"`` so inference is deterministic) -> folder."""
+def build_tiny_spil_checkpoint(root: Path, seed: int = 0, paper_size: bool = False, **spil_overrides) -> Path:
+    """Stage 1 (random) -> stage 2 (random, ``plan_sampling="mode"`` so inference is deterministic) -> folder.
+
+    ``paper_size=True`` keeps the configs' defaults (the paper's network sizes) instead of tiny ones, for
+    timing the real model.
+    """
     from lerobot_spil.policies.skill_prior.configuration_skill_prior import SkillPriorConfig
     from lerobot_spil.policies.skill_prior.modeling_skill_prior import SkillPriorPolicy
     from lerobot_spil.policies.spil.configuration_spil import SPILConfig
@@ -39,12 +43,12 @@ def build_tiny_spil_checkpoint(root: Path, seed: int = 0, **spil_overrides) -> P
     root = Path(root)
     state = PolicyFeature(type=FeatureType.STATE, shape=(ROBOT_OBS_DIM,))
     action = PolicyFeature(type=FeatureType.ACTION, shape=(ACTION_DIM,))
-    prior_cfg = SkillPriorConfig(device="cpu", **TINY_PRIOR)
+    prior_cfg = SkillPriorConfig(device="cpu", **({} if paper_size else TINY_PRIOR))
     prior_cfg.input_features, prior_cfg.output_features = {STATE: state}, {ACTION: action}
     SkillPriorPolicy(prior_cfg).save_pretrained(root / "prior")
 
     cfg = SPILConfig(
-        device="cpu", skill_prior_path=str(root / "prior"), plan_sampling="mode", **{**TINY_SPIL, **spil_overrides}
+        device="cpu", skill_prior_path=str(root / "prior"), plan_sampling="mode", **{**({} if paper_size else TINY_SPIL), **spil_overrides}
     )
     cfg.input_features = {
         STATIC_IMAGE: PolicyFeature(type=FeatureType.VISUAL, shape=(3, *STATIC_SHAPE[:2])),
