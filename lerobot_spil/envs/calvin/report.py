@@ -1,0 +1,144 @@
+"""``lerobot-spil-report``: the paper's Table I row from ``lerobot-eval`` output.
+
+With ``--env.type=calvin_*`` (protocol ``lh_mtlc``) every ``lerobot-eval`` episode is one chain and its
+``sum_reward`` is the number of instructions completed in a row (0–5). The row gives, for k = 1…5, the share
+of chains with at least k instructions done, and the average length (mean of ``sum_reward``, CALVIN's
+``avg_seq_len``). Given several eval directories (e.g. three training seeds), each cell is
+"mean% (std)" over them, as in the paper.
+
+    lerobot-spil-report outputs/eval/spil_d [more dirs ...] [--method SPIL] [--split "D -> D"]
+
+Writes ``calvin_report.json`` and ``calvin_report.md`` into the (first) eval directory, or ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from lerobot_spil.envs.calvin.chains import CHAIN_LENGTH
+
+EVAL_INFO = "eval_info.json"
+
+
+@dataclass
+class ChainResults:
+    """Table I numbers of one evaluation run."""
+
+    source: str  # the eval_info.json they come from
+    n_chains: int
+    success_rates: list[float]  # k = 1..5: fraction of chains with >= k instructions done in a row
+    avg_len: float  # mean chain length (0..5)
+
+
+def chain_lengths_from_eval_info(path: str | Path) -> np.ndarray:
+    """Per-episode chain lengths (``sum_reward``) of an ``eval_info.json`` or of the directory holding it."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / EVAL_INFO
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} does not exist: expected the {EVAL_INFO} that lerobot-eval writes into its output dir")
+    try:
+        info = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not valid JSON ({e})") from e
+    per_task = info.get("per_task") if isinstance(info, dict) else None
+    if not isinstance(per_task, list) or not per_task:
+        raise ValueError(f"{path}: expected a non-empty 'per_task' list (lerobot-eval's eval_info.json layout)")
+    lengths: list[float] = []
+    for i, entry in enumerate(per_task):
+        rewards = entry.get("metrics", {}).get("sum_rewards") if isinstance(entry, dict) else None
+        if not isinstance(rewards, list):
+            raise ValueError(f"{path}: per_task[{i}] has no 'metrics.sum_rewards' list")
+        lengths.extend(rewards)
+    arr = np.asarray(lengths, dtype=float)
+    if arr.size == 0:
+        raise ValueError(f"{path}: no episodes in 'metrics.sum_rewards'")
+    bad = [x for x in arr.tolist() if not (math.isfinite(x) and 0 <= x <= CHAIN_LENGTH and float(x).is_integer())]
+    if bad:
+        raise ValueError(
+            f"{path}: sum_reward values {bad[:5]} are not chain lengths 0..{CHAIN_LENGTH}; "
+            "was this an lh_mtlc evaluation of a calvin env?"
+        )
+    return arr.astype(int)
+
+
+def chain_results(lengths: np.ndarray, source: str = "") -> ChainResults:
+    """Success rate of 1..5 instructions in a row and average length of a set of chain lengths."""
+    lengths = np.asarray(lengths)
+    rates = [float(np.mean(lengths >= k)) for k in range(1, CHAIN_LENGTH + 1)]
+    return ChainResults(source=source, n_chains=int(lengths.size), success_rates=rates, avg_len=float(lengths.mean()))
+
+
+def _cell(values: list[float], percent: bool) -> str:
+    scale, unit, digits = (100.0, "%", 1) if percent else (1.0, "", 2)
+    mean = float(np.mean(values)) * scale
+    text = f"{mean:.{digits}f}{unit}"
+    if len(values) > 1:
+        text += f" ({float(np.std(values)) * scale:.{digits}f})"
+    return text
+
+
+def table_row(runs: list[ChainResults], method: str, split: str) -> dict:
+    """The Table I row (mean and std over runs) as a dict and as a markdown table."""
+    rates = np.array([r.success_rates for r in runs])  # (runs, 5)
+    lens = [r.avg_len for r in runs]
+    cells = [_cell(rates[:, k].tolist(), percent=True) for k in range(CHAIN_LENGTH)] + [_cell(lens, percent=False)]
+    header = "| Method | Train → Test | " + " | ".join(str(k) for k in range(1, CHAIN_LENGTH + 1)) + " | Avg. Len. |"
+    sep = "|" + "---|" * (CHAIN_LENGTH + 3)
+    markdown = f"{header}\n{sep}\n| {method} | {split} | " + " | ".join(cells) + " |\n"
+    return {
+        "method": method,
+        "split": split,
+        "n_runs": len(runs),
+        "n_chains": [r.n_chains for r in runs],
+        "success_rate_mean": rates.mean(axis=0).tolist(),
+        "success_rate_std": rates.std(axis=0).tolist(),
+        "avg_len_mean": float(np.mean(lens)),
+        "avg_len_std": float(np.std(lens)),
+        "cells": cells,
+        "runs": [asdict(r) for r in runs],
+        "markdown": markdown,
+    }
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="lerobot-spil-report", description=__doc__.split("\n\n")[0])
+    parser.add_argument("eval_dirs", nargs="+", help="lerobot-eval output dir(s) (or their eval_info.json)")
+    parser.add_argument("--method", default="policy", help="row label (default: policy)")
+    parser.add_argument("--split", default="D → D", help="Train → Test column (default: D → D)")
+    parser.add_argument("--out", default=None, help="directory for calvin_report.{json,md} (default: first eval dir)")
+    args = parser.parse_args(argv)
+    try:
+        runs = [chain_results(chain_lengths_from_eval_info(d), source=str(d)) for d in args.eval_dirs]
+    except (FileNotFoundError, ValueError) as e:
+        print(f"lerobot-spil-report: error: {e}", file=sys.stderr)
+        return 2
+    row = table_row(runs, args.method, args.split)
+    first = Path(args.eval_dirs[0])
+    out = Path(args.out) if args.out else (first if first.is_dir() else first.parent)
+    out.mkdir(parents=True, exist_ok=True)
+    _write_atomic(out / "calvin_report.json", json.dumps(row, indent=2) + "\n")
+    _write_atomic(out / "calvin_report.md", row["markdown"])
+    n = ", ".join(str(c) for c in row["n_chains"])
+    print(f"LH-MTLC, no. instructions in a row ({n} chains{' per run' if len(runs) > 1 else ''}):")
+    print(row["markdown"], end="")
+    print(f"written: {out / 'calvin_report.json'}, {out / 'calvin_report.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
