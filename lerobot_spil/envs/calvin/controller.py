@@ -53,7 +53,10 @@ class ControlConfig:
         gripper_max_velocity: finger velocity limit in m/s (1).
         ik_iterations: at most this many damped-least-squares iterations per env step.
         ik_tolerance: stop iterating when the 6-D pose error (m, rad) is below this.
-        ik_damping: damping λ of the least squares (J Jᵀ + λ² I).
+        ik_damping: damping λ of the least squares (J Jᵀ + λ² I): keeps steps bounded near singularities
+            (a stretched arm, an unreachable target) at a small cost in convergence speed elsewhere.
+        ik_max_step: largest joint change (rad, max over joints) of one IK iteration, so that a target far from the
+            TCP (the target runs ahead when the robot is blocked) cannot flip the arm to another IK branch.
         ik_null_space_gain: fraction of the distance to the initial joints removed per iteration in J's null space.
     """
 
@@ -69,11 +72,12 @@ class ControlConfig:
     gripper_max_velocity: float = 1.0
     ik_iterations: int = 4
     ik_tolerance: float = 1e-5
-    ik_damping: float = 1e-3
+    ik_damping: float = 0.05
+    ik_max_step: float = 0.3
     ik_null_space_gain: float = 0.05
 
     def __post_init__(self) -> None:
-        for name in ("max_rel_pos", "max_rel_orn", "max_joint_velocity", "max_joint_force", "gripper_open_width",
+        for name in ("ik_damping", "ik_max_step", "max_rel_pos", "max_rel_orn", "max_joint_velocity", "max_joint_force", "gripper_open_width",
                      "gripper_open_force", "gripper_close_force", "gripper_max_velocity", "ik_tolerance"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"ControlConfig.{name} must be > 0, got {getattr(self, name)!r}")
@@ -172,5 +176,8 @@ class TcpIK:
             jac_pinv = jac.T @ np.linalg.inv(jac @ jac.T + damp)
             dq = jac_pinv @ self._err
             dq += (eye - jac_pinv @ jac) @ (cfg.ik_null_space_gain * (self.rest - q))
+            largest = np.abs(dq).max()
+            if largest > cfg.ik_max_step:
+                dq *= cfg.ik_max_step / largest
             q = np.clip(q + dq, self.lower, self.upper)
         return q

@@ -301,16 +301,17 @@ def build_scene_xml(params: SceneParams) -> str:
         _box("drawer_side_r", (0.185, -0.16, 0.005), (0.195, 0.05, 0.07)),
         _box("drawer_back", (-0.185, 0.04, 0.005), (0.185, 0.05, 0.07)),
         _box("drawer_front", (-0.22, -0.18, -0.02), (0.22, -0.16, 0.08)),
-        '<geom name="drawer_handle_l" class="handle" fromto="-0.07 -0.18 0.03 -0.07 -0.225 0.03" size="0.007"/>',
-        '<geom name="drawer_handle_r" class="handle" fromto="0.07 -0.18 0.03 0.07 -0.225 0.03" size="0.007"/>',
-        '<geom name="drawer_handle" class="handle" fromto="-0.08 -0.225 0.03 0.08 -0.225 0.03" size="0.01"/>',
+        # handle: the original's protrudes to y = -0.26, leaving a hand-wide gap behind its bar
+        '<geom name="drawer_handle_l" class="handle" fromto="-0.09 -0.18 0.03 -0.09 -0.25 0.03" size="0.008"/>',
+        '<geom name="drawer_handle_r" class="handle" fromto="0.09 -0.18 0.03 0.09 -0.25 0.03" size="0.008"/>',
+        '<geom name="drawer_handle" class="handle" fromto="-0.1 -0.25 0.03 0.1 -0.25 0.03" size="0.011"/>',
     ]
     # sliding door in the slope frame (x = world x, y up the slope, z = outward normal); panel local x 0..0.28
     door = [
         _box("slide_panel", (0.0, -0.105, 0.003), (0.28, 0.105, 0.016)),
-        '<geom name="slide_handle_t" class="handle" fromto="0.06 0.045 0.016 0.06 0.045 0.05" size="0.007"/>',
-        '<geom name="slide_handle_b" class="handle" fromto="0.06 -0.045 0.016 0.06 -0.045 0.05" size="0.007"/>',
-        '<geom name="slide_handle" class="handle" fromto="0.06 -0.055 0.05 0.06 0.055 0.05" size="0.01"/>',
+        '<geom name="slide_handle_t" class="handle" fromto="0.06 0.055 0.016 0.06 0.055 0.06" size="0.008"/>',
+        '<geom name="slide_handle_b" class="handle" fromto="0.06 -0.055 0.016 0.06 -0.055 0.06" size="0.008"/>',
+        '<geom name="slide_handle" class="handle" fromto="0.06 -0.065 0.06 0.06 0.065 0.06" size="0.011"/>',
     ]
     blocks = []
     for block in p.blocks:
@@ -364,8 +365,8 @@ def build_scene_xml(params: SceneParams) -> str:
     </body>
     <body name="switch_link" pos="{_f(p.switch_x, sx_y, sx_z)}" quat="{slope_q}">
       <joint name="base__switch" class="door" axis="0 1 0" range="0 {p.switch_range}"/>
-      {_box("switch_stem", (-0.015, -0.012, -0.01), (0.015, 0.012, 0.04), extra='material="switch" mass="0.08"')}
-      {_box("switch", (-0.06, -0.016, 0.04), (0.06, 0.016, 0.065), extra='material="switch" mass="0.16"')}
+      <!-- the original's switch: 0.12 wide, 0.032 along the slope, 0.065 out of its slot (world AABB x 0.24..0.36) -->
+      {_box("switch", (-0.06, -0.016, -0.005), (0.06, 0.016, 0.065), extra='material="switch" mass="0.24"')}
     </body>
     {nl.join(blocks)}
   </worldbody>

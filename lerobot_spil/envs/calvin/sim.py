@@ -128,6 +128,10 @@ class CalvinSim:
         self._block_qpos = np.array([m.jnt_qposadr[m.body_jntadr[b]] for b in self._block_body])
         self._block_dof = np.array([m.jnt_dofadr[m.body_jntadr[b]] for b in self._block_body])
         self._tcp_site = m.site("tcp").id
+        # button spring: position servo aimed just below the rest position, so that from q = 0 on it pushes up with
+        # its full force limit (4 N) like calvin_env's saturated POSITION_CONTROL motor, resting on its 0 limit
+        self._button_act = m.actuator("button_spring").id
+        self._button_rest_ctrl = -m.actuator_forcerange[self._button_act, 1] / m.actuator_gainprm[self._button_act, 0]
         self._light_geom = {name: m.geom(name).id for name in LIGHT_ON_RGBA}
         # (body, link) label of every geom, for contacts
         robot_root = m.body(ROBOT_ROOT_BODY).id
@@ -176,6 +180,12 @@ class CalvinSim:
         d.qpos[self._arm_qpos] = joints
         d.qpos[self._finger_qpos] = finger
         self._gripper_action = float(gripper)
+        # calvin_env's reset ends with one physics step (here with the motors holding still): resting blocks
+        # settle into contact, so the first info already reports what they stand on.
+        d.ctrl[:] = 0.0
+        d.ctrl[self._button_act] = self._button_rest_ctrl
+        mujoco.mj_step(m, d)
+        d.qvel[:] = 0.0
         mujoco.mj_forward(m, d)
         self._target_pos = d.site_xpos[self._tcp_site].copy()
         self._target_euler = mat_to_euler(d.site_xmat[self._tcp_site].reshape(3, 3))

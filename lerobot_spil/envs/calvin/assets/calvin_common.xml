@@ -28,11 +28,11 @@
       </default>
       <!-- calvin_env doors and switch: VELOCITY_CONTROL target 0 with force 4 = 4 N Coulomb friction -->
       <default class="door">
-        <joint type="slide" frictionloss="4" damping="1" armature="0.01"/>
+        <joint type="slide" frictionloss="4" damping="1" armature="0.01" solreflimit="0.004 1"/>
       </default>
       <!-- calvin_env button: POSITION_CONTROL target 0 with force 4 = a spring saturating at 4 N -->
       <default class="button">
-        <joint type="slide" damping="2" armature="0.005"/>
+        <joint type="slide" damping="2" armature="0.005" solreflimit="0.004 1"/>
         <position kp="2000" forcerange="-4 4"/>
       </default>
     </default>

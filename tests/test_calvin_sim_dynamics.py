@@ -1,0 +1,141 @@
+"""CalvinSim dynamics against calvin_env: step responses, gripper, and each articulated part driven by the robot.
+
+Reference profiles were measured in the original PyBullet CALVIN (scene D, from the evaluation start pose); the
+issue asks for a match within 15 %.
+"""
+
+import numpy as np
+import pytest
+
+from lerobot_spil.envs.calvin.sim import CalvinSim
+
+CALVIN_X_MM = [10.0, 15.0, 17.5, 18.5, 19.0]  # TCP displacement per step under a constant +x = 1.0
+CALVIN_YAW_RAD = [0.022, 0.042, 0.047, 0.049, 0.05]  # TCP yaw change per step under a constant +yaw = 1.0
+SLOPE_UP = np.array([0.0, 0.5, np.sqrt(3) / 2])  # up the cabinet's 60° front
+
+
+@pytest.fixture(scope="module")
+def sim():
+    return CalvinSim("D", render=False)
+
+
+def _steps(sim, action, n):
+    sim.reset()
+    out = [sim.robot_obs()]
+    for _ in range(n):
+        sim.step(np.asarray(action, dtype=float))
+        out.append(sim.robot_obs())
+    return np.array(out)
+
+
+def test_translation_profile_matches_calvin(sim):
+    obs = _steps(sim, [1, 0, 0, 0, 0, 0, 1], 10)
+    per_step_mm = 1000 * np.linalg.norm(np.diff(obs[:, :3], axis=0), axis=1)
+    np.testing.assert_allclose(per_step_mm[:5], CALVIN_X_MM, rtol=0.15)
+    np.testing.assert_allclose(per_step_mm[5:], 19.0, rtol=0.15)  # then ~19 mm a step
+    # it moves along +x only
+    drift = np.abs(obs[-1, 1:3] - obs[0, 1:3]).max()
+    assert drift < 0.005
+
+
+def test_rotation_profile_matches_calvin(sim):
+    obs = _steps(sim, [0, 0, 0, 0, 0, 1, 1], 8)
+    per_step = np.diff(obs[:, 5])
+    np.testing.assert_allclose(per_step[:5], CALVIN_YAW_RAD, rtol=0.15)
+    np.testing.assert_allclose(per_step[5:], 0.05, rtol=0.15)
+    np.testing.assert_allclose(obs[-1, :3], obs[0, :3], atol=0.005)  # turning in place
+
+
+def test_gripper_profile_matches_calvin(sim):
+    closing = _steps(sim, [0, 0, 0, 0, 0, 0, -1], 3)[:, 6]
+    assert closing[0] == pytest.approx(0.08, abs=1e-4)
+    assert closing[3] == pytest.approx(0.006, rel=0.15)  # 0.080 -> ~0.006 within 3 steps
+    widths = []
+    for _ in range(9):
+        sim.step(np.array([0, 0, 0, 0, 0, 0, 1.0]))
+        widths.append(sim.robot_obs()[6])
+    steps_to_open = next(i + 1 for i, w in enumerate(widths) if w >= 0.0795)
+    assert 5 <= steps_to_open <= 7  # back to 0.080 in ~6
+    assert sim.robot_obs()[14] == 1.0
+
+
+def move_to(sim, goal, gripper=-1.0, max_steps=40, speed=0.5, tol=0.003):
+    """A hand-written policy step: relative actions toward `goal` at `speed` (fraction of full speed)."""
+    for _ in range(max_steps):
+        err = np.asarray(goal, dtype=float) - sim.robot_obs()[:3]
+        if np.linalg.norm(err) < tol:
+            return
+        action = np.zeros(7)
+        action[:3] = err / 0.02
+        norm = np.linalg.norm(action[:3])
+        if norm > speed:
+            action[:3] *= speed / norm
+        action[6] = gripper
+        sim.step(action)
+
+
+def test_robot_presses_button_and_led_toggles(sim):
+    sim.reset()
+    bx, by = sim.scene_params.button_xy
+    move_to(sim, [bx, by, 0.54])
+    assert sim.scene_obs()[5] == 0
+    move_to(sim, [bx, by, 0.47], max_steps=15)  # fingertips press the button down past its midpoint
+    assert sim.scene_obs()[2] > 0.01 and sim.scene_obs()[5] == 1
+    assert ("table", "button_link") in sim.get_info()["robot_info"]["contacts"]
+    move_to(sim, [bx, by, 0.56])
+    assert sim.scene_obs()[2] < 0.003  # the spring pushes it back up; the LED stays on
+    assert sim.scene_obs()[5] == 1
+    move_to(sim, [bx, by, 0.47], max_steps=15)  # second press: off again
+    move_to(sim, [bx, by, 0.56])
+    assert sim.scene_obs()[5] == 0
+
+
+def test_robot_pushes_the_sliding_door_left(sim):
+    sim.reset()
+    hx = sim.scene_params.slider_x + 0.06  # handle on the door, 0.06 from its left edge
+    for goal in ([hx + 0.07, 0.0, 0.62], [hx + 0.07, 0.045, 0.56], [hx - 0.06, 0.045, 0.56]):
+        move_to(sim, goal)
+    moved = sim.scene_obs()[0]
+    assert moved > 0.1  # pushed along -x by the handle
+    move_to(sim, [hx - 0.25, 0.045, 0.56])
+    assert sim.scene_obs()[0] > 0.15  # CALVIN's move_slider_left threshold
+    assert sim.scene_obs()[0] <= sim.scene_params.slider_range + 0.005  # stopped by the joint limit
+    move_to(sim, [sim.robot_obs()[0], -0.05, 0.62])
+    rest = sim.scene_obs()[0]
+    for _ in range(15):
+        sim.step(np.array([0, 0, 0, 0, 0, 0, -1.0]))
+    assert abs(sim.scene_obs()[0] - rest) < 1e-3  # 4 N friction holds it where it was left
+
+
+def test_robot_pulls_the_drawer_open_by_its_handle(sim):
+    sim.reset()
+    dx = sim.scene_params.drawer_x
+    for goal in ([dx, -0.215, 0.47], [dx, -0.215, 0.37]):  # fingers down behind the handle bar
+        move_to(sim, goal)
+    assert sim.scene_obs()[1] < 0.005
+    move_to(sim, [dx, -0.45, 0.37])
+    assert sim.scene_obs()[1] > 0.12  # CALVIN's open_drawer threshold
+    assert sim.scene_obs()[1] <= sim.scene_params.drawer_range + 0.005
+
+
+def test_robot_flips_the_switch_and_the_bulb_follows(sim):
+    sim.reset()
+    sx = sim.scene_params.switch_x
+    start = np.array([sx, -0.03, 0.52])  # fingers in front of the switch's lower edge
+    for goal in ([sx, -0.06, 0.56], start, start + [0, 0.025, 0], start + [0, 0.03, 0] + 0.05 * SLOPE_UP):
+        move_to(sim, goal)
+    assert sim.scene_obs()[4] == 0 or sim.scene_obs()[3] > 0.044
+    move_to(sim, start + [0, 0.035, 0] + 0.1 * SLOPE_UP)
+    scene = sim.scene_obs()
+    assert scene[3] > 0.044 and scene[4] == 1  # bulb on iff switch past its midpoint
+    assert scene[3] <= sim.scene_params.switch_range + 0.005
+    info = sim.get_info()["scene_info"]
+    assert info["lights"]["lightbulb"]["logical_state"] == 1
+    assert info["switches"]["base__switch"]["joint_state"] == pytest.approx(scene[3])
+    # pushing it back down turns the bulb off
+    above = np.array([sx, -0.045, 0.62])
+    move_to(sim, above)
+    top_edge = np.array([sx, 0.045, 0.0]) + [0, 0, 0.62]
+    move_to(sim, top_edge)
+    move_to(sim, top_edge - 0.14 * SLOPE_UP)
+    assert sim.scene_obs()[3] < 0.044 and sim.scene_obs()[4] == 0
