@@ -21,6 +21,7 @@ in the drawer, stacked or held, so that every task can be evaluated on its own (
 
 from __future__ import annotations
 
+import functools
 import itertools
 import json
 import os
@@ -366,7 +367,8 @@ class SingleTaskStart:
     setup: tuple[str, ...]  # tasks (done by the scripted expert) that bring about the task's precondition
 
 
-def single_task_starts(task: str, max_setup: int = 2) -> list[SingleTaskStart]:
+@functools.lru_cache(maxsize=64)
+def single_task_starts(task: str, max_setup: int = 2) -> tuple[SingleTaskStart, ...]:
     """Every way to reach a state where ``task``'s precondition holds with the fewest setup tasks.
 
     Most tasks hold in some of CALVIN's 192 initial states (no setup). Lifting from the drawer, placing,
@@ -383,7 +385,7 @@ def single_task_starts(task: str, max_setup: int = 2) -> list[SingleTaskStart]:
             if len(next_symbolic_states(_apply(s0, setup), task)) == 1
         ]
         if found:
-            return found
+            return tuple(found)
         frontier = [
             (s0, (*setup, t))
             for s0, setup in frontier

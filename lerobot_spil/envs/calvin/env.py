@@ -33,6 +33,7 @@ from lerobot_spil.envs.calvin.chains import (
     CHAIN_LENGTH,
     NUM_CALVIN_CHAINS,
     Chain,
+    chain_is_valid,
     check_scene,
     initial_condition_to_obs,
     sample_chains,
@@ -78,6 +79,8 @@ class CalvinEnv(gym.Env):
         render_scale: ``render()`` upscales the static camera by this factor for the video, with the
             instruction written under it.
         strict_push_into: see :func:`tasks.push_object_into`.
+        chains: a chain list of one's own (``lh_mtlc``), instead of ``sample_chains(num_chains, chain_seed)``;
+            each is checked with :func:`chains.chain_is_valid`.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": FPS}
@@ -99,6 +102,7 @@ class CalvinEnv(gym.Env):
         fast_render: bool = True,
         strict_push_into: bool = False,
         render_mode: str = "rgb_array",
+        chains: Sequence[Chain] | None = None,
     ):
         super().__init__()
         self.scene = check_scene(scene)
@@ -129,6 +133,17 @@ class CalvinEnv(gym.Env):
         self._next_episode = int(episode_index)
         self._stride = int(n_envs)
         self._chains: list[Chain] | None = None  # built on first reset (takes a moment for a non-default set)
+        if chains is not None:
+            if self.protocol != LH_MTLC:
+                raise ValueError(f"chains are only used by the {LH_MTLC!r} protocol, not {self.protocol!r}")
+            for i, chain in enumerate(chains):
+                if not chain_is_valid(chain.initial_state, chain.tasks):
+                    raise ValueError(f"chains[{i}] {list(chain.tasks)} is not a valid chain from {dict(chain.initial_state)}")
+            self._chains = list(chains)
+            if not self._chains:
+                raise ValueError("chains must not be empty")
+            self.num_subtasks = max(len(c.tasks) for c in self._chains)
+            self._max_episode_steps = self.num_subtasks * self.subtask_steps
         self._sim = None
 
         self.observation_space = spaces.Dict(

@@ -1,0 +1,241 @@
+"""CalvinEnv: spaces, chain bookkeeping (reward per subtask, instruction changes, stop at first failure), single
+task starts, rendering with the instruction, bad input, and the registered EnvConfig types."""
+
+import mujoco
+import numpy as np
+import pytest
+from lerobot.envs.factory import make_env, make_env_config
+from lerobot.envs.utils import env_to_policy_features, preprocess_observation
+
+from lerobot_spil.envs.calvin.chains import Chain, initial_scene_states, sample_chains
+from lerobot_spil.envs.calvin.env import CalvinEnv
+from lerobot_spil.envs.calvin.instructions import InstructionTable
+
+NOOP = np.array([0, 0, 0, 0, 0, 0, 1.0], dtype=np.float32)
+EVAL = InstructionTable.default_eval()
+# red on the desk, blue and pink on the shelf, everything off/closed/right
+STATE = {"led": 0, "lightbulb": 0, "slider": "right", "drawer": "closed", "red_block": "table",
+         "blue_block": "slider_left", "pink_block": "slider_right", "grasped": 0}  # fmt: skip
+# five tasks of five categories that a test can complete by setting joints and poses
+CHEAT_CHAIN = Chain(STATE, ("open_drawer", "move_slider_left", "turn_on_lightbulb", "rotate_red_block_left", "push_into_drawer"))
+
+
+def set_joint(env, joint, value):
+    m, d = env.sim.model, env.sim.data
+    d.qpos[m.jnt_qposadr[m.joint(joint).id]] = value
+    mujoco.mj_forward(m, d)
+
+
+def move_block(env, name, pos=None, dyaw=0.0):
+    m, d = env.sim.model, env.sim.data
+    adr = m.jnt_qposadr[m.body(name).jntadr[0]]
+    if pos is not None:
+        d.qpos[adr : adr + 3] = pos
+    w, _, _, z = d.qpos[adr + 3 : adr + 7]
+    yaw = 2 * np.arctan2(z, w) + dyaw
+    d.qpos[adr + 3 : adr + 7] = [np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
+    mujoco.mj_forward(m, d)
+
+
+CHEATS = {
+    "open_drawer": lambda env: set_joint(env, "base__drawer", 0.21),
+    "move_slider_left": lambda env: set_joint(env, "base__slide", 0.27),
+    "turn_on_lightbulb": lambda env: set_joint(env, "base__switch", 0.088),
+    "rotate_red_block_left": lambda env: move_block(env, "block_red", dyaw=np.pi / 2),
+    "push_into_drawer": lambda env: move_block(
+        env, "block_red", pos=env.sim.data.xpos[env.sim.model.body("drawer_link").id] + [0, -0.06, 0.03]
+    ),
+}
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = CalvinEnv(scene="D", subtask_steps=12, chains=[CHEAT_CHAIN])
+    yield e
+    e.close()
+
+
+def test_spaces_and_observation(env):
+    obs, info = env.reset(seed=0)
+    assert env.observation_space.contains(obs)
+    assert obs["pixels"]["static"].shape == (200, 200, 3) and obs["pixels"]["gripper"].shape == (84, 84, 3)
+    assert obs["pixels"]["static"].dtype == np.uint8 and obs["agent_pos"].dtype == np.float32
+    np.testing.assert_allclose(obs["environment_state"], env.sim.scene_obs(), atol=1e-6)
+    assert env.action_space.shape == (7,) and env.action_space.low.min() == -1 and env.action_space.high.max() == 1
+    assert env.metadata["render_fps"] == 30 and env._max_episode_steps == 5 * 12
+    assert info == {"is_success": False, "subtasks_completed": 0, "subtask": "open_drawer",
+                    "episode_tasks": list(CHEAT_CHAIN.tasks), "completed_tasks": []}  # fmt: skip
+    assert env.task_description == env.task == EVAL.first("open_drawer") == "pull the handle to open the drawer"
+    # LeRobot's own preprocessing turns it into the schema's keys
+    batch = {k: (v[None] if not isinstance(v, dict) else {c: im[None] for c, im in v.items()}) for k, v in obs.items()}
+    keys = set(preprocess_observation(batch))
+    assert keys == {"observation.images.static", "observation.images.gripper", "observation.state", "observation.environment_state"}
+
+
+def test_full_chain_rewards_and_instruction_changes(env):
+    env.reset(seed=0)
+    total, seen = 0.0, []
+    for i, task in enumerate(CHEAT_CHAIN.tasks):
+        assert env.current_subtask == task and env.task_description == EVAL.first(task)
+        seen.append(env.task_description)
+        _, r, term, trunc, info = env.step(NOOP)  # a still step: nothing done
+        assert (r, term, trunc) == (0.0, False, False)
+        CHEATS[task](env)
+        _, r, term, trunc, info = env.step(NOOP)
+        total += r
+        assert r == 1.0 and info["subtasks_completed"] == i + 1 and task in info["completed_tasks"]
+        assert term == (i == 4) and not trunc and info["is_success"] == (i == 4)
+    assert total == 5 and env.task_description == "" and len(set(seen)) == 5
+
+
+def test_chain_stops_at_first_failure(env):
+    env.reset(seed=0)
+    CHEATS["open_drawer"](env)
+    _, r, *_ = env.step(NOOP)
+    assert r == 1 and env.current_subtask == "move_slider_left"
+    # the slider is not moved: after subtask_steps steps the episode ends unsuccessfully
+    rewards = []
+    for step in range(12):
+        _, r, term, trunc, info = env.step(NOOP)
+        rewards.append(r)
+        if term or trunc:
+            break
+    assert step == 11 and trunc and not term and sum(rewards) == 0 and not info["is_success"]
+    assert info["subtasks_completed"] == 1  # CALVIN's chain length of this episode
+    # stepping on after the end earns nothing
+    assert env.step(NOOP)[1] == 0.0
+
+
+def test_subtask_start_info_is_taken_after_the_previous_success(env):
+    """The drawer opened for subtask 1 must not count again later (CALVIN takes a fresh start_info)."""
+    env.reset(seed=0)
+    CHEATS["open_drawer"](env)
+    env.step(NOOP)
+    assert env._start_info["scene_info"]["doors"]["base__drawer"]["current_state"] > 0.12
+
+
+def test_render_shows_instruction(env):
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.dtype == np.uint8 and frame.shape[1] == 2 * 200 and frame.shape[0] > 2 * 200
+    strip_before = frame[400:].copy()
+    assert (strip_before < 128).any()  # text drawn on the white strip
+    CHEATS["open_drawer"](env)
+    env.step(NOOP)
+    assert not np.array_equal(env.render()[400:], strip_before)  # the new instruction is shown
+
+
+def test_bad_actions(env):
+    env.reset(seed=0)
+    state = env.sim.get_state()
+    for bad in (np.array([np.nan, 0, 0, 0, 0, 0, 1]), np.array([0, 0, np.inf, 0, 0, 0, 1])):
+        with pytest.raises(ValueError, match="contains NaN or inf .* subtask 'open_drawer'; the simulation state was not changed"):
+            env.step(bad)
+        np.testing.assert_array_equal(env.sim.get_state(), state)
+    with pytest.raises(ValueError, match=r"shape \(6,\), expected \(7,\)"):
+        env.step(np.zeros(6))
+    # out of range is clipped, not an error
+    env.step(np.array([5.0, 0, 0, 0, 0, 0, 1]))
+
+
+def test_bad_names_and_step_before_reset():
+    with pytest.raises(ValueError, match="unknown CALVIN scene 'E'; valid scenes are A, B, C, D"):
+        CalvinEnv(scene="E")
+    with pytest.raises(ValueError, match="unknown CALVIN task/protocol 'open_door'; expected 'lh_mtlc'.*open_drawer"):
+        CalvinEnv(task="open_door")
+    with pytest.raises(RuntimeError, match="before reset"):
+        CalvinEnv().step(NOOP)
+    with pytest.raises(ValueError, match="not a valid chain"):
+        CalvinEnv(chains=[Chain(STATE, ("close_drawer",) * 5)])
+
+
+def test_episode_indices_stride_over_chains():
+    official = sample_chains()
+    envs = [CalvinEnv(episode_index=i, n_envs=2, subtask_steps=2) for i in range(2)]
+    try:
+        firsts = [e.reset(seed=i)[1]["episode_tasks"] for i, e in enumerate(envs)]
+        assert firsts == [list(official[0].tasks), list(official[1].tasks)]
+        assert envs[0].reset()[1]["episode_tasks"] == list(official[2].tasks)
+        assert envs[1].reset(options={"episode_index": 7})[1]["episode_tasks"] == list(official[7].tasks)
+    finally:
+        for e in envs:
+            e.close()
+
+
+def test_single_task_episode():
+    env = CalvinEnv(task="open_drawer", subtask_steps=5)
+    try:
+        obs, info = env.reset(seed=0)
+        assert env._max_episode_steps == 5 and info["episode_tasks"] == ["open_drawer"]
+        assert obs["environment_state"][1] < 0.05  # its precondition: the drawer is closed
+        assert env.task_description == "pull the handle to open the drawer"
+        CHEATS["open_drawer"](env)
+        _, r, term, trunc, info = env.step(NOOP)
+        assert (r, term, trunc, info["is_success"]) == (1.0, True, False, True)
+    finally:
+        env.close()
+
+
+def test_single_task_with_expert_setup():
+    """place_in_drawer needs a held block: the scripted expert lifts one before the episode starts."""
+    env = CalvinEnv(task="place_in_drawer", subtask_steps=3)
+    try:
+        obs, info = env.reset(seed=0)
+        held = env._start_info["robot_info"]["contacts"]
+        assert len(held) == 1 and next(iter(held))[0].startswith("block_")
+        assert obs["environment_state"][1] > 0.11  # drawer open
+    finally:
+        env.close()
+
+
+def test_own_instruction_table(tmp_path):
+    table = tmp_path / "mine.yaml"
+    table.write_text("open_drawer: [open it up, yank the drawer]\n")
+    env = CalvinEnv(task="open_drawer", instructions_path=str(table), sample_instructions=True)
+    env.reset(seed=0)
+    assert env.task_description in ("open it up", "yank the drawer")
+    env.close()
+    with pytest.raises(ValueError, match="no sentences for task.*rotate_red_block_right"):
+        CalvinEnv(task="lh_mtlc", instructions_path=str(table))
+
+
+def test_env_config_types_and_vector_env():
+    for scene in "abcd":
+        cfg = make_env_config(f"calvin_{scene}")
+        assert cfg.scene == scene.upper() and cfg.task == "lh_mtlc" and cfg.subtask_steps == 360
+    cfg = make_env_config("calvin", scene="b", task="turn_on_led", subtask_steps=3)
+    assert cfg.scene == "B"
+    with pytest.raises(ValueError, match="env type calvin_d is scene D"):
+        make_env_config("calvin_d", scene="A")
+    with pytest.raises(ValueError, match="unknown CALVIN task/protocol"):
+        make_env_config("calvin_d", task="fly")
+    features = env_to_policy_features(make_env_config("calvin_d"))
+    assert {k: tuple(v.shape) for k, v in features.items()} == {
+        "action": (7,), "observation.state": (15,), "observation.environment_state": (24,),
+        "observation.images.static": (3, 200, 200), "observation.images.gripper": (3, 84, 84),
+    }  # fmt: skip
+    envs = make_env(make_env_config("calvin_d", subtask_steps=2), n_envs=2, use_async_envs=False)
+    vec = envs["lh_mtlc"][0]
+    try:
+        vec.reset(seed=[0, 1])
+        official = sample_chains()
+        assert list(vec.call("task_description")) == [EVAL.first(official[i].tasks[0]) for i in range(2)]
+        assert vec.call("_max_episode_steps")[0] == 10
+        for _ in range(3):  # both chains time out after 2 steps; the frozen sub-envs are not reset again
+            _, reward, term, trunc, _ = vec.step(np.tile(NOOP, (2, 1)))
+        assert list(vec.call("episode_index")) == [0, 1]
+    finally:
+        vec.close()
+
+
+def test_initial_states_used_are_calvins():
+    env = CalvinEnv(subtask_steps=1)
+    try:
+        official = sample_chains()
+        env.reset(seed=0)
+        assert official[0].initial_state in initial_scene_states()
+        from lerobot_spil.envs.calvin.chains import symbolic_state_from_info
+
+        assert symbolic_state_from_info(env.sim.get_info(), "D") == dict(official[0].initial_state)
+    finally:
+        env.close()
