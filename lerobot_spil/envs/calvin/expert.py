@@ -35,7 +35,15 @@ FINGERTIP_BELOW_TCP = 0.015
 # The closed finger pair is a 2.1 cm × 5.4 cm column: half thickness across the fingers, half length along them.
 FINGER_HALF_THICKNESS = 0.0105
 FINGER_HALF_LENGTH = 0.027
+HAND_HALF_LENGTH = 0.1  # the hand box: half length along the finger axis, half width across it (m)
+HAND_HALF_WIDTH = 0.032
+WRIST_RADIUS = 0.045  # link 7, right above the hand
+HAND_ABOVE_TCP_TOP = 0.14  # top of the hand box above the TCP (its bottom is 0.08 above it)
 BUTTON_PRESS_DEPTH = 0.016  # m below the button's top: past the 0.01 toggle point of its 0.02 travel
+
+
+# Tasks that start with (or may start with) a block in the hand; all others need an empty hand.
+HELD_BLOCK_TASKS = ("place_in_slider", "place_in_drawer", "stack_block")
 
 
 class TaskNotFeasible(RuntimeError):
@@ -239,6 +247,24 @@ class ScriptedExpert:
                 return
             last = w
 
+    def turn(self, delta_yaw: float, gripper: float, max_speed: float = 0.4, ramp: int = 8) -> Iterator[np.ndarray]:
+        """Turn the wrist by ``delta_yaw`` in place with a trapezoidal speed profile.
+
+        The blocks' rotational inertia is calvin_env's unphysical 1 kg·m², so a sudden turn would twist a
+        block out of the fingers; ramping the yaw rate up and down keeps the torque small.
+        """
+        hold = self._target[0].copy()
+        yaw = float(self._target[1][2])
+        steps_at_max = max(0.0, abs(delta_yaw) / (max_speed * MAX_REL_ORN) - ramp)
+        profile = [min(1.0, (i + 1) / ramp) for i in range(ramp)]
+        profile = profile + [1.0] * int(np.ceil(steps_at_max)) + profile[::-1]
+        total = sum(profile) * max_speed * MAX_REL_ORN
+        sign = np.sign(delta_yaw)
+        for v in profile:
+            yaw += sign * v * max_speed * MAX_REL_ORN * abs(delta_yaw) / total
+            yield self._action(hold, yaw, gripper, 1.0, free=False)
+        yield from self.wait(3)
+
     def wait(self, steps: int) -> Iterator[np.ndarray]:
         """Stay in place (a pause of play)."""
         hold_pos = self._target[0].copy()
@@ -252,6 +278,14 @@ class ScriptedExpert:
         """Straight up by ``dz`` from where the TCP is."""
         pos, _ = self.tcp()
         yield from self.move(pos + np.array([0.0, 0.0, dz]), gripper=gripper, max_steps=40, tol=0.01)
+
+    def put_down(self) -> Iterator[np.ndarray]:
+        """Put a held block down on a free spot of the table (play between tasks; not a CALVIN task)."""
+        block = self._held_block()
+        spot = self.geometry.free_spot("table", block, self.rng)
+        if spot is None:
+            raise TaskNotFeasible("put_down: no free spot on the table")
+        yield from self._place_at(spot + self._tcp_offset(block), self.geometry.block_half(block)[2])
 
     def free_motion(self, steps: int | None = None) -> Iterator[np.ndarray]:
         """A random move through the free space above the desk (play between tasks)."""
@@ -274,6 +308,8 @@ class ScriptedExpert:
         yield from self._task_plan(task)
 
     def _task_plan(self, task: str) -> Iterator[np.ndarray]:
+        if task not in HELD_BLOCK_TASKS and self.geometry.held_block() is not None:
+            raise TaskNotFeasible(f"{task}: the robot holds {self.geometry.held_block()} (CALVIN's 'grasped: 0')")
         parts = task.split("_")
         if task.startswith(("rotate_", "push_")) and task != "push_into_drawer":
             kind, color, direction = parts[0], parts[1], parts[3]
@@ -320,21 +356,49 @@ class ScriptedExpert:
     # ── blocks ───────────────────────────────────────────────────────────────────────────────
 
     def _grasp(self, block: str, yaw_near: float | None = None) -> Iterator[np.ndarray]:
-        """Open, come over ``block``, descend around it, close: ends with the block between the fingers."""
+        """Open, come over ``block``, descend around it, close: ends with the block between the fingers.
+
+        On the shelf the hand must stay under the cabinet roof and inside the free part of the opening: it
+        descends in front of the roof and slides in at grasp height (see ``SceneGeometry.shelf_tcp_x``).
+        """
         g = self.geometry
         pos, close_dir, half = g.block_grasp(block)
+        on_shelf = g.block_support(block) == "slider"
         _, eul = self.tcp()
-        yaw = block_grasp_yaw(float(np.arctan2(close_dir[0], -close_dir[1])), eul[2] if yaw_near is None else yaw_near)
-        yaw = g.clamp_yaw(yaw)
-        above = pos + np.array([0.0, 0.0, 0.09]) + self._jitter() * np.array([1, 1, 0.5])
-        above[2] = max(above[2], pos[2] + 0.05)
+        if yaw_near is None:  # on the shelf the hand's long side must run along x
+            yaw_near = g.neutral_yaw if on_shelf else eul[2]
+        candidates = [close_dir]
+        if abs(half[0] - half[1]) < 1e-3:  # square footprint: either side will do
+            candidates.append(np.array([-close_dir[1], close_dir[0], 0.0]))
+        yaws = [g.clamp_yaw(block_grasp_yaw(float(np.arctan2(d[0], -d[1])), yaw_near)) for d in candidates]
+        best = int(np.argmin([abs(wrap_angle(y - yaw_near)) for y in yaws]))
+        yaw, close_dir = yaws[best], candidates[best]
+        grasp = pos + np.array([0.0, 0.0, 0.004])  # fingertips 1 cm above the support
+        descend = grasp.copy()
+        if on_shelf:
+            grasp[0] = g.shelf_tcp_x(grasp[0], yaw, close_dir)
+            # grasp off-centre along the pads (towards the robot) when the wrist would touch the roof
+            grasp[1] = max(min(grasp[1], g.under_roof_y(yaw)), grasp[1] - (half[1] - 0.007) * abs(close_dir[0]))
+            descend = grasp.copy()
+        above = descend + np.array([0.0, 0.0, 0.09]) + self._jitter() * np.array([1, 1, 0.5])
+        above[2] = max(above[2], grasp[2] + 0.05)
+        if on_shelf:
+            above[:2] = descend[:2]
         yield from self.move(self._via(above), gripper=GRIPPER_OPEN, tol=0.03)
         yield from self.move(above, yaw=yaw, gripper=GRIPPER_OPEN, tol=0.01)
-        # the TCP goes a little below the block centre, the fingertips stay above the support
-        grasp = pos + np.array([0.0, 0.0, min(0.0, FINGERTIP_BELOW_TCP - half[2] + 0.006)])
-        grasp[2] = max(grasp[2], pos[2] - half[2] + FINGERTIP_BELOW_TCP + 0.004)
-        yield from self.move(grasp, yaw=yaw, gripper=GRIPPER_OPEN, speed=min(self._speed, 0.6), tol=0.005, max_steps=50)
+        slow = min(self._speed, 0.6)
+        yield from self.move(descend, yaw=yaw, gripper=GRIPPER_OPEN, speed=slow, tol=0.005, max_steps=50)
+        if np.linalg.norm(descend - grasp) > 1e-6:
+            yield from self.move(grasp, yaw=yaw, gripper=GRIPPER_OPEN, speed=0.4, tol=0.004, max_steps=30, free=False)
         yield from self.set_gripper(GRIPPER_CLOSE, steps=15)
+
+    def _out_of_cabinet(self) -> Iterator[np.ndarray]:
+        """With the hand under the cabinet roof: slide out in front of the roof before going up."""
+        pos, eul = self.tcp()
+        y_safe = self.geometry.under_roof_y(eul[2])
+        if pos[1] > y_safe and pos[2] < self.geometry.roof_bottom_z() - HAND_ABOVE_TCP_TOP:
+            yield from self.move([pos[0], y_safe - 0.005, pos[2] + 0.005], speed=0.4, tol=0.006, max_steps=30,
+                                 free=False)
 
     def _via(self, goal: np.ndarray) -> np.ndarray:
         """A via point on the way to ``goal``: above the midpoint, shifted by the path variation."""
@@ -348,6 +412,7 @@ class ScriptedExpert:
         if where != surface:
             raise TaskNotFeasible(f"lift_{block[6:]}_block_{surface}: {block} is on {where!r}, not on {surface!r}")
         yield from self._grasp(block)
+        yield from self._out_of_cabinet()
         pos, _ = self.tcp()
         yield from self.move(pos + np.array([0.0, 0.0, 0.10]) + self._jitter(0.5) * np.array([1, 1, 0]),
                              gripper=GRIPPER_CLOSE, speed=min(self._speed, 0.6), tol=0.01, max_steps=40)
@@ -363,8 +428,7 @@ class ScriptedExpert:
         pos, eul = self.tcp()
         lift = pos + np.array([0.0, 0.0, 0.03])
         yield from self.move(lift, gripper=GRIPPER_CLOSE, speed=0.5, tol=0.006, max_steps=30, free=False)
-        yield from self.move(lift, yaw=eul[2] + turn, gripper=GRIPPER_CLOSE, speed=min(self._speed, 0.8),
-                             max_steps=60, free=False)
+        yield from self.turn(turn, gripper=GRIPPER_CLOSE)
         yield from self.move(pos + np.array([0.0, 0.0, 0.004]), gripper=GRIPPER_CLOSE, speed=0.4, tol=0.004,
                              max_steps=30, free=False)
         yield from self.set_gripper(GRIPPER_OPEN, steps=12)
@@ -389,6 +453,7 @@ class ScriptedExpert:
 
     def _place_at(self, spot: np.ndarray, half_z: float) -> Iterator[np.ndarray]:
         """With a block in hand: carry it above ``spot`` (the block's resting centre), lower, release, leave."""
+        yield from self._out_of_cabinet()
         above = spot + np.array([0.0, 0.0, 0.08])
         cur, _ = self.tcp()
         above[2] = max(above[2], cur[2])
@@ -784,6 +849,29 @@ class SceneGeometry:
         left, right = (olo, min(dlo, ohi)), (max(dhi, olo), ohi)
         return left if left[1] - left[0] >= right[1] - right[0] else right
 
+    def hand_half_extents(self, yaw: float) -> tuple[float, float]:
+        """Half extents (x, y) of the hand box's footprint at a top-down yaw."""
+        a = yaw - np.pi / 2  # 0 when the finger axis (the hand's long side) runs along x
+        c, s_ = abs(np.cos(a)), abs(np.sin(a))
+        return HAND_HALF_LENGTH * c + HAND_HALF_WIDTH * s_, HAND_HALF_LENGTH * s_ + HAND_HALF_WIDTH * c
+
+    def roof_bottom_z(self) -> float:
+        return float(self._geom_box("cabinet_roof")[0][2])
+
+    def under_roof_y(self, yaw: float) -> float:
+        """Largest TCP y at which the hand passes in front of the cabinet roof."""
+        reach = max(self.hand_half_extents(yaw)[1], WRIST_RADIUS)
+        return float(self._geom_box("cabinet_roof")[0][1]) - reach - 0.006
+
+    def shelf_tcp_x(self, x: float, yaw: float, close_dir: np.ndarray) -> float:
+        """TCP x for a grasp on the shelf: shifted (along a closing direction close to x, at most 2 cm) so the
+        0.2 m long hand stays inside the part of the cabinet opening the door leaves free."""
+        lo, hi = self.shelf_free_x()
+        ext = self.hand_half_extents(yaw)[0] + 0.006
+        max_shift = 0.022 * abs(close_dir[0])
+        target = float(np.clip(x, lo + ext, hi - ext)) if hi - lo > 2 * ext else 0.5 * (lo + hi)
+        return float(np.clip(target, x - max_shift, x + max_shift))
+
     def free_spot(self, where: str, block: str, rng: np.random.Generator, tries: int = 200) -> np.ndarray | None:
         """A resting centre for ``block`` on the table, the shelf ("slider") or in the drawer, clear of the
         other blocks (and, for the table, of the button), or None."""
@@ -801,7 +889,8 @@ class SceneGeometry:
             if x0 > x1:
                 x0 = x1 = 0.5 * (lo + hi)
             plank_lo, plank_hi = self._geom_box("plank")
-            y0 = y1 = 0.5 * (plank_lo[1] + plank_hi[1]) + 0.0
+            # in front of the roof, so that the wrist above the block clears it
+            y0 = y1 = min(0.5 * (plank_lo[1] + plank_hi[1]), self.under_roof_y(self.neutral_yaw))
             z = plank_hi[2] + half[2]
             keep_out = []
             margin = 0.07

@@ -40,7 +40,7 @@ def _symbolic_requirement(task: str) -> tuple[str, dict]:
             needs["drawer"] = "open"
         return "lift_red_block_table", needs  # any block on the table; the held one is chosen at run time
     if task == "unstack_block":
-        return "stack_block", {"stack": True}
+        return "lift_red_block_table", {"stack": True}  # two blocks on the table, one then put on the other
     return task, {}
 
 
