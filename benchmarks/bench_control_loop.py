@@ -113,7 +113,7 @@ def main() -> None:
     parser.add_argument("--size", choices=("paper", "tiny"), default="paper", help="size of the built checkpoint")
     parser.add_argument("--control", choices=("rel", "ee_pipeline"), default="rel", help="calvin_sim --robot.control")
     parser.add_argument("--ticks", type=int, default=300)
-    parser.add_argument("--warmup", type=int, default=10, help="untimed first ticks (sentence model load, first skill)")
+    parser.add_argument("--warmup", type=int, default=10, help="untimed first ticks (sentence model load, first skills)")
     parser.add_argument("--task", default="open the drawer")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--device", default="cpu", help="policy device (cpu, cuda)")
@@ -151,6 +151,12 @@ def main() -> None:
     print("with the policy")
     for part in ("observe", "policy", "send", "tick"):
         print(f"  {part:8s}{stats(full[part])}")
+    horizon = getattr(ctx.policy.policy.config, "skill_horizon", None)
+    if horizon:  # SPIL decodes one skill of N_h actions on the first tick of every N_h (warm-up is a multiple)
+        idx = np.arange(len(full["policy"])) + args.warmup
+        policy_ms = np.asarray(full["policy"])
+        print(f"  policy on new-skill ticks (1 in {horizon}): {stats(policy_ms[idx % horizon == 0].tolist())}")
+        print(f"  policy on queued ticks:                {stats(policy_ms[idx % horizon != 0].tolist())}")
     tick, base_tick = np.mean(full["tick"]), np.mean(base["tick"])
     over = float(np.mean(np.asarray(full["tick"]) > BUDGET_MS))
     print(f"\nbudget {BUDGET_MS:.1f} ms (30 Hz): mean tick / budget = {tick / BUDGET_MS:.2f}, "

@@ -96,3 +96,32 @@ def test_lerobot_rollout_episodic_records_the_attempt_as_a_dataset(checkpoint, t
     recorded = torch.stack([f["action"] for f in frames]).numpy()
     np.testing.assert_allclose(recorded, np.array(summary["actions"]), atol=1e-6)  # what was saved was sent
     np.testing.assert_allclose(frames[0]["observation.state"].numpy(), summary["initial_robot_obs"], atol=1e-5)
+
+
+@pytest.mark.slow
+def test_lerobot_rollout_drives_the_ee_arm_through_rename_map_and_limits(checkpoint, tmp_path):
+    """spil_franka_ee on the fake client: cameras named front/wrist reach the policy through --rename_map,
+    and every target the client received lies inside the configured workspace and speed limits."""
+    log = tmp_path / "commands.jsonl"
+    lo, hi = [-0.2, -0.4, 0.45], [0.2, 0.0, 0.6]
+    proc = run_console([
+        "lerobot-rollout", "--strategy.type=base", f"--policy.path={checkpoint}", "--robot.type=spil_franka_ee",
+        "--robot.client_factory=lerobot_spil.robots.fake_ee_arm_client:FakeEEArmClient",
+        f"--robot.client_options={json.dumps({'log_path': str(log)})}",
+        "--robot.cameras={front: {height: 200, width: 200}, wrist: {height: 84, width: 84}}",
+        f"--robot.safety.workspace_min={lo}".replace(" ", ""), f"--robot.safety.workspace_max={hi}".replace(" ", ""),
+        "--robot.safety.max_step_translation_m=0.01",
+        '--rename_map={"observation.images.front": "observation.images.static", '
+        '"observation.images.wrist": "observation.images.gripper"}',
+        f"--task={INSTRUCTION}", "--duration=5", "--play_sounds=false", "--return_to_initial_position=false",
+    ])  # fmt: skip
+    assert proc.returncode == 0, (proc.stdout + proc.stderr)[-4000:]
+    commands = [json.loads(line) for line in log.read_text().splitlines()]
+    assert len(commands) >= 3
+    base = np.array([-0.34, -0.46, 0.24])
+    world = np.array([c["position"] for c in commands]) + base
+    assert np.all(world >= np.array(lo) - 1e-9) and np.all(world <= np.array(hi) + 1e-9)
+    start = np.array([0.02586889, -0.2313129, 0.5712808])
+    steps = np.linalg.norm(np.diff(np.vstack([start, world]), axis=0), axis=1)
+    assert steps.max() <= 0.01 + 1e-9
+    assert {c["gripper_width"] for c in commands} <= {0.0, 0.08}

@@ -127,7 +127,7 @@ class CalvinSimRobot(Robot):
     def connect(self, calibrate: bool = True) -> None:
         """Build the scene and put it in the configured initial state."""
         if self.is_connected:
-            raise DeviceAlreadyConnectedError(f"{self} is already connected")
+            raise DeviceAlreadyConnectedError(f"{self.name} is already connected")
         c = self.config
         sim = CalvinSim(scene=c.scene, static_size=c.static_size, gripper_size=c.gripper_size, fast_render=c.fast_render)
         robot_obs, scene_obs = initial_obs(c, sim.block_names)
@@ -143,7 +143,7 @@ class CalvinSimRobot(Robot):
     def disconnect(self) -> None:
         """Log (and with ``summary_path`` write) the oracle's summary, then free the simulation."""
         if not self.is_connected:
-            raise DeviceNotConnectedError(f"{self} is not connected")
+            raise DeviceNotConnectedError(f"{self.name} is not connected")
         summary = self.summary()
         try:
             self._log_summary(summary)
@@ -157,7 +157,7 @@ class CalvinSimRobot(Robot):
     # -------------------------------------------------------------- obs / action
     def get_observation(self) -> dict[str, Any]:
         if not self.is_connected:
-            raise DeviceNotConnectedError(f"{self} is not connected")
+            raise DeviceNotConnectedError(f"{self.name} is not connected")
         obs: dict[str, Any] = robot_obs_to_features(self.sim.robot_obs())
         frames = self.sim.render()
         obs[STATIC_CAMERA] = frames["static"]
@@ -171,7 +171,7 @@ class CalvinSimRobot(Robot):
         position) moves the TCP toward that position without counting as a policy step.
         """
         if not self.is_connected:
-            raise DeviceNotConnectedError(f"{self} is not connected")
+            raise DeviceNotConnectedError(f"{self.name} is not connected")
         robot_obs = self.sim.robot_obs()
         returning = is_state_target(action)
         if returning:

@@ -5,6 +5,7 @@ and in tests. It starts at CALVIN's evaluation start pose and returns camera fra
 than the policy's (480×640, like a typical USB/RealSense stream) so the robot's resizing is exercised.
 """
 
+import json
 from typing import Any
 
 import numpy as np
@@ -23,7 +24,8 @@ class FakeEEArmClient:
 
     ``commands`` holds every :class:`EEPoseTarget` received, in order; ``calls`` every method call's name.
     ``client_options={"track": "false"}`` makes the arm stand still (a stalled controller): commands are
-    still recorded, the measured pose stays put.
+    still recorded, the measured pose stays put. ``client_options={"log_path": "cmds.jsonl"}`` also appends
+    every command as a JSON line (to inspect a dry run of ``lerobot-rollout`` from outside the process).
     """
 
     frame_shape = (480, 640, 3)
@@ -33,6 +35,7 @@ class FakeEEArmClient:
         cameras = getattr(config, "cameras", None) or {"static": None, "gripper": None}
         options = getattr(config, "client_options", None) or {}
         self.track = str(options.get("track", "true")).lower() not in ("false", "0", "no")
+        self.log_path = options.get("log_path")
         self.camera_names = list(cameras)
         self.commands: list[EEPoseTarget] = []
         self.calls: list[str] = []
@@ -83,6 +86,9 @@ class FakeEEArmClient:
         self._require_connected("send_target")
         self.calls.append("send_target")
         self.commands.append(target)
+        if self.log_path:
+            with open(self.log_path, "a", encoding="utf-8") as f:
+                f.write(json.dumps({k: np.asarray(v).tolist() for k, v in vars(target).items()}) + "\n")
         if not self.track:
             return
         self._state.tcp_position = np.asarray(target.position, dtype=float).copy()

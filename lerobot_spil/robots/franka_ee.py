@@ -105,7 +105,7 @@ class FrankaEE(Robot):
 
     def connect(self, calibrate: bool = True) -> None:
         if self.is_connected:
-            raise DeviceAlreadyConnectedError(f"{self} is already connected")
+            raise DeviceAlreadyConnectedError(f"{self.name} is already connected")
         if not self.config.client_factory:
             raise ValueError(
                 "spil_franka_ee needs --robot.client_factory=package.module:callable returning your arm's "
@@ -116,16 +116,16 @@ class FrankaEE(Robot):
         self.client = client
         self._gripper_action = float(self.config.initial_gripper_action)
         self.commander.reset()
-        logger.info("%s connected through %s", self, self.config.client_factory)
+        logger.info("%s connected through %s", self.name, self.config.client_factory)
 
     def disconnect(self) -> None:
         if not self.is_connected:
-            raise DeviceNotConnectedError(f"{self} is not connected")
+            raise DeviceNotConnectedError(f"{self.name} is not connected")
         try:
             self.client.disconnect()
         finally:
             self.client = None
-        logger.info("%s disconnected", self)
+        logger.info("%s disconnected", self.name)
 
     # -------------------------------------------------------------- state / obs
     def _world_robot_obs(self, state: ArmState) -> np.ndarray:
@@ -148,7 +148,7 @@ class FrankaEE(Robot):
 
     def get_observation(self) -> dict[str, Any]:
         if not self.is_connected:
-            raise DeviceNotConnectedError(f"{self} is not connected")
+            raise DeviceNotConnectedError(f"{self.name} is not connected")
         robot_obs = self._world_robot_obs(self.client.read_state())
         obs: dict[str, Any] = {k: float(v) for k, v in zip(STATE_KEYS, robot_obs, strict=True)}
         frames = self.client.read_cameras()
@@ -167,7 +167,7 @@ class FrankaEE(Robot):
         Returns the relative action actually executed (after clipping).
         """
         if not self.is_connected:
-            raise DeviceNotConnectedError(f"{self} is not connected")
+            raise DeviceNotConnectedError(f"{self.name} is not connected")
         robot_obs = self._world_robot_obs(self.client.read_state())
         if is_state_target(action):
             action = rel_action_to_features(
