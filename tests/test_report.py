@@ -1,0 +1,87 @@
+"""lerobot-spil-report: Table I row from lerobot-eval's eval_info.json, and clear errors for bad files."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lerobot_spil.envs.calvin.report import chain_lengths_from_eval_info, chain_results, main, table_row
+
+
+def write_eval_info(path: Path, *groups: list[float]) -> Path:
+    """An eval_info.json in lerobot-eval's layout with one per_task entry per group of sum_rewards."""
+    path.mkdir(parents=True, exist_ok=True)
+    per_task = [
+        {"task_group": "lh_mtlc", "task_id": i, "metrics": {"sum_rewards": list(g), "max_rewards": [min(1.0, x) for x in g],
+                                                             "successes": [x == 5 for x in g], "video_paths": []}}
+        for i, g in enumerate(groups)
+    ]  # fmt: skip
+    all_r = [x for g in groups for x in g]
+    info = {"per_task": per_task, "per_group": {}, "overall": {"avg_sum_reward": float(np.mean(all_r)), "n_episodes": len(all_r)}}
+    (path / "eval_info.json").write_text(json.dumps(info))
+    return path
+
+
+def test_rates_and_average_length(tmp_path):
+    d = write_eval_info(tmp_path / "run", [0, 1, 2, 5], [3, 1])
+    lengths = chain_lengths_from_eval_info(d)
+    assert lengths.tolist() == [0, 1, 2, 5, 3, 1]
+    r = chain_results(lengths)
+    assert r.n_chains == 6
+    np.testing.assert_allclose(r.success_rates, [5 / 6, 3 / 6, 2 / 6, 1 / 6, 1 / 6])
+    assert r.avg_len == pytest.approx(12 / 6)
+    # avg length = sum of the 1..5 success rates (CALVIN's identity)
+    assert r.avg_len == pytest.approx(sum(r.success_rates))
+
+
+def test_several_runs_mean_and_std(tmp_path):
+    a = chain_results(chain_lengths_from_eval_info(write_eval_info(tmp_path / "a", [1, 1, 0, 0])))
+    b = chain_results(chain_lengths_from_eval_info(write_eval_info(tmp_path / "b", [2, 2, 1, 1])))
+    row = table_row([a, b], "SPIL", "D → D")
+    assert row["success_rate_mean"][0] == pytest.approx(0.75) and row["success_rate_std"][0] == pytest.approx(0.25)
+    assert row["cells"][0] == "75.0% (25.0)" and row["cells"][-1] == "1.00 (0.50)"
+    assert row["markdown"].splitlines()[2].startswith("| SPIL | D → D | 75.0% (25.0) | 25.0% (25.0) | 0.0% (0.0)")
+
+
+def test_main_prints_and_writes(tmp_path, capsys):
+    d = write_eval_info(tmp_path / "run", [5, 4, 0, 2])
+    assert main([str(d), "--method", "tiny"]) == 0
+    out = capsys.readouterr().out
+    assert "| Method | Train → Test | 1 | 2 | 3 | 4 | 5 | Avg. Len. |" in out
+    assert "| tiny | D → D | 75.0% | 75.0% | 50.0% | 50.0% | 25.0% | 2.75 |" in out
+    saved = json.loads((d / "calvin_report.json").read_text())
+    assert saved["avg_len_mean"] == pytest.approx(2.75) and saved["n_chains"] == [4]
+    assert (d / "calvin_report.md").read_text() == saved["markdown"]
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        (None, "eval_info.json does not exist"),
+        ("{oops", "not valid JSON"),
+        (json.dumps({"overall": {}}), "expected a non-empty 'per_task' list"),
+        (json.dumps({"per_task": [{"metrics": {}}]}), r"per_task\[0\] has no 'metrics.sum_rewards' list"),
+        (json.dumps({"per_task": [{"metrics": {"sum_rewards": [0.5, 7]}}]}), r"values \[0.5, 7.0\] are not chain lengths 0..5"),
+    ],
+)
+def test_bad_eval_info(tmp_path, capsys, content, message):
+    d = tmp_path / "run"
+    d.mkdir()
+    if content is not None:
+        (d / "eval_info.json").write_text(content)
+    assert main([str(d)]) == 2
+    err = capsys.readouterr().err
+    assert "lerobot-spil-report: error:" in err and str(d) in err
+    assert __import__("re").search(message, err), err
+    assert not (d / "calvin_report.json").exists()  # nothing half-written
+
+
+def test_console_script(tmp_path):
+    d = write_eval_info(tmp_path / "run", [1, 0])
+    exe = Path(sys.executable).parent / "lerobot-spil-report"
+    proc = subprocess.run([str(exe), str(d)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "| policy | D → D | 50.0% | 0.0% | 0.0% | 0.0% | 0.0% | 0.50 |" in proc.stdout
