@@ -1,0 +1,67 @@
+"""What a SPIL model card says beyond LeRobot's template: training data, stage-1 source, CALVIN evaluation row."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from lerobot_spil.datasets.schema import NO_INSTRUCTION
+
+from .configuration_spil import SPILConfig
+
+
+def calvin_row_from_eval_info(path: str | Path) -> dict[str, float]:
+    """Table I row (success rate of 1…5 instructions in a row, in %, and Avg. Len.) from a lerobot-eval
+    ``eval_info.json`` of a CALVIN env, where an episode is one 5-instruction chain with reward +1 per
+    completed subtask (so an episode's sum_reward is the number of instructions done in a row)."""
+    path = Path(path)
+    try:
+        info = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as e:
+        raise ValueError(f"{path}: not a readable lerobot-eval eval_info.json ({e})") from e
+    lengths = [r for task in info.get("per_task", []) for r in task.get("metrics", {}).get("sum_rewards", [])]
+    if not lengths:
+        raise ValueError(f"{path}: no per_task[*].metrics.sum_rewards; expected the eval_info.json of lerobot-eval")
+    lengths = np.asarray(lengths, dtype=float)
+    row = {str(k): float((lengths >= k).mean() * 100) for k in range(1, 6)}
+    row["avg_len"] = float(lengths.mean())
+    row["chains"] = int(len(lengths))
+    return row
+
+
+def spil_card_section(config: SPILConfig, dataset_repo_id: str | None, dataset_meta=None) -> str:
+    """Markdown appended to the LeRobot model card of a SPIL policy."""
+    lines = ["## SPIL (skill priors for language-conditioned imitation)", ""]
+    lines.append("### Training data")
+    if dataset_meta is not None:
+        tasks = [str(t) for t in dataset_meta.tasks.index]
+        n_instr = sum(t != NO_INSTRUCTION for t in tasks)
+        lines.append(
+            f"- Dataset `{dataset_meta.repo_id}`: {dataset_meta.total_episodes} episodes, {dataset_meta.total_frames} "
+            f"frames at {dataset_meta.fps} fps, {n_instr} distinct instructions (play frames carry `{NO_INSTRUCTION}`)."
+        )
+    else:
+        lines.append(f"- Dataset `{dataset_repo_id}`.")
+    lines += ["", "### Stage-1 skill prior (frozen skill generator f_θ and base skill locator f_κ, stored in these weights)"]
+    prior = config.skill_prior_config or {}
+    lines.append(f"- Source: `{config.skill_prior_path}`" + (f" @ `{config.skill_prior_revision}`" if config.skill_prior_revision else ""))
+    lines.append(
+        f"- N_h = {prior.get('skill_horizon')}, N_z = {prior.get('latent_dim')}, action frame `{prior.get('action_frame')}`."
+    )
+    lines += ["", "### Hyper-parameters", ""]
+    lines.append(
+        f"γ1 = {config.gamma_1}, γ2 = {config.gamma_2}, plan KL β = {config.kl_beta}, CLIP β = {config.clip_beta}, "
+        f"base skills {'on' if config.use_base_skills else 'off (ablation w/o base skills)'}, windows "
+        f"{config.min_window_size}–{config.max_window_size} frames, replan every {config.replan_every} steps, lr {config.optimizer_lr}."
+    )
+    lines += ["", "### Evaluation (CALVIN LH-MTLC, lerobot-eval)", ""]
+    if config.eval_info_path:
+        row = calvin_row_from_eval_info(config.eval_info_path)
+        lines += [
+            "| 1 | 2 | 3 | 4 | 5 | Avg. Len. | chains |",
+            "|---|---|---|---|---|---|---|",
+            "| " + " | ".join(f"{row[str(k)]:.1f}%" for k in range(1, 6)) + f" | {row['avg_len']:.2f} | {row['chains']} |",
+        ]
+    else:
+        lines.append("Not evaluated yet (set `--policy.eval_info_path=<lerobot-eval output>/eval_info.json` to add the row).")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,696 @@
+"""SPIL stage 2: imitation learning with base skill priors (paper section "Imitation Learning with Base Skill
+Priors", eq. 5, Algorithm 2, Figure 4) as a LeRobot policy.
+
+Networks (paper names; Figure 4):
+
+- encoder f_Φ (HULC): ``StaticImageEncoder`` + ``GripperImageEncoder`` (perceptual embedding),
+  ``GoalEncoder`` for language goals (sentence embeddings) and visual goals (a play window's last frame),
+  ``PlanRecognitionNetwork`` over the window and ``PlanProposalNetwork`` from the first frame and the goal,
+  ``VisionLanguageProjection`` for HULC's contrastive loss;
+- ``SkillEmbeddingSelector`` f_λ: one skill embedding z per N_h frames;
+- ``BaseSkillSelector`` f_ω: q(y|c) over (translation, rotation, grasp) on language windows;
+- frozen ``SkillGenerator`` f_θ and ``BaseSkillLocator`` f_κ from the stage-1 checkpoint.
+
+``SPILPolicy`` is the thin LeRobot wrapper: ``forward`` computes the loss, ``select_action`` decodes one skill
+(N_h actions) per network pass and queues it.
+"""
+
+import contextvars
+import json
+import logging
+import math
+import re
+from collections import deque
+from pathlib import Path
+
+import draccus
+import torch
+import torch.nn.functional as F  # noqa: N812
+from lerobot.configs import PreTrainedConfig
+from lerobot.policies.pretrained import PreTrainedPolicy
+from lerobot.utils.constants import ACTION
+from safetensors import safe_open
+from safetensors.torch import load_file
+from torch import Tensor, nn
+from torch.distributions import Independent, Normal, OneHotCategoricalStraightThrough, kl_divergence
+
+from lerobot_spil.action_frames import frame_to_world, world_to_frame
+from lerobot_spil.datasets.schema import NO_INSTRUCTION, STATE
+from lerobot_spil.language import OBS_LANGUAGE_EMBEDDING
+from lerobot_spil.policies.skill_prior.configuration_skill_prior import SkillPriorConfig
+from lerobot_spil.policies.skill_prior.modeling_skill_prior import BaseSkillLocator, SkillGenerator
+from lerobot_spil.skills import BASE_SKILLS
+
+from .configuration_spil import SPILConfig
+
+logger = logging.getLogger(__name__)
+
+SKILL_PRIOR_TYPE = "spil_skill_prior"
+# Set while SPILPolicy.from_pretrained builds a policy: f_θ/f_κ then come from the SPIL checkpoint itself.
+_BUILDING_FROM_CHECKPOINT = contextvars.ContextVar("spil_building_from_checkpoint", default=False)
+_HUB_ID = re.compile(r"^[A-Za-z0-9][\w.-]*/[\w.-]+$")
+
+
+# --------------------------------------------------------------------------------------------------------
+# Stage-1 checkpoint loading.
+
+
+def _resolve_prior_folder(path: str, revision: str | None) -> Path:
+    folder = Path(path).expanduser()
+    if folder.is_dir():
+        return folder
+    if folder.exists():
+        raise ValueError(f"skill_prior_path={path!r} is a file; expected a spil_skill_prior checkpoint folder")
+    if not _HUB_ID.match(path):
+        raise FileNotFoundError(
+            f"skill_prior_path={path!r}: no such folder. Expected a stage-1 checkpoint folder holding config.json "
+            "and model.safetensors (e.g. outputs/prior/checkpoints/last/pretrained_model) or a Hub id 'owner/name'"
+        )
+    from huggingface_hub import snapshot_download
+
+    try:
+        return Path(snapshot_download(path, revision=revision, allow_patterns=["config.json", "model.safetensors"]))
+    except Exception as e:  # offline, missing repo, auth: all mean the same thing to the user
+        raise FileNotFoundError(
+            f"skill_prior_path={path!r}: not a local folder, and downloading it from the Hub failed ({e})"
+        ) from e
+
+
+def read_skill_prior_config(folder: Path) -> SkillPriorConfig:
+    """The stage-1 config of a checkpoint folder; a clear error for a missing file or another policy type."""
+    config_file = folder / "config.json"
+    if not config_file.is_file():
+        raise FileNotFoundError(f"{config_file}: missing; a spil_skill_prior checkpoint folder holds config.json")
+    with open(config_file, encoding="utf-8") as f:
+        raw = json.load(f)
+    if raw.get("type") != SKILL_PRIOR_TYPE:
+        raise ValueError(
+            f"{config_file}: policy type {raw.get('type')!r}, expected {SKILL_PRIOR_TYPE!r} (a SPIL stage-1 "
+            "checkpoint, trained with lerobot-train --policy.type=spil_skill_prior)"
+        )
+    return skill_prior_config_from_dict(raw)
+
+
+def skill_prior_config_from_dict(raw: dict) -> SkillPriorConfig:
+    config = draccus.decode(PreTrainedConfig, raw)
+    if not isinstance(config, SkillPriorConfig):
+        raise ValueError(f"stored skill prior config has type {raw.get('type')!r}, expected {SKILL_PRIOR_TYPE!r}")
+    return config
+
+
+def check_prior_compatible(config: SPILConfig, prior: SkillPriorConfig, where: str) -> None:
+    """Raise if the stage-1 prior cannot serve this SPIL config (frame, N_h, N_z, action size)."""
+    problems = []
+    if prior.action_frame != config.action_frame:
+        problems.append(f"action_frame is {prior.action_frame!r} but the spil policy uses {config.action_frame!r}")
+    if config.skill_horizon is not None and prior.skill_horizon != config.skill_horizon:
+        problems.append(f"skill_horizon (N_h) is {prior.skill_horizon} but the spil policy asks for {config.skill_horizon}")
+    if config.latent_dim is not None and prior.latent_dim != config.latent_dim:
+        problems.append(f"latent_dim (N_z) is {prior.latent_dim} but the spil policy asks for {config.latent_dim}")
+    if prior.action_dim != 7:
+        problems.append(f"action_dim is {prior.action_dim}, expected 7")
+    if problems:
+        raise ValueError(f"incompatible skill prior {where}: " + "; ".join(problems))
+
+
+def load_skill_prior(config: SPILConfig) -> tuple[SkillPriorConfig, SkillGenerator, BaseSkillLocator]:
+    """Load f_θ and f_κ from ``config.skill_prior_path`` (strictly: every weight must be present)."""
+    if config.skill_prior_path is None:
+        raise ValueError(
+            "spil needs a stage-1 checkpoint: pass --policy.skill_prior_path=<folder or Hub id> (the "
+            "pretrained_model folder of a lerobot-train --policy.type=spil_skill_prior run)"
+        )
+    folder = _resolve_prior_folder(config.skill_prior_path, config.skill_prior_revision)
+    prior_cfg = read_skill_prior_config(folder)
+    check_prior_compatible(config, prior_cfg, f"{folder}")
+    weights_file = folder / "model.safetensors"
+    if not weights_file.is_file():
+        raise FileNotFoundError(f"{weights_file}: missing; the stage-1 checkpoint has no weights")
+    state = load_file(str(weights_file))
+    generator, locator = SkillGenerator(prior_cfg), BaseSkillLocator(prior_cfg)
+    for module, prefix in ((generator, "model.generator."), (locator, "model.locator.")):
+        sub = {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
+        try:
+            module.load_state_dict(sub, strict=True)
+        except RuntimeError as e:
+            raise ValueError(f"{weights_file}: weights under {prefix!r} do not fit the stage-1 config: {e}") from e
+    return prior_cfg, generator, locator
+
+
+# --------------------------------------------------------------------------------------------------------
+# Building blocks.
+
+
+def _mlp(in_dim: int, hidden_dim: int, hidden_layers: int, out_dim: int) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    dim = in_dim
+    for _ in range(hidden_layers):
+        layers += [nn.Linear(dim, hidden_dim), nn.ReLU()]
+        dim = hidden_dim
+    layers.append(nn.Linear(dim, out_dim))
+    return nn.Sequential(*layers)
+
+
+def _make_rnn(kind: str, input_size: int, hidden_size: int, num_layers: int) -> nn.Module:
+    if kind == "rnn":  # the original code's `rnn_decoder`: ReLU Elman RNN
+        return nn.RNN(input_size, hidden_size, num_layers, nonlinearity="relu", batch_first=True)
+    return {"gru": nn.GRU, "lstm": nn.LSTM}[kind](input_size, hidden_size, num_layers, batch_first=True)
+
+
+def gather_frames(images: Tensor, index: Tensor, shift_pad: int = 0) -> Tensor:
+    """``images[index]`` mapped from [0, 1] to [-1, 1] (the code's Normalize(0.5, 0.5)), with an optional
+    DrQ-style random shift: replicate-pad by ``shift_pad`` pixels and crop back at a random integer offset,
+    independently per frame (the original RandomShiftsAug, which grid_samples at integer offsets).
+
+    The shift runs frame by frame: each padded frame stays in cache, which on CPU is several times faster
+    than padding the whole batch and gathering crops with advanced indexing.
+    """
+    if shift_pad == 0:
+        return images[index].mul_(2.0).sub_(1.0)
+    n = index.numel()
+    _, c, h, w = images.shape
+    out = images.new_empty(n, c, h, w)
+    offsets = torch.randint(0, 2 * shift_pad + 1, (n, 2)).tolist()
+    pads = (shift_pad,) * 4
+    for k, (i, (dy, dx)) in enumerate(zip(index.tolist(), offsets, strict=True)):
+        padded = F.pad(images[i : i + 1], pads, mode="replicate")
+        out[k] = padded[0, :, dy : dy + h, dx : dx + w]
+    return out.mul_(2.0).sub_(1.0)
+
+
+class SpatialSoftmax(nn.Module):
+    """Expected (x, y) image coordinates of each feature map's softmax (HULC, temperature 1)."""
+
+    def forward(self, features: Tensor) -> Tensor:
+        n, c, h, w = features.shape
+        attention = features.flatten(2).softmax(-1).view(n, c, h, w)
+        ys = torch.linspace(-1, 1, h, device=features.device, dtype=features.dtype)
+        xs = torch.linspace(-1, 1, w, device=features.device, dtype=features.dtype)
+        x = (attention.sum(2) * xs).sum(-1)
+        y = (attention.sum(3) * ys).sum(-1)
+        return torch.cat([x, y], dim=1)  # (n, 2c)
+
+
+def _nature_convs() -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(3, 32, 8, stride=4), nn.ReLU(),
+        nn.Conv2d(32, 64, 4, stride=2), nn.ReLU(),
+        nn.Conv2d(64, 64, 3, stride=1), nn.ReLU(),
+    )  # fmt: skip
+
+
+class StaticImageEncoder(nn.Module):
+    """HULC's static camera network: NatureCNN convs → spatial softmax → FC 512 → FC → LayerNorm."""
+
+    def __init__(self, out_features: int):
+        super().__init__()
+        self.convs = _nature_convs()
+        self.spatial_softmax = SpatialSoftmax()
+        self.head = nn.Sequential(nn.Linear(128, 512), nn.ReLU(), nn.Linear(512, out_features), nn.LayerNorm(out_features))
+
+    def forward(self, images: Tensor) -> Tensor:
+        return self.head(self.spatial_softmax(self.convs(images)))
+
+
+class GripperImageEncoder(nn.Module):
+    """HULC's gripper camera network: NatureCNN → flatten → 128 → 512 → out → LayerNorm."""
+
+    def __init__(self, out_features: int, image_shape: tuple[int, int, int]):
+        super().__init__()
+        self.convs = _nature_convs()
+        with torch.no_grad():
+            flat = self.convs(torch.zeros(1, *image_shape)).numel()
+        self.head = nn.Sequential(
+            nn.Flatten(), nn.Linear(flat, 128), nn.ReLU(), nn.Linear(128, 512), nn.ReLU(),
+            nn.Linear(512, out_features), nn.LayerNorm(out_features),
+        )  # fmt: skip
+
+    def forward(self, images: Tensor) -> Tensor:
+        return self.head(self.convs(images))
+
+
+class GoalEncoder(nn.Module):
+    """HULC's goal encoders: MLP in → 2048 → 2048 → latent goal, LayerNorm (language: sentence embedding in;
+    visual: the perceptual embedding of the goal frame in)."""
+
+    def __init__(self, in_features: int, hidden_dim: int, out_features: int):
+        super().__init__()
+        self.net = nn.Sequential(_mlp(in_features, hidden_dim, 2, out_features), nn.LayerNorm(out_features))
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.net(x)
+
+
+class PlanRecognitionNetwork(nn.Module):
+    """HULC's plan recognition: transformer over the window's perceptual embeddings → plan logits.
+
+    Returns (plan logits (B, categoricals·classes), sequence feature (B, plan_sequence_features)).
+    """
+
+    def __init__(self, config: SPILConfig):
+        super().__init__()
+        d = 2 * config.visual_features
+        self.position = nn.Parameter(torch.zeros(1, config.max_window_size, d))
+        layer = nn.TransformerEncoderLayer(
+            d, config.plan_transformer_heads, config.plan_transformer_feedforward,
+            config.plan_transformer_dropout, batch_first=True,
+        )  # fmt: skip
+        self.transformer = nn.TransformerEncoder(layer, config.plan_transformer_layers, enable_nested_tensor=False)
+        self.to_sequence = nn.Linear(d, config.plan_sequence_features)
+        self.to_plan = nn.Linear(config.plan_sequence_features, config.plan_categoricals * config.plan_classes)
+
+    def forward(self, emb: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
+        x = self.transformer(emb + self.position[:, : emb.shape[1]], src_key_padding_mask=~valid)
+        feats = self.to_sequence(x)
+        mask = valid.unsqueeze(-1).to(feats.dtype)
+        seq_feat = (feats * mask).sum(1) / mask.sum(1).clamp_min(1.0)  # mean over the real frames
+        return self.to_plan(seq_feat), seq_feat
+
+
+class PlanProposalNetwork(nn.Module):
+    """HULC's plan proposal p(plan | first observation, goal): 4 × [Linear 2048 + ReLU] → plan logits."""
+
+    def __init__(self, config: SPILConfig):
+        super().__init__()
+        in_dim = 2 * config.visual_features + config.latent_goal_dim
+        out_dim = config.plan_categoricals * config.plan_classes
+        self.net = _mlp(in_dim, config.plan_proposal_hidden_dim, config.plan_proposal_layers, out_dim)
+
+    def forward(self, first_emb: Tensor, goal: Tensor) -> Tensor:
+        return self.net(torch.cat([first_emb, goal], dim=-1))
+
+
+class VisionLanguageProjection(nn.Module):
+    """HULC's ProjVisLang: both sides projected to a shared space for the contrastive (CLIP) loss."""
+
+    def __init__(self, config: SPILConfig):
+        super().__init__()
+        self.vision = _mlp(config.plan_sequence_features, 128, 1, config.clip_projection_dim)
+        self.language = _mlp(config.latent_goal_dim, 128, 1, config.clip_projection_dim)
+        self.logit_scale = nn.Parameter(torch.tensor(math.log(1 / 0.07)))
+
+    def forward(self, seq_feat: Tensor, lang_goal: Tensor) -> Tensor:
+        """Symmetric InfoNCE over the language windows of the batch (matching pairs on the diagonal)."""
+        v = F.normalize(self.vision(seq_feat), dim=-1)
+        t = F.normalize(self.language(lang_goal), dim=-1)
+        logits = self.logit_scale.exp() * v @ t.T
+        labels = torch.arange(len(v), device=v.device)
+        return (F.cross_entropy(logits, labels) + F.cross_entropy(logits.T, labels)) / 2
+
+
+class SkillEmbeddingSelector(nn.Module):
+    """f_λ: (perceptual embedding, latent goal, plan) at each skill's first frame → skill embedding z.
+
+    A recurrent net over the skill sequence (one step per skill), so inference runs one step per skill with the
+    hidden state carried over. With ``skill_regularizer="kl"`` it predicts a Gaussian q(z|x,c) instead.
+    """
+
+    def __init__(self, config: SPILConfig, latent_dim: int):
+        super().__init__()
+        in_dim = 2 * config.visual_features + config.latent_goal_dim + config.plan_categoricals * config.plan_classes
+        self.rnn = _make_rnn(config.selector_rnn_type, in_dim, config.skill_selector_hidden_dim, config.skill_selector_layers)
+        self.gaussian = config.skill_regularizer == "kl"
+        self.head = nn.Linear(config.skill_selector_hidden_dim, latent_dim * (2 if self.gaussian else 1))
+
+    def forward(self, x: Tensor, hidden=None) -> tuple[Tensor, Tensor | None, object]:
+        """x (B, S, in) → mean (B, S, N_z), scale (B, S, N_z) or None, new hidden state."""
+        out, hidden = self.rnn(x, hidden)
+        y = self.head(out)
+        if not self.gaussian:
+            return y, None, hidden
+        mu, scale = y.chunk(2, dim=-1)
+        return mu, F.softplus(scale) + 1e-4, hidden
+
+
+class BaseSkillSelector(nn.Module):
+    """f_ω = q_ω(y|c): its own language embedding (MLP on the sentence embedding) and the perceptual embedding
+    at each skill's first frame → a recurrent net → logits over (translation, rotation, grasp)."""
+
+    def __init__(self, config: SPILConfig):
+        super().__init__()
+        self.language_encoder = _mlp(
+            config.language_embedding_dim, config.language_encoder_hidden_dim, 2, config.language_encoder_dim
+        )
+        in_dim = 2 * config.visual_features + config.language_encoder_dim
+        self.rnn = _make_rnn(
+            config.selector_rnn_type, in_dim, config.base_skill_selector_hidden_dim, config.base_skill_selector_layers
+        )
+        self.head = nn.Linear(config.base_skill_selector_hidden_dim, len(BASE_SKILLS))
+
+    def forward(self, skill_emb: Tensor, sentence_emb: Tensor) -> Tensor:
+        """skill_emb (B, S, 128), sentence_emb (B, 384) → logits (B, S, 3)."""
+        lang = self.language_encoder(sentence_emb)[:, None].expand(-1, skill_emb.shape[1], -1)
+        return self.head(self.rnn(torch.cat([skill_emb, lang], dim=-1))[0])
+
+
+class SPIL(nn.Module):
+    """All networks of Algorithm 2; f_θ and f_κ are frozen (no gradient, always in eval mode)."""
+
+    def __init__(
+        self,
+        config: SPILConfig,
+        prior_config: SkillPriorConfig,
+        generator: SkillGenerator,
+        locator: BaseSkillLocator,
+        gripper_shape: tuple[int, int, int],
+    ):
+        super().__init__()
+        self.config = config
+        self.static_encoder = StaticImageEncoder(config.visual_features)
+        self.gripper_encoder = GripperImageEncoder(config.visual_features, gripper_shape)
+        perceptual = 2 * config.visual_features
+        self.language_goal_encoder = GoalEncoder(config.language_embedding_dim, config.goal_hidden_dim, config.latent_goal_dim)
+        self.visual_goal_encoder = GoalEncoder(perceptual, config.goal_hidden_dim, config.latent_goal_dim)
+        self.plan_recognition = PlanRecognitionNetwork(config)
+        self.plan_proposal = PlanProposalNetwork(config)
+        self.vision_language = VisionLanguageProjection(config)
+        self.skill_embedding_selector = SkillEmbeddingSelector(config, prior_config.latent_dim)
+        self.base_skill_selector = BaseSkillSelector(config) if config.use_base_skills else None
+        self.skill_generator = generator.requires_grad_(False).eval()
+        self.base_skill_locator = locator.requires_grad_(False).eval()
+
+    def train(self, mode: bool = True) -> "SPIL":
+        super().train(mode)
+        self.skill_generator.eval()  # frozen parts never switch to training behaviour
+        self.base_skill_locator.eval()
+        return self
+
+    def language_only_modules(self) -> list[nn.Module]:
+        mods = [self.language_goal_encoder, self.vision_language]
+        return mods + ([self.base_skill_selector] if self.base_skill_selector is not None else [])
+
+    def encode_observations(self, static: Tensor, gripper: Tensor, index: Tensor | None = None, augment: bool = False) -> Tensor:
+        """Perceptual embeddings (N, 128) of the frames ``index`` of (M, C, H, W) images in [0, 1] (all frames
+        when ``index`` is None); with ``augment`` each frame is randomly shifted (training)."""
+        if index is None:
+            index = torch.arange(static.shape[0], device=static.device)
+        cfg = self.config
+        static = gather_frames(static, index, cfg.static_shift_pad if augment else 0)
+        gripper = gather_frames(gripper, index, cfg.gripper_shift_pad if augment else 0)
+        return torch.cat([self.static_encoder(static), self.gripper_encoder(gripper)], dim=-1)
+
+    def decode_skills(self, z: Tensor) -> Tensor:
+        """Frozen f_θ: z (…, N_z) → actions (…, N_h, 7) in the prior's frame (gradients flow to z only)."""
+        lead = z.shape[:-1]
+        # cuDNN refuses RNN backward in eval mode; f_θ must stay in eval mode, so use the native kernel.
+        with torch.backends.cudnn.flags(enabled=not (z.is_cuda and torch.is_grad_enabled())):
+            actions = self.skill_generator(z.reshape(-1, z.shape[-1]))
+        return actions.reshape(*lead, *actions.shape[-2:])
+
+
+def _plan_distribution(logits: Tensor, categoricals: int, classes: int) -> Independent:
+    return Independent(OneHotCategoricalStraightThrough(logits=logits.view(-1, categoricals, classes)), 1)
+
+
+def _balanced_kl(recognition: Independent, proposal: Independent, mix: float) -> Tensor:
+    """HULC's KL balancing: mix·KL(sg(q_rec) ‖ p_prop) + (1 − mix)·KL(q_rec ‖ sg(p_prop)), mean over windows."""
+
+    def detached(d: Independent) -> Independent:
+        return Independent(OneHotCategoricalStraightThrough(logits=d.base_dist.logits.detach()), 1)
+
+    lhs = kl_divergence(detached(recognition), proposal).mean()
+    rhs = kl_divergence(recognition, detached(proposal)).mean()
+    return mix * lhs + (1 - mix) * rhs
+
+
+def _masked_mean(x: Tensor, mask: Tensor) -> Tensor:
+    """Mean of x over the True entries of mask (mask broadcast over x's trailing dims)."""
+    while mask.ndim < x.ndim:
+        mask = mask.unsqueeze(-1)
+    mask = mask.to(x.dtype).expand_as(x)
+    return (x * mask).sum() / mask.sum().clamp_min(1.0)
+
+
+class SPILPolicy(PreTrainedPolicy):
+    """SPIL (stage 2), trained with ``lerobot-train --policy.type=spil --policy.skill_prior_path=…`` and
+    evaluated with ``lerobot-eval --policy.path=…``."""
+
+    config_class = SPILConfig
+    name = "spil"
+
+    def __init__(self, config: SPILConfig, **kwargs):
+        super().__init__(config)
+        config.validate_features()
+        if _BUILDING_FROM_CHECKPOINT.get():
+            if config.skill_prior_config is None:
+                raise ValueError(
+                    "this spil checkpoint's config.json has no 'skill_prior_config' (the stage-1 config recorded at "
+                    "training time), so its frozen skill generator cannot be rebuilt"
+                )
+            prior_cfg = skill_prior_config_from_dict(config.skill_prior_config)
+            check_prior_compatible(config, prior_cfg, "recorded in this spil checkpoint")
+            generator, locator = SkillGenerator(prior_cfg), BaseSkillLocator(prior_cfg)  # weights: checkpoint
+        else:
+            prior_cfg, generator, locator = load_skill_prior(config)
+            config.skill_prior_config = draccus.encode(prior_cfg, PreTrainedConfig)
+        config.skill_horizon, config.latent_dim = prior_cfg.skill_horizon, prior_cfg.latent_dim
+        self.prior_config = prior_cfg
+        self.euler_convention = getattr(prior_cfg, "euler_convention", "xyz")
+        self.frame_reference = getattr(prior_cfg, "frame_reference", "first")
+        gripper_shape = tuple(config.image_features[config.gripper_image_key].shape)
+        self.model = SPIL(config, prior_cfg, generator, locator, gripper_shape)
+        self.reset()
+
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path, **kwargs) -> "SPILPolicy":
+        """Load a SPIL checkpoint; it is self-contained (the stage-1 prior path is never read)."""
+        token = _BUILDING_FROM_CHECKPOINT.set(True)
+        try:
+            return super().from_pretrained(pretrained_name_or_path, **kwargs)
+        finally:
+            _BUILDING_FROM_CHECKPOINT.reset(token)
+
+    @classmethod
+    def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
+        """Like LeRobot's, but a checkpoint lacking weights (e.g. the frozen f_θ/f_κ) is an error, not a log."""
+        with safe_open(model_file, framework="pt") as f:
+            stored = set(f.keys())
+        missing = sorted(set(model.state_dict()) - stored)
+        if missing:
+            raise ValueError(f"{model_file}: lacks {len(missing)} spil weights, e.g. {missing[:3]}")
+        return super()._load_as_safetensor(model, model_file, map_location, strict)
+
+    def get_optim_params(self) -> list[nn.Parameter]:
+        return [p for p in self.parameters() if p.requires_grad]
+
+    def reset(self) -> None:
+        """Forget queued actions, plan and selector state (called by lerobot-eval at each episode start)."""
+        self._action_queue: deque[Tensor] = deque()
+        self._plan: Tensor | None = None
+        self._goal: Tensor | None = None
+        self._hidden = None
+        self._steps_since_plan = 0
+        self._tasks: tuple[str, ...] | None = None
+
+    # ---------------------------------------------------------------------------------------------- training
+
+    @property
+    def skill_horizon(self) -> int:
+        return self.prior_config.skill_horizon
+
+    def _window_mask(self, batch: dict[str, Tensor], batch_size: int, window: int, device) -> Tensor:
+        """(B, T) frames that take part: inside the episode and, in training, inside a random truncation."""
+        valid = torch.ones(batch_size, window, dtype=torch.bool, device=device)
+        for key in (f"{ACTION}_is_pad", f"{STATE}_is_pad"):
+            if key in batch:
+                valid &= ~batch[key].bool()
+        if self.training and self.config.min_window_size < window:
+            lengths = torch.randint(self.config.min_window_size, window + 1, (batch_size, 1), device=device)
+            valid &= torch.arange(window, device=device) < lengths
+        valid[:, 0] = True  # a window has at least its first frame
+        return valid
+
+    def _tasks_of(self, batch: dict, batch_size: int) -> list[str]:
+        tasks = batch.get("task")
+        if tasks is None:
+            raise ValueError(
+                f"spil needs batch['task'] (the instruction, or {NO_INSTRUCTION!r} for play); the batch has "
+                f"keys {sorted(batch)}"
+            )
+        tasks = [tasks] * batch_size if isinstance(tasks, str) else list(tasks)
+        if len(tasks) != batch_size:
+            raise ValueError(f"batch['task'] has {len(tasks)} entries for a batch of {batch_size}")
+        return tasks
+
+    def _sentence_embeddings(self, batch: dict) -> Tensor:
+        if OBS_LANGUAGE_EMBEDDING not in batch:
+            raise ValueError(
+                f"batch has no {OBS_LANGUAGE_EMBEDDING!r}: run the spil preprocessor (its "
+                "'spil_language_embedding' step embeds batch['task']), e.g. via lerobot's make_pre_post_processors"
+            )
+        return batch[OBS_LANGUAGE_EMBEDDING]
+
+    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
+        """Loss of one batch of windows (eq. 5 + plan KL + contrastive loss); the batch is not modified."""
+        cfg, model, n_h = self.config, self.model, self.skill_horizon
+        static, gripper = batch[cfg.static_image_key], batch[cfg.gripper_image_key]
+        if static.ndim != 5:
+            raise ValueError(
+                f"{cfg.static_image_key!r} has shape {tuple(static.shape)}; training expects windows (B, T, C, H, W) "
+                "from the policy's observation_delta_indices"
+            )
+        b, t = static.shape[:2]
+        device = static.device
+        valid = self._window_mask(batch, b, t, device)
+        tasks = self._tasks_of(batch, b)
+        is_lang = torch.tensor([task != NO_INSTRUCTION for task in tasks], device=device)
+
+        # f_Φ: perceptual embeddings of the real frames only (padding and truncated tails are never encoded).
+        flat = valid.flatten().nonzero().squeeze(1)
+        emb_real = model.encode_observations(static.flatten(0, 1), gripper.flatten(0, 1), flat, augment=self.training)
+        emb = emb_real.new_zeros(b * t, emb_real.shape[-1]).index_copy(0, flat, emb_real).view(b, t, -1)
+
+        # Goals: the instruction (language windows) or the window's last real frame (play windows).
+        last = valid.long().cumsum(1).argmax(1)
+        goal = emb.new_zeros(b, cfg.latent_goal_dim)
+        sentence = self._sentence_embeddings(batch) if bool(is_lang.any()) else None
+        lang_goal = None
+        if sentence is not None:
+            lang_goal = model.language_goal_encoder(sentence[is_lang].to(emb.dtype))
+            goal = goal.index_put((is_lang.nonzero().squeeze(1),), lang_goal)
+        if bool((~is_lang).any()):
+            play = (~is_lang).nonzero().squeeze(1)
+            goal = goal.index_put((play,), model.visual_goal_encoder(emb[play, last[play]]))
+
+        # Plans: recognition over the window (sampled, straight-through) and proposal from first frame + goal.
+        rec_logits, seq_feat = model.plan_recognition(emb, valid)
+        recognition = _plan_distribution(rec_logits, cfg.plan_categoricals, cfg.plan_classes)
+        proposal = _plan_distribution(model.plan_proposal(emb[:, 0], goal), cfg.plan_categoricals, cfg.plan_classes)
+        plan = recognition.rsample().flatten(1)
+        plan_kl = _balanced_kl(recognition, proposal, cfg.kl_balancing_mix)
+
+        # f_λ: one skill embedding per N_h frames (n + 1 = ceil(T / N_h) skills), decoded by the frozen f_θ.
+        starts = torch.arange(0, t, n_h, device=device)
+        skill_valid = valid[:, starts]
+        selector_in = torch.cat([emb[:, starts], goal[:, None].expand(-1, len(starts), -1),
+                                 plan[:, None].expand(-1, len(starts), -1)], dim=-1)  # fmt: skip
+        z_mu, z_scale, _ = model.skill_embedding_selector(selector_in)
+        z = z_mu if z_scale is None else Normal(z_mu, z_scale).rsample()
+        pred = model.decode_skills(z).flatten(1, 2)[:, :t]  # (B, T, 7) in the prior's frame
+
+        # Targets: the dataset's world-frame rel actions in the skills' frame (one shared conversion).
+        state = batch[STATE]
+        if self.frame_reference == "first":  # each skill's actions relative to its first frame's pose
+            state = state[:, (torch.arange(t, device=device) // n_h) * n_h]
+        target = world_to_frame(batch[ACTION], state, cfg.action_frame, self.euler_convention).to(pred.dtype)
+
+        # eq. 5, reconstruction term (L_huber): Huber loss on the 6 pose dims + the code's gripper hinge loss.
+        pose_loss = _masked_mean(F.huber_loss(pred[..., :6], target[..., :6], reduction="none", delta=cfg.huber_delta), valid)
+        gripper_loss = _masked_mean((1 - pred[..., 6] * target[..., 6]).clamp_min(0.0), valid)
+        action_loss = cfg.pose_loss_weight * pose_loss + cfg.gripper_loss_weight * gripper_loss
+        loss = action_loss + cfg.kl_beta * plan_kl
+        logs = {"action_loss": action_loss.item(), "pose_loss": pose_loss.item(), "gripper_loss": gripper_loss.item(),
+                "plan_kl": plan_kl.item(), "language_windows": int(is_lang.sum())}  # fmt: skip
+
+        if lang_goal is not None:
+            # HULC's contrastive vision–language loss on the language windows.
+            clip_loss = model.vision_language(seq_feat[is_lang], lang_goal)
+            loss = loss + cfg.clip_beta * clip_loss
+            logs["clip_loss"] = clip_loss.item()
+            if model.base_skill_selector is not None:
+                lang = is_lang.nonzero().squeeze(1)
+                skill_loss, cat_loss = self._base_skill_terms(
+                    emb[lang][:, starts], sentence[lang].to(emb.dtype), z_mu[lang],
+                    None if z_scale is None else z_scale[lang], z[lang], skill_valid[lang],
+                )  # fmt: skip
+                # eq. 5: L = L_huber + γ1·Σ_k q_ω(y=k|c)·L_skill,k + γ2·D_KL(q_ω(y|c) ‖ p(y)) (as a loss to minimise)
+                loss = loss + cfg.gamma_1 * skill_loss + cfg.gamma_2 * cat_loss
+                logs["skill_loss"], logs["cat_loss"] = skill_loss.item(), cat_loss.item()
+
+        # Parameters this batch did not use still join the graph with zero gradient, so that DDP's reducer sees
+        # every parameter on every rank (batches without language windows, or without play windows).
+        unused = list(model.language_only_modules()) if lang_goal is None else []
+        if bool(is_lang.all()):
+            unused.append(model.visual_goal_encoder)
+        if unused:
+            loss = loss + 0.0 * sum(p.sum() for m in unused for p in m.parameters())
+        logs["loss"] = loss.item()
+        return loss, logs
+
+    def _base_skill_terms(
+        self, skill_emb: Tensor, sentence: Tensor, z_mu: Tensor, z_scale: Tensor | None, z: Tensor, skill_valid: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """γ1 and γ2 terms of eq. 5 on language windows: (L_skill, L_cat), averaged over the real skills."""
+        logits = self.model.base_skill_selector(skill_emb, sentence)  # f_ω: (B, S, 3)
+        q = logits.softmax(-1)
+        log_q = logits.log_softmax(-1)
+        p_mu, p_scale = self.model.base_skill_locator()  # f_κ: (3, N_z) each, frozen
+        prior = Normal(p_mu.to(z.dtype), p_scale.to(z.dtype))
+        if z_scale is None:
+            # Base skill regulariser, code form: NLL of the selected z under p_κ(z|y=k), mean over latent dims.
+            per_skill = -prior.log_prob(z.unsqueeze(-2)).mean(-1)  # (B, S, 3)
+        else:
+            # Base skill regulariser, paper form: D_KL(q_Φ,λ(z|x,c) ‖ p_κ(z|y=k)), summed over latent dims.
+            per_skill = kl_divergence(Normal(z_mu.unsqueeze(-2), z_scale.unsqueeze(-2)), prior).sum(-1)
+        skill_loss = _masked_mean((q * per_skill).sum(-1), skill_valid)
+        # Categorical regulariser: D_KL(q_ω(y|c) ‖ p(y)).
+        log_p = torch.tensor(self.config.base_skill_prior, device=q.device, dtype=q.dtype).log()
+        cat_loss = _masked_mean((q * (log_q - log_p)).sum(-1), skill_valid)
+        return skill_loss, cat_loss
+
+    # --------------------------------------------------------------------------------------------- inference
+
+    def _observation_step(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+        cfg = self.config
+        static, gripper = batch[cfg.static_image_key], batch[cfg.gripper_image_key]
+        if static.ndim == 5:  # a (B, 1, C, H, W) observation window
+            static, gripper = static[:, -1], gripper[:, -1]
+        state = batch[STATE]
+        state = state[:, -1] if state.ndim == 3 else state
+        return self.model.encode_observations(static, gripper), state
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        """The next skill: (B, N_h, 7) world-frame rel actions, gripper ±1.
+
+        Stateful like the original rollout: it advances the skill selector's hidden state and replans every
+        ``replan_every`` steps (counted in actions handed out by :meth:`select_action`).
+        """
+        cfg, model = self.config, self.model
+        emb, state = self._observation_step(batch)
+        if self._plan is None or self._steps_since_plan >= cfg.replan_every:
+            sentence = self._sentence_embeddings(batch).to(emb.dtype)
+            self._goal = model.language_goal_encoder(sentence)
+            proposal = _plan_distribution(model.plan_proposal(emb, self._goal), cfg.plan_categoricals, cfg.plan_classes)
+            if cfg.plan_sampling == "sample":
+                self._plan = proposal.sample().flatten(1)
+            else:
+                probs = proposal.base_dist.probs
+                self._plan = F.one_hot(probs.argmax(-1), cfg.plan_classes).to(emb.dtype).flatten(1)
+            self._hidden = None
+            self._steps_since_plan = 0
+        z, _, self._hidden = model.skill_embedding_selector(
+            torch.cat([emb, self._goal, self._plan], dim=-1)[:, None], self._hidden
+        )
+        skill = model.decode_skills(z[:, 0])  # (B, N_h, 7) in the prior's frame, relative to the current pose
+        actions = frame_to_world(skill, state[:, None], cfg.action_frame, self.euler_convention).to(skill.dtype)
+        gripper = torch.where(actions[..., 6:] > 0, 1.0, -1.0).to(actions.dtype)  # the code's wrapper: ±1
+        return torch.cat([actions[..., :6], gripper], dim=-1)
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        """One world-frame rel action (B, 7). Networks run once per skill; queue, plan and selector state are
+        reset when the instruction changes (lerobot-eval moves to the next subtask of a chain)."""
+        batch_size = batch[STATE].shape[0]
+        tasks = tuple(self._tasks_of(batch, batch_size))
+        if NO_INSTRUCTION in tasks:
+            raise ValueError(
+                f"spil acts on language instructions; got task {NO_INSTRUCTION!r} (play, no instruction) at inference"
+            )
+        if tasks != self._tasks:
+            self.reset()
+            self._tasks = tasks
+        if not self._action_queue:
+            self._action_queue.extend(self.predict_action_chunk(batch).transpose(0, 1))
+        self._steps_since_plan += 1
+        return self._action_queue.popleft()
+
+    # ------------------------------------------------------------------------------------------------- Hub
+
+    def generate_model_card(self, dataset_repo_id, model_type, license, tags, cfg=None, dataset_meta=None):
+        """LeRobot's card plus what a SPIL user needs: training data, stage-1 source, CALVIN evaluation row."""
+        from .hub import spil_card_section
+
+        card = super().generate_model_card(dataset_repo_id, model_type, license, tags, cfg=cfg, dataset_meta=dataset_meta)
+        card.text = card.text + "\n" + spil_card_section(self.config, dataset_repo_id, dataset_meta)
+        return card

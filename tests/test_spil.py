@@ -1,0 +1,288 @@
+"""SPIL stage 2 (policy type ``spil``): losses, frozen prior, inference queue, checkpoints, errors, Hub folder."""
+
+import json
+import shutil
+from unittest import mock
+
+import pytest
+import torch
+from lerobot.configs import PreTrainedConfig
+from lerobot.policies.factory import get_policy_class
+
+from lerobot_spil.action_frames import tcp_to_world
+from lerobot_spil.datasets.schema import NO_INSTRUCTION
+from lerobot_spil.language import OBS_LANGUAGE_EMBEDDING
+from lerobot_spil.policies.spil.configuration_spil import SPILAdamConfig, SPILConfig
+from lerobot_spil.policies.spil.modeling_spil import SPILPolicy
+
+from _spil_helpers import WINDOW, observation, save_prior, tiny_spil_config, window_batch
+
+
+@pytest.fixture(scope="module")
+def prior_dir(tmp_path_factory):
+    return save_prior(tmp_path_factory.mktemp("prior") / "pretrained_model")
+
+
+def make_policy(prior_dir, **overrides) -> SPILPolicy:
+    torch.manual_seed(0)
+    return SPILPolicy(tiny_spil_config(prior_dir, **overrides))
+
+
+def test_factory_finds_spil_by_convention():
+    assert get_policy_class("spil") is SPILPolicy
+    assert isinstance(SPILConfig().get_optimizer_preset(), SPILAdamConfig)
+
+
+def test_no_gradient_reaches_frozen_generator_and_locator(prior_dir):
+    policy = make_policy(prior_dir)
+    policy.train()
+    frozen = list(policy.model.skill_generator.parameters()) + list(policy.model.base_skill_locator.parameters())
+    assert frozen and all(not p.requires_grad for p in frozen)
+    assert not policy.model.skill_generator.training and not policy.model.base_skill_locator.training
+    before = [p.clone() for p in frozen]
+    optimizer = policy.config.get_optimizer_preset().build(policy.get_optim_params())
+    loss, logs = policy.forward(window_batch(2, 2))
+    loss.backward()
+    optimizer.step()
+    assert all(p.grad is None for p in frozen)
+    assert all(torch.equal(a, b) for a, b in zip(before, frozen, strict=True))
+    # ...while the trainable networks, f_λ and f_ω included, do get gradients.
+    assert policy.model.skill_embedding_selector.head.weight.grad.abs().sum() > 0
+    assert policy.model.base_skill_selector.head.weight.grad.abs().sum() > 0
+    assert {"skill_loss", "cat_loss", "clip_loss", "plan_kl", "action_loss"} <= set(logs)
+    ids = {id(p) for p in policy.get_optim_params()}
+    assert not any(id(p) in ids for p in frozen)
+
+
+def test_forward_does_not_modify_the_batch(prior_dir):
+    policy = make_policy(prior_dir)
+    policy.train()
+    batch = window_batch(2, 1)
+    copy = {k: v.clone() if isinstance(v, torch.Tensor) else list(v) for k, v in batch.items()}
+    policy.forward(batch)
+    assert batch.keys() == copy.keys()
+    for k, v in batch.items():
+        assert torch.equal(v, copy[k]) if isinstance(v, torch.Tensor) else v == copy[k]
+
+
+def test_batches_without_language_windows_train_every_parameter(prior_dir):
+    """Play-only batches (no sentence embedding at all) train, and every trainable parameter joins the
+    graph, so DistributedDataParallel never meets an unused parameter."""
+    policy = make_policy(prior_dir)
+    policy.train()
+    batch = window_batch(3, 0)
+    del batch[OBS_LANGUAGE_EMBEDDING]
+    loss, logs = policy.forward(batch)
+    assert torch.isfinite(loss) and logs["language_windows"] == 0 and "skill_loss" not in logs
+    loss.backward()
+    missing = [n for n, p in policy.named_parameters() if p.requires_grad and p.grad is None]
+    assert missing == []
+    # Language-only batches likewise (the visual goal encoder joins with zero gradient).
+    policy.zero_grad(set_to_none=True)
+    loss, _ = policy.forward(window_batch(0, 3))
+    loss.backward()
+    assert [n for n, p in policy.named_parameters() if p.requires_grad and p.grad is None] == []
+
+
+def test_base_skill_terms_follow_eq5_and_the_ablation_removes_them(prior_dir):
+    batch = window_batch(2, 2)
+    policy = make_policy(prior_dir, gamma_1=0.5, gamma_2=0.25)
+    policy.eval()  # no random truncation or augmentation: the loss is a deterministic function of the batch
+    torch.manual_seed(1)
+    loss, logs = policy.forward(batch)
+    rest = logs["action_loss"] + policy.config.kl_beta * logs["plan_kl"] + policy.config.clip_beta * logs["clip_loss"]
+    assert logs["skill_loss"] > 0 and logs["cat_loss"] >= 0
+    assert loss.item() == pytest.approx(rest + 0.5 * logs["skill_loss"] + 0.25 * logs["cat_loss"], rel=1e-5)
+
+    ablated = make_policy(prior_dir, use_base_skills=False, gamma_1=0.5, gamma_2=0.25)
+    ablated.eval()
+    assert ablated.model.base_skill_selector is None
+    assert not any("base_skill_selector" in k for k in ablated.state_dict())
+    torch.manual_seed(1)
+    loss_a, logs_a = ablated.forward(batch)
+    assert "skill_loss" not in logs_a and "cat_loss" not in logs_a
+    rest_a = logs_a["action_loss"] + ablated.config.kl_beta * logs_a["plan_kl"] + ablated.config.clip_beta * logs_a["clip_loss"]
+    assert loss_a.item() == pytest.approx(rest_a, rel=1e-5)
+
+
+def test_kl_form_of_the_base_skill_regulariser(prior_dir):
+    policy = make_policy(prior_dir, skill_regularizer="kl")
+    policy.train()
+    loss, logs = policy.forward(window_batch(1, 2))
+    loss.backward()
+    assert logs["skill_loss"] > 0
+    assert policy.model.skill_embedding_selector.head.out_features == 2 * policy.config.latent_dim
+
+
+def test_one_network_pass_per_skill_and_replanning_schedule(prior_dir):
+    policy = make_policy(prior_dir, replan_every=10)
+    policy.eval()
+    n_h = policy.config.skill_horizon
+    obs = observation()
+    with (
+        mock.patch.object(policy.model, "encode_observations", wraps=policy.model.encode_observations) as enc,
+        mock.patch.object(policy.model.plan_proposal, "forward", wraps=policy.model.plan_proposal.forward) as plan,
+        mock.patch.object(policy.model, "decode_skills", wraps=policy.model.decode_skills) as dec,
+    ):
+        actions = [policy.select_action(obs) for _ in range(4 * n_h)]
+    assert enc.call_count == 4 and dec.call_count == 4  # one forward pass per N_h actions
+    assert plan.call_count == 2  # replan every 10 steps: at steps 0 and 10
+    actions = torch.stack(actions)
+    assert actions.shape == (4 * n_h, 1, 7)
+    assert set(actions[..., 6].unique().tolist()) <= {-1.0, 1.0}
+
+
+def test_actions_are_the_generator_output_in_the_world_frame(prior_dir):
+    policy = make_policy(prior_dir)
+    policy.eval()
+    obs = observation(batch=2)
+    captured = {}
+    decode = policy.model.decode_skills
+
+    def spy(z):
+        captured["tcp"] = decode(z)
+        return captured["tcp"]
+
+    with mock.patch.object(policy.model, "decode_skills", side_effect=spy):
+        first = policy.select_action(obs)
+    world = tcp_to_world(captured["tcp"], obs["observation.state"][:, None])
+    assert torch.allclose(first[:, :6], world[:, 0, :6], atol=1e-5)
+    assert torch.equal(first[:, 6], torch.where(world[:, 0, 6] > 0, 1.0, -1.0))
+
+
+def test_instruction_change_and_reset_clear_queue_and_plan(prior_dir):
+    policy = make_policy(prior_dir)
+    policy.eval()
+    n_h = policy.config.skill_horizon
+    with mock.patch.object(policy.model.plan_proposal, "forward", wraps=policy.model.plan_proposal.forward) as plan:
+        policy.select_action(observation("open the drawer"))
+        policy.select_action(observation("open the drawer"))
+        assert len(policy._action_queue) == n_h - 2 and plan.call_count == 1
+        policy.select_action(observation("push the sliding door to the left side"))  # the next subtask
+        assert len(policy._action_queue) == n_h - 1 and plan.call_count == 2
+        policy.reset()
+        assert len(policy._action_queue) == 0 and policy._plan is None
+        policy.select_action(observation("push the sliding door to the left side"))
+        assert plan.call_count == 3
+    with pytest.raises(ValueError, match="language instructions"):
+        policy.select_action(observation(NO_INSTRUCTION))
+
+
+def test_save_load_round_trip_is_self_contained_and_acts_identically(prior_dir, tmp_path):
+    prior_copy = shutil.copytree(prior_dir, tmp_path / "prior")
+    policy = make_policy(prior_copy)
+    policy.train()
+    optimizer = policy.config.get_optimizer_preset().build(policy.get_optim_params())
+    loss, _ = policy.forward(window_batch(2, 2))
+    loss.backward()
+    optimizer.step()  # weights differ from the initialisation
+    policy.save_pretrained(tmp_path / "spil")
+    shutil.rmtree(prior_copy)  # a SPIL checkpoint must not need the stage-1 folder any more
+
+    loaded = SPILPolicy.from_pretrained(tmp_path / "spil")
+    assert loaded.config.skill_prior_config["type"] == "spil_skill_prior"
+    state, state_loaded = policy.state_dict(), loaded.state_dict()
+    assert state.keys() == state_loaded.keys()
+    assert all(torch.equal(state[k], state_loaded[k]) for k in state)
+    policy.eval()
+    runs = []
+    for p in (policy, loaded):
+        p.reset()
+        torch.manual_seed(3)  # plans are sampled
+        runs.append(torch.stack([p.select_action(observation(seed=i)) for i in range(12)]))
+    assert torch.equal(runs[0], runs[1])
+
+
+def test_checkpoint_missing_weights_is_an_error(prior_dir, tmp_path):
+    from safetensors.torch import load_file, save_file
+
+    policy = make_policy(prior_dir)
+    policy.save_pretrained(tmp_path / "spil")
+    weights = load_file(tmp_path / "spil" / "model.safetensors")
+    save_file({k: v for k, v in weights.items() if "skill_generator" not in k}, tmp_path / "spil" / "model.safetensors")
+    with pytest.raises(ValueError, match="lacks .* spil weights"):
+        SPILPolicy.from_pretrained(tmp_path / "spil")
+
+
+def test_bad_priors_give_clear_errors(prior_dir, tmp_path):
+    with pytest.raises(ValueError, match="skill_prior_path"):
+        make_policy(None)
+    with pytest.raises(FileNotFoundError, match="no such folder"):
+        make_policy(tmp_path / "does_not_exist")
+    other = tmp_path / "act"
+    shutil.copytree(prior_dir, other)
+    config = json.loads((other / "config.json").read_text())
+    (other / "config.json").write_text(json.dumps({**config, "type": "act"}))
+    with pytest.raises(ValueError, match="policy type 'act', expected 'spil_skill_prior'"):
+        make_policy(other)
+    with pytest.raises(ValueError, match="skill_horizon .N_h. is 5 but the spil policy asks for 6"):
+        make_policy(prior_dir, skill_horizon=6)
+    with pytest.raises(ValueError, match="latent_dim .N_z. is 8 but the spil policy asks for 20"):
+        make_policy(prior_dir, latent_dim=20)
+    world = save_prior(tmp_path / "world", action_frame="world")
+    with pytest.raises(ValueError, match="action_frame is 'world' but the spil policy uses 'tcp'"):
+        make_policy(world)
+    no_weights = shutil.copytree(prior_dir, tmp_path / "no_weights")
+    (no_weights / "model.safetensors").unlink()
+    with pytest.raises(FileNotFoundError, match="model.safetensors: missing"):
+        make_policy(no_weights)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        ({"min_window_size": 40}, "min_window_size=40, max_window_size=32"),
+        ({"base_skill_prior": (0.5, 0.5, 0.5)}, "base_skill_prior"),
+        ({"skill_regularizer": "l2"}, "skill_regularizer"),
+        ({"gamma_1": -1.0}, "gamma_1"),
+        ({"plan_transformer_heads": 7}, "divisible by plan_transformer_heads=7"),
+    ],
+)
+def test_config_validation(overrides, message):
+    with pytest.raises(ValueError, match=message):
+        SPILConfig(**overrides)
+
+
+def test_missing_camera_is_a_clear_error(prior_dir):
+    config = tiny_spil_config(prior_dir)
+    del config.input_features["observation.images.gripper"]
+    with pytest.raises(ValueError, match="observation.images.gripper"):
+        SPILPolicy(config)
+
+
+def test_windows_are_the_configured_delta_indices():
+    config = SPILConfig(max_window_size=32, min_window_size=20)
+    assert config.observation_delta_indices == list(range(32)) == config.action_delta_indices
+    assert config.drop_n_last_frames == 19  # every sampled window has at least 20 real frames
+
+
+def test_hub_folder_and_upload_call_offline(prior_dir, tmp_path):
+    """push_model_to_hub writes config, weights, train config and a SPIL model card; HfApi is mocked."""
+    from lerobot.configs.default import DatasetConfig
+    from lerobot.configs.train import TrainPipelineConfig
+
+    eval_info = tmp_path / "eval_info.json"
+    eval_info.write_text(json.dumps({"per_task": [{"task_group": "calvin", "task_id": 0,
+                                                   "metrics": {"sum_rewards": [5, 2, 0, 1]}}]}))  # fmt: skip
+    policy = make_policy(prior_dir, repo_id="me/spil_test", eval_info_path=str(eval_info))
+    cfg = TrainPipelineConfig(dataset=DatasetConfig(repo_id="local/calvin_d"), policy=policy.config)
+    uploaded = {}
+
+    def upload_folder(**kwargs):
+        folder = kwargs["folder_path"]
+        uploaded.update({p.name: p.read_bytes() for p in folder.iterdir()})
+        return mock.Mock(repo_url=mock.Mock(url="https://huggingface.co/me/spil_test"))
+
+    # ModelCard.validate posts the card's YAML to the Hub: the one other network call of a push.
+    with mock.patch("lerobot.policies.pretrained.HfApi") as api_cls, mock.patch("huggingface_hub.ModelCard.validate"):
+        api = api_cls.return_value
+        api.create_repo.return_value = mock.Mock(repo_id="me/spil_test")
+        api.upload_folder.side_effect = upload_folder
+        policy.push_model_to_hub(cfg)
+    assert api.create_repo.call_args.kwargs["repo_id"] == "me/spil_test"
+    assert {"config.json", "model.safetensors", "train_config.json", "README.md"} <= set(uploaded)
+    card = uploaded["README.md"].decode()
+    assert "local/calvin_d" in card and str(prior_dir) in card
+    assert "| 75.0% | 50.0% | 25.0% | 25.0% | 25.0% | 2.00 | 4 |" in card
+    saved = json.loads(uploaded["config.json"])
+    assert saved["type"] == "spil" and saved["skill_prior_config"]["type"] == "spil_skill_prior"
