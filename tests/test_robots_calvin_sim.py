@@ -177,3 +177,31 @@ def test_return_to_initial_position_is_not_a_policy_step(make_sim):
     back = np.linalg.norm(robot.sim.robot_obs()[:3] - np.array([start[k] for k in STATE_KEYS[:3]]))
     assert away > 0.05 and back < 0.01
     assert robot.steps == 5 and robot.return_steps == 15
+
+
+@pytest.mark.parametrize("control", ["rel", "ee_pipeline"])
+@pytest.mark.parametrize("task", ["open_drawer", "turn_on_led"])
+def test_scripted_expert_through_send_action_is_judged_done(make_sim, task, control):
+    """ENV-EVAL's scripted expert drives the twin only through Robot.send_action; the robot's oracle sees the
+    task done, at the step the expert's own success check (on the same sim) first holds."""
+    from lerobot_spil.envs.calvin.expert import ScriptedExpert
+    from lerobot_spil.envs.calvin.tasks import TaskOracle
+
+    robot = make_sim(task=task, control=control, initial_state="eval")
+    start_info, oracle = robot.sim.get_info(), TaskOracle()
+    first_seen = None
+    for step, action in enumerate(ScriptedExpert(robot.sim, seed=0).plan(task), start=1):
+        robot.send_action(rel_action_to_features(action))
+        if first_seen is None and task in oracle.completed(start_info, robot.sim.get_info(), [task]):
+            first_seen = step
+        if step >= 360 or first_seen is not None:
+            break
+    summary = robot.summary()
+    assert first_seen is not None, f"the expert did not achieve {task} through send_action"
+    assert summary["target_task_done"] is True and summary["target_task_first_step"] == first_seen
+    assert summary["steps"] == first_seen
+
+
+def test_task_given_as_an_instruction_sentence(tmp_path):
+    robot = CalvinSimRobot(CalvinSimRobotConfig(task="Open the drawer.", calibration_dir=tmp_path))
+    assert robot.target_task == "open_drawer"
