@@ -90,6 +90,7 @@ COMMITTED_DIRS = ("data", "videos", "meta/episodes")
 # Metadata files LeRobot rewrites after every episode: snapshotted at each checkpoint.
 SNAPSHOT_FILES = ("meta/info.json", "meta/stats.json", "meta/tasks.parquet")
 TEMP_IMAGES_DIR = "images"  # LeRobot's staging folder of the open episode's frames
+PARALLEL_ENCODING_MIN_FRAMES = 300  # 10 s at 30 fps: below, encoding both cameras in-process is faster
 
 
 class DatasetWriteInterrupted(KeyboardInterrupt):
@@ -202,7 +203,9 @@ class SpilDatasetWriter:
         image_writer_threads: LeRobot's asynchronous image writer threads (0 = write in the caller's thread).
         video_backend, batch_encoding_size, rgb_encoder, data_files_size_in_mb, video_files_size_in_mb:
             passed to ``LeRobotDataset.create``/``resume``.
-        parallel_encoding: encode the two cameras of an episode in two processes.
+        parallel_encoding: encode the two cameras of an episode in two processes (LeRobot's process pool).
+            None (default): only for episodes of at least ``PARALLEL_ENCODING_MIN_FRAMES`` frames: the pool
+            costs ~0.7 s per episode to start (measured: a 12-frame episode takes 1.0 s with it, 0.32 s without).
     """
 
     def __init__(
@@ -225,7 +228,7 @@ class SpilDatasetWriter:
         rgb_encoder=None,
         data_files_size_in_mb: int | None = None,
         video_files_size_in_mb: int | None = None,
-        parallel_encoding: bool = True,
+        parallel_encoding: bool | None = None,
     ):
         if checkpoint_every < 1:
             raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
@@ -470,7 +473,10 @@ class SpilDatasetWriter:
         ep = self._open
         index = self.num_episodes
         try:
-            self.dataset.save_episode(parallel_encoding=self.parallel_encoding)
+            parallel = self.parallel_encoding
+            if parallel is None:
+                parallel = ep.num_frames >= PARALLEL_ENCODING_MIN_FRAMES
+            self.dataset.save_episode(parallel_encoding=parallel)
         except BaseException:
             self._broken = True  # LeRobot may have written the parquet rows but not the metadata
             raise
