@@ -145,3 +145,18 @@ def test_scene_shows_the_symbolic_state(scene):
         for task in ("open_drawer", "lift_red_block_table", "push_into_drawer", "turn_on_led"):
             assert C.task_preconditions_hold(task, info, scene) == C.task_preconditions_hold(task, state)
     sim.close()
+
+
+@pytest.mark.parametrize(
+    ("index", "seed", "values"),
+    [
+        (0, 432992106, [0.22999541, -0.11999514, 1.44187093, 0.05000009, -0.12000018, 1.4098807, 0.07034163, 0.09240447, 1.56306162]),
+        (100, 3717197060, [0.05000009, -0.12000018, 1.54772705, -0.24085166, 0.09240447, 1.55295559, 0.22999541, -0.11999514, 1.38804133]),
+    ],
+)  # fmt: skip
+def test_concrete_states_match_calvins_get_env_state_for_initial_condition(index, seed, values):
+    """Reference values from running calvin_agent's get_env_state_for_initial_condition on these states."""
+    state = C.initial_scene_states()[index]
+    assert C.state_seed(state) == seed
+    _, scene_obs = C.initial_condition_to_obs(state, "D", ["block_red", "block_blue", "block_pink"])
+    np.testing.assert_allclose(scene_obs[[6, 7, 11, 12, 13, 17, 18, 19, 23]], values, atol=1e-7)

@@ -262,9 +262,9 @@ def _fnv1_32(data: bytes) -> int:
 
 
 def state_seed(state: Mapping[str, object]) -> int:
-    """CALVIN's per-state seed: ``pyhash.fnv1_32()(str(state.values()))`` (hashes the UTF-16-LE string)."""
-    text = f"dict_values({[state[k] for k in SYMBOLIC_KEYS]!r})"
-    return _fnv1_32(text.encode("utf-16-le"))
+    """CALVIN's per-state seed: ``pyhash.fnv1_32()(str(state.values()))``, the string hashed as UTF-16-LE."""
+    ordered = {k: state[k] for k in SYMBOLIC_KEYS}  # CALVIN's key order
+    return _fnv1_32(str(ordered.values()).encode("utf-16-le"))
 
 
 def initial_condition_to_obs(
