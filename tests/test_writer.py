@@ -131,6 +131,21 @@ def test_exception_in_loop_drops_open_episode_and_keeps_saved_ones(tmp_path):
     assert len(schema.load_play_records(root)) == 2
 
 
+def test_writer_dropped_without_close_still_finalizes(tmp_path):
+    import gc
+
+    root = tmp_path / "ds"
+    w = SpilDatasetWriter(REPO, root, use_videos=False, handle_signals=False)
+    w.start_play_episode("unit")
+    w.add_frame(frame(3))
+    w.end_episode()
+    del w
+    gc.collect()
+    assert LeRobotDataset(REPO, root=root).num_episodes == 1
+    with SpilDatasetWriter(REPO, root, use_videos=False, resume=True) as w:  # nothing to roll back
+        assert (w.num_episodes, w.resume_report.rolled_back_episodes) == (1, 0)
+
+
 CHILD = textwrap.dedent(
     """
     import sys, time

@@ -309,7 +309,7 @@ def main(argv: list[str] | None = None) -> int:
     except DatasetWriteInterrupted as e:
         print(f"interrupted; {args.root} holds every finished episode: rerun with --resume to continue", file=sys.stderr)
         return e.exit_code
-    except (CalvinFormatError, FileExistsError, ValueError) as e:
+    except (CalvinFormatError, FileExistsError, ValueError, RuntimeError) as e:
         print(f"error: {e}", file=sys.stderr)
         if (args.root / "meta" / "info.json").exists():
             print(f"{args.root} holds every episode finished before the error; fix the input and rerun with --resume",

@@ -249,7 +249,7 @@ class SpilDatasetWriter:
             image_writer_threads=image_writer_threads,
         )
         self._open: _OpenEpisode | None = None
-        self._closed = False
+        self._closed = True  # until the dataset is open
         self._broken = False  # a save_episode failed half-way: roll back instead of finalizing
         self._critical = 0
         self._pending_signal: int | None = None
@@ -262,6 +262,8 @@ class SpilDatasetWriter:
             self._check_schema(use_videos, static_shape, gripper_shape)
             self.dataset = LeRobotDataset.resume(repo_id, root=self.root, **self._open_kwargs)
         else:
+            if resume and self.root.exists() and any(self.root.iterdir()):
+                raise FileNotFoundError(f"{self.root}: cannot resume, it is not a dataset (no meta/info.json)")
             if self.root.exists() and any(self.root.iterdir()):
                 raise FileExistsError(
                     f"{self.root} exists and is not an empty dataset folder; pass resume=True (--resume) to "
@@ -286,6 +288,7 @@ class SpilDatasetWriter:
         self._num_language = self.resume_report.num_language_episodes
         self._since_checkpoint = 0
         self._last_checkpoint_time = time.monotonic()
+        self._closed = False
         if handle_signals:
             self._install_signal_handlers()
 
@@ -445,6 +448,12 @@ class SpilDatasetWriter:
         if self._pending_signal is not None and not interrupted:  # arrived during the final save: honour it
             signum, self._pending_signal = self._pending_signal, None
             raise DatasetWriteInterrupted(signum)
+
+    def __del__(self):
+        """Safety net (like LeRobot's writers): a writer dropped without close() still finalizes and snapshots."""
+        if not getattr(self, "_closed", True):
+            with contextlib.suppress(Exception):
+                self.close()
 
     def __enter__(self) -> "SpilDatasetWriter":
         return self
