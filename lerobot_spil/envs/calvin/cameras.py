@@ -2,8 +2,8 @@
 
 `static` is calvin_env's fixed camera (200×200, vertical fov 10°), `gripper` the camera on the hand (84×84, fov
 75°); both are named cameras in the MJCF. The fast path (default) switches off shadows, reflections and the skybox
-and renders without multisampling: on a CPU (llvmpipe) that is about 0.5 ms a frame instead of ~30 ms, because the
-shadow map alone is a 2048² render.
+renders without multisampling and tessellates round shapes coarsely: on a CPU (Mesa llvmpipe) a 200×200 frame
+then takes ~1.5 ms of CPU instead of ~30 ms (the shadow map alone is a 2048² render).
 """
 
 from __future__ import annotations
@@ -32,10 +32,13 @@ class CameraRig:
         # the offscreen buffer must hold the largest image
         model.vis.global_.offheight = max(model.vis.global_.offheight, *(h for h, _ in sizes.values()))
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, *(w for _, w in sizes.values()))
+        quality = model.vis.quality
         if fast:
-            model.vis.quality.offsamples = 0
+            # no multisampling, and coarser tessellation of capsules/cylinders/spheres and box faces: on llvmpipe
+            # the default 28 slices x 16 stacks and 4x4 quads per box face cost more than the pixels do
+            quality.offsamples, quality.numslices, quality.numstacks, quality.numquads = 0, 10, 5, 1
         else:
-            model.vis.quality.offsamples = max(model.vis.quality.offsamples, 4)
+            quality.offsamples = max(quality.offsamples, 4)
         self.fast = fast
         self._renderers: dict[str, mujoco.Renderer] = {}
         for name, (h, w) in sizes.items():

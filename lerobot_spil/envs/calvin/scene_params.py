@@ -70,7 +70,7 @@ class SceneParams:
     """
 
     name: str
-    desk_rgb: tuple[float, float, float]  # mean colour of the desk texture
+    desk_rgb: tuple[float, float, float]  # mean colour of the scene's desk texture (drawn as a flat colour)
     button_xy: tuple[float, float]
     switch_x: float
     slider_x: float  # door's left edge (joint origin) at state 0
@@ -139,7 +139,7 @@ SCENE_PARAMS: dict[str, SceneParams] = {
     ),
     "B": SceneParams(
         name="B",
-        desk_rgb=(0.93, 0.84, 0.74),  # light_wood
+        desk_rgb=(0.86, 0.70, 0.50),  # light_wood (its mean 0.97, 0.90, 0.83 renders near-white under the headlight)
         button_xy=(0.28, -0.12),
         switch_x=-0.32,
         slider_x=0.088,
@@ -302,16 +302,16 @@ def build_scene_xml(params: SceneParams) -> str:
         _box("drawer_back", (-0.185, 0.04, 0.005), (0.185, 0.05, 0.07)),
         _box("drawer_front", (-0.22, -0.18, -0.02), (0.22, -0.16, 0.08)),
         # handle: the original's protrudes to y = -0.26, leaving a hand-wide gap behind its bar
-        '<geom name="drawer_handle_l" class="handle" fromto="-0.09 -0.18 0.03 -0.09 -0.25 0.03" size="0.008"/>',
-        '<geom name="drawer_handle_r" class="handle" fromto="0.09 -0.18 0.03 0.09 -0.25 0.03" size="0.008"/>',
-        '<geom name="drawer_handle" class="handle" fromto="-0.1 -0.25 0.03 0.1 -0.25 0.03" size="0.011"/>',
+        '<geom name="drawer_handle_l" class="handle" fromto="-0.09 -0.18 0.03 -0.09 -0.25 0.03" size="0.01"/>',
+        '<geom name="drawer_handle_r" class="handle" fromto="0.09 -0.18 0.03 0.09 -0.25 0.03" size="0.01"/>',
+        '<geom name="drawer_handle" class="handle" fromto="-0.1 -0.25 0.03 0.1 -0.25 0.03" size="0.014"/>',
     ]
     # sliding door in the slope frame (x = world x, y up the slope, z = outward normal); panel local x 0..0.28
     door = [
         _box("slide_panel", (0.0, -0.105, 0.003), (0.28, 0.105, 0.016)),
-        '<geom name="slide_handle_t" class="handle" fromto="0.06 0.055 0.016 0.06 0.055 0.06" size="0.008"/>',
-        '<geom name="slide_handle_b" class="handle" fromto="0.06 -0.055 0.016 0.06 -0.055 0.06" size="0.008"/>',
-        '<geom name="slide_handle" class="handle" fromto="0.06 -0.065 0.06 0.06 0.065 0.06" size="0.011"/>',
+        '<geom name="slide_handle_t" class="handle" fromto="0.06 0.065 0.016 0.06 0.065 0.06" size="0.01"/>',
+        '<geom name="slide_handle_b" class="handle" fromto="0.06 -0.065 0.016 0.06 -0.065 0.06" size="0.01"/>',
+        '<geom name="slide_handle" class="handle" fromto="0.06 -0.075 0.06 0.06 0.075 0.06" size="0.013"/>',
     ]
     blocks = []
     for block in p.blocks:
@@ -335,9 +335,7 @@ def build_scene_xml(params: SceneParams) -> str:
   <include file="{COMMON_XML}"/>
   <include file="{ROBOT_XML}"/>
   <asset>
-    <texture name="desk_tex" type="2d" builtin="flat" rgb1="{_f(r, g, b)}" mark="random" random="0.25"
-             markrgb="{_f(r * 0.8, g * 0.8, b * 0.8)}" width="256" height="256"/>
-    <material name="desk" texture="desk_tex" texrepeat="2 2" specular="0.15" shininess="0.2"/>
+    <material name="desk" rgba="{_f(r, g, b)} 1" specular="0.15" shininess="0.2"/>
     <mesh name="cabinet_left" vertex="{_cabinet_prism_vertices(-hx, ox0)}"/>
     <mesh name="cabinet_right" vertex="{_cabinet_prism_vertices(ox1, hx)}"/>
   </asset>

@@ -43,9 +43,10 @@
   </default>
 
   <asset>
+    <!-- a small checker texture: on a software renderer (llvmpipe) a 512² one costs ~1 ms more a frame -->
     <texture name="floor_tex" type="2d" builtin="checker" rgb1="0.97 0.97 0.97" rgb2="0.82 0.82 0.84"
-             width="512" height="512"/>
-    <material name="floor" texture="floor_tex" texrepeat="3 3" reflectance="0.05"/>
+             width="32" height="32"/>
+    <material name="floor" texture="floor_tex" texrepeat="7 7" reflectance="0.05"/>
     <material name="handle" rgba="0.28 0.28 0.3 1" specular="0.4"/>
     <material name="button" rgba="0.05 0.05 0.05 1" specular="0.5"/>
     <material name="switch" rgba="0.3 0.3 0.32 1"/>
@@ -55,8 +56,9 @@
   <worldbody>
     <light name="sun" directional="true" pos="0 0 3" dir="-0.3 0.3 -1" diffuse="0.55 0.55 0.55"
            specular="0.1 0.1 0.1" castshadow="true"/>
-    <!-- calvin_env plane.urdf: the floor at z = 0 -->
-    <geom name="floor" type="plane" size="0 0 0.05" material="floor" contype="1" conaffinity="3"/>
+    <!-- calvin_env plane.urdf: the floor at z = 0 (finite: an infinite plane is drawn as a huge grid, ~2 ms a
+         frame on a software renderer; 3 m x 3 m covers both cameras' views) -->
+    <geom name="floor" type="plane" size="3 3 0.05" material="floor" contype="1" conaffinity="3"/>
     <!-- calvin_env static camera: look_from (2.871459, -2.166602, 2.555160), look_at (-0.026242, -0.030233, 0.392),
          up (0.404140, 0.226298, 0.886262), vertical fov 10 deg -->
     <camera name="static" pos="2.871459 -2.166602 2.555160"

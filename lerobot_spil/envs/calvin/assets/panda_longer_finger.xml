@@ -32,7 +32,7 @@
 
   <asset>
     <material name="panda_white" rgba="0.92 0.92 0.92 1" specular="0.3" shininess="0.4"/>
-    <material name="panda_grey" rgba="0.35 0.35 0.37 1" specular="0.3"/>
+    <material name="panda_grey" rgba="0.78 0.78 0.8 1" specular="0.3"/>
     <material name="panda_dark" rgba="0.15 0.15 0.16 1"/>
   </asset>
 
@@ -67,7 +67,10 @@
                           material="panda_dark"/>
                     <!-- flange (joint8, +0.107 z) and hand (-pi/4 about z) -->
                     <body name="panda_hand" pos="0 0 0.107" quat="0.9238795 0 0 -0.3826834" gravcomp="1">
-                      <geom name="hand_c" type="box" size="0.032 0.1 0.03" pos="0 0 0.03" mass="0.73"/>
+                      <!-- hand: body x +-0.032, y +-0.1; the finger guide below it is narrower (as on the real
+                           hand), which keeps it out of the gripper camera's view as in calvin_env's renders -->
+                      <geom name="hand_c" type="box" size="0.032 0.1 0.0225" pos="0 0 0.0225" mass="0.6"/>
+                      <geom name="hand_guide_c" type="box" size="0.015 0.04 0.0105" pos="0 0 0.0555" mass="0.13"/>
                       <site name="tcp" pos="0 0 0.14" size="0.005" rgba="1 0 0 0.5" group="4"/>
                       <camera name="gripper" pos="-0.1 0 0"
                               xyaxes="-0.000796 1 0 0.963558 0.000767 -0.267499" fovy="75"/>
