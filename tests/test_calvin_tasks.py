@@ -237,3 +237,17 @@ def test_symbolic_table():
     assert next_symbolic_states(held2, "stack_block") == [
         {**held2, "red_block": "stacked_top", "blue_block": "stacked_bottom", "grasped": 0}
     ]
+
+
+def test_relative_euler_matches_scipy():
+    from lerobot_spil.envs.calvin.tasks import relative_euler_xyz_deg
+
+    rng = np.random.default_rng(0)
+    starts, ends = Rotation.random(300, random_state=1), Rotation.random(300, random_state=2)
+    for s, e in zip(starts, ends, strict=True):
+        expected = (e * s.inv()).as_euler("xyz", degrees=True)
+        if abs(expected[1]) > 85:  # gimbal lock: the roll/yaw split is arbitrary (and fails |pitch| < 30 anyway)
+            continue
+        np.testing.assert_allclose(relative_euler_xyz_deg(s.as_quat(), e.as_quat()), expected, atol=1e-6)
+    q = Rotation.from_euler("z", rng.uniform(-3, 3)).as_quat()
+    np.testing.assert_allclose(relative_euler_xyz_deg(q, q), 0, atol=1e-9)

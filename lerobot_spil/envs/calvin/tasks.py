@@ -18,7 +18,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 COLORS = ("red", "blue", "pink")
 BLOCKS = tuple(f"block_{c}" for c in COLORS)
@@ -129,15 +128,45 @@ def _pos(obj: Mapping) -> np.ndarray:
 # The base task functions of calvin_env (one per kind of task)
 
 
+def _quat_mul_xyzw(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array([
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    ])  # fmt: skip
+
+
+def relative_euler_xyz_deg(start_orn, end_orn) -> np.ndarray:
+    """Euler angles (extrinsic xyz, degrees) of end·start⁻¹ for xyzw quaternions.
+
+    Same as ``(Rotation.from_quat(end) * Rotation.from_quat(start).inv()).as_euler("xyz", degrees=True)``
+    (what calvin_env computes) away from pitch ±90°, where the roll/yaw split is arbitrary but |pitch| ≥ 30°
+    fails the rotation test either way — and ~50× faster, which matters to the annotator's many oracle calls.
+    """
+    s = np.asarray(start_orn, dtype=float)
+    e = np.asarray(end_orn, dtype=float)
+    s = s / np.linalg.norm(s)
+    e = e / np.linalg.norm(e)
+    x, y, z, w = _quat_mul_xyzw(e, np.array([-s[0], -s[1], -s[2], s[3]]))
+    r20 = 2 * (x * z - w * y)
+    r21 = 2 * (y * z + w * x)
+    r22 = 1 - 2 * (x * x + y * y)
+    r10 = 2 * (x * y + w * z)
+    r00 = 1 - 2 * (y * y + z * z)
+    return np.degrees([np.arctan2(r21, r22), np.arcsin(np.clip(-r20, -1.0, 1.0)), np.arctan2(r10, r00)])
+
+
 def rotate_object(obj_name: str, z_degrees: float, start: Mapping, end: Mapping) -> bool:
     """Yaw of end·start⁻¹ beyond ``z_degrees`` (sign = direction), little roll/pitch and motion, not held only."""
     s, e = _obj(start, obj_name), _obj(end, obj_name)
-    rel = Rotation.from_quat(e["current_orn"]) * Rotation.from_quat(s["current_orn"]).inv()
-    x, y, z = rel.as_euler("xyz", degrees=True)
     if np.linalg.norm(_pos(e) - _pos(s)) > ROTATE_MAX_MOVE:
         return False
     if not (_bodies(e["contacts"]) - {ROBOT}):  # must rest on something besides the gripper
         return False
+    x, y, z = relative_euler_xyz_deg(s["current_orn"], e["current_orn"])
     small_xy = abs(x) < ROTATE_XY_MAX_DEG and abs(y) < ROTATE_XY_MAX_DEG
     if z_degrees > 0:
         return bool(z_degrees < z < ROTATE_Z_MAX_DEG and small_xy)
