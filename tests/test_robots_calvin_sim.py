@@ -205,3 +205,34 @@ def test_scripted_expert_through_send_action_is_judged_done(make_sim, task, cont
 def test_task_given_as_an_instruction_sentence(tmp_path):
     robot = CalvinSimRobot(CalvinSimRobotConfig(task="Open the drawer.", calibration_dir=tmp_path))
     assert robot.target_task == "open_drawer"
+
+
+def test_reset_on_return_judges_one_episode_per_attempt(make_sim, tmp_path):
+    """LeRobot's episodic reset phase (state-keyed actions) starts a fresh, separately judged episode."""
+    path = tmp_path / "summary.json"
+    robot = make_sim(task="open_drawer", initial_state="eval", eval_state_index=0, reset_on_return=True, summary_path=str(path))
+    start = {k: v for k, v in robot.get_observation().items() if k.endswith(".pos")}
+    drawer0 = robot.sim.scene_obs()[1]
+    for _ in range(3):
+        robot.send_action(rel(0, 1, 0, 0, 0, 0, -1))
+    scene = robot.sim.scene_obs()
+    scene[1] = drawer0 + 0.2
+    robot.sim.reset(robot_obs=robot.sim.robot_obs(), scene_obs=scene)
+    robot.send_action(rel(0, 0, 0, 0, 0, 0, 1))  # episode 0: open_drawer done at step 4
+    for _ in range(5):  # reset phase: the first state-keyed action resets the scene
+        robot.send_action(start)
+    expected_robot, expected_scene = initial_condition_to_obs(initial_scene_states()[1], "D", robot.sim.block_names)
+    np.testing.assert_allclose(robot.sim.scene_obs()[:2], expected_scene[:2], atol=1e-3)  # CALVIN state 1, drawer shut
+    np.testing.assert_allclose(robot.sim.robot_obs()[7:14], expected_robot[7:14], atol=0.05)
+    for _ in range(2):
+        robot.send_action(rel(0, 0, 1, 0, 0, 0, 1))  # episode 1: nothing done
+    for _ in range(3):
+        robot.send_action(start)  # LeRobot's teardown return: starts an episode nobody runs
+    robot.disconnect()
+    summary = json.loads(path.read_text())
+    assert summary["num_episodes"] == 2 and summary["return_steps"] == 8
+    e0, e1 = summary["episodes"]
+    assert (e0["steps"], e0["target_task_done"], e0["target_task_first_step"]) == (4, True, 4)
+    assert (e1["steps"], e1["target_task_done"]) == (2, False)
+    assert summary["target_task_success_rate"] == 0.5
+    assert summary["steps"] == 2 and summary["episode"] == 1  # top level = the last episode

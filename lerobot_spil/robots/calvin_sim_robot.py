@@ -14,6 +14,7 @@ records the first step each task was seen done. On disconnect it logs that summa
 import json
 import logging
 import os
+from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -62,18 +63,38 @@ def resolve_task(task: str | None) -> str | None:
     )
 
 
-def initial_obs(cfg: CalvinSimRobotConfig, block_names: list[str]) -> tuple[np.ndarray | None, np.ndarray | None]:
-    """(robot_obs, scene_obs) for ``CalvinSim.reset`` from ``initial_state`` (None = the sim's defaults)."""
+def initial_obs(
+    cfg: CalvinSimRobotConfig, block_names: list[str], episode: int = 0
+) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """(robot_obs, scene_obs) for ``CalvinSim.reset`` from ``initial_state`` (None = the sim's defaults).
+
+    Episode ``k`` (``reset_on_return``) starts from CALVIN initial state ``eval_state_index + k`` ("eval") or
+    draws with ``seed + k`` ("random").
+    """
     if cfg.initial_state == "default":
         return None, None
     states = initial_scene_states()
     if cfg.initial_state == "eval":
-        return initial_condition_to_obs(states[cfg.eval_state_index], cfg.scene, block_names)
-    rng = np.random.default_rng(cfg.seed)
+        return initial_condition_to_obs(states[(cfg.eval_state_index + episode) % len(states)], cfg.scene, block_names)
+    rng = np.random.default_rng(cfg.seed + episode)
     robot_obs, scene_obs = initial_condition_to_obs(states[int(rng.integers(len(states)))], cfg.scene, block_names)
     robot_obs = robot_obs.copy()
     robot_obs[7:14] += rng.normal(0.0, cfg.joint_noise_rad, size=7)  # the sim recomputes the TCP pose by FK
     return robot_obs, scene_obs
+
+
+@dataclass
+class JudgedEpisode:
+    """What the oracle saw during one episode (from connect, or from a reset on return, to the next)."""
+
+    index: int
+    start_info: dict = field(repr=False)
+    initial_robot_obs: np.ndarray
+    steps: int = 0  # policy (relative) actions applied
+    first_done: dict[str, int] = field(default_factory=dict)  # task -> 1-based step the oracle first saw it done
+    actions: list[list[float]] = field(default_factory=list)
+    final_robot_obs: np.ndarray | None = None
+    final_scene_obs: np.ndarray | None = None
 
 
 class CalvinSimRobot(Robot):
@@ -89,15 +110,39 @@ class CalvinSimRobot(Robot):
         self.sim: CalvinSim | None = None
         self.oracle = TaskOracle()
         self.commander = EETargetCommander(make_ee_action_pipeline(config.safety)) if config.control == "ee_pipeline" else None
-        self._reset_log()
-
-    def _reset_log(self) -> None:
-        self._start_info: dict | None = None
-        self.steps = 0  # policy (relative) actions applied since connect
+        self.episodes: list[JudgedEpisode] = []
         self.return_steps = 0  # state-keyed actions (LeRobot's return to the initial position)
-        self.first_done: dict[str, int] = {}  # task -> 1-based step at which the oracle first saw it done
-        self.actions: list[list[float]] = []
-        self.initial_robot_obs: np.ndarray | None = None
+
+    @property
+    def episode(self) -> JudgedEpisode:
+        """The episode being judged now."""
+        return self.episodes[-1]
+
+    @property
+    def steps(self) -> int:
+        return self.episode.steps if self.episodes else 0
+
+    @property
+    def first_done(self) -> dict[str, int]:
+        return self.episode.first_done if self.episodes else {}
+
+    @property
+    def actions(self) -> list[list[float]]:
+        return self.episode.actions if self.episodes else []
+
+    def _start_episode(self) -> None:
+        """Put the scene in the episode's initial state and start judging from there."""
+        index = len(self.episodes)
+        robot_obs, scene_obs = initial_obs(self.config, self.sim.block_names, index)
+        self.sim.reset(robot_obs=robot_obs, scene_obs=scene_obs)
+        if self.commander is not None:
+            self.commander.reset()
+        self.episodes.append(JudgedEpisode(index, self.sim.get_info(), self.sim.robot_obs()))
+
+    def _end_episode(self) -> None:
+        ep = self.episode
+        ep.final_robot_obs, ep.final_scene_obs = self.sim.robot_obs(), self.sim.scene_obs()
+        self._log_episode(ep)
 
     # ------------------------------------------------------------------ features
     @cached_property
@@ -129,24 +174,21 @@ class CalvinSimRobot(Robot):
         if self.is_connected:
             raise DeviceAlreadyConnectedError(f"{self.name} is already connected")
         c = self.config
-        sim = CalvinSim(scene=c.scene, static_size=c.static_size, gripper_size=c.gripper_size, fast_render=c.fast_render)
-        robot_obs, scene_obs = initial_obs(c, sim.block_names)
-        sim.reset(robot_obs=robot_obs, scene_obs=scene_obs)
-        self.sim = sim
-        self._reset_log()
-        self._start_info = sim.get_info()
-        self.initial_robot_obs = sim.robot_obs()
-        if self.commander is not None:
-            self.commander.reset()
+        self.sim = CalvinSim(scene=c.scene, static_size=c.static_size, gripper_size=c.gripper_size, fast_render=c.fast_render)
+        self.episodes, self.return_steps = [], 0
+        self._start_episode()
         logger.info("calvin_sim connected: scene %s, initial state %s, control %s", c.scene, c.initial_state, c.control)
 
     def disconnect(self) -> None:
         """Log (and with ``summary_path`` write) the oracle's summary, then free the simulation."""
         if not self.is_connected:
             raise DeviceNotConnectedError(f"{self.name} is not connected")
-        summary = self.summary()
         try:
-            self._log_summary(summary)
+            if len(self.episodes) > 1 and self.episode.steps == 0:
+                self.episodes.pop()  # the reset at LeRobot's final return started an episode nobody ran
+            else:
+                self._end_episode()
+            summary = self.summary()
             if self.config.summary_path:
                 write_json_atomic(self.config.summary_path, summary)
                 logger.info("calvin_sim summary written to %s", self.config.summary_path)
@@ -172,8 +214,11 @@ class CalvinSimRobot(Robot):
         """
         if not self.is_connected:
             raise DeviceNotConnectedError(f"{self.name} is not connected")
-        robot_obs = self.sim.robot_obs()
         returning = is_state_target(action)
+        if returning and self.config.reset_on_return and self.episode.steps > 0:
+            self._end_episode()
+            self._start_episode()
+        robot_obs = self.sim.robot_obs()
         if returning:
             pos_step = self.commander.scale.pos_step_m if self.commander else self.sim.control.max_rel_pos
             rel = state_target_to_rel_action(action, robot_obs[:3], pos_step)
@@ -195,18 +240,38 @@ class CalvinSimRobot(Robot):
         if returning:
             self.return_steps += 1
         else:
-            self.steps += 1
-            if len(self.actions) < self.config.max_logged_actions:
-                self.actions.append([float(v) for v in rel])
-            for task in self.oracle.completed(self._start_info, self.sim.get_info()):
-                self.first_done.setdefault(task, self.steps)
+            ep = self.episode
+            ep.steps += 1
+            if len(ep.actions) < self.config.max_logged_actions:
+                ep.actions.append([float(v) for v in rel])
+            for task in self.oracle.completed(ep.start_info, self.sim.get_info()):
+                ep.first_done.setdefault(task, ep.steps)
         return rel_action_to_features(applied)
 
     # ------------------------------------------------------------------ summary
+    def _episode_summary(self, ep: JudgedEpisode) -> dict[str, Any]:
+        target = self.target_task
+        final_robot = ep.final_robot_obs if ep.final_robot_obs is not None else self.sim.robot_obs()
+        final_scene = ep.final_scene_obs if ep.final_scene_obs is not None else self.sim.scene_obs()
+        return {
+            "episode": ep.index,
+            "target_task_done": None if target is None else target in ep.first_done,
+            "target_task_first_step": ep.first_done.get(target) if target else None,
+            "completed_tasks": dict(sorted(ep.first_done.items(), key=lambda kv: kv[1])),
+            "steps": ep.steps,
+            "sim_time_s": ep.steps / 30.0,
+            "actions": ep.actions,
+            "initial_robot_obs": ep.initial_robot_obs.tolist(),
+            "final_robot_obs": np.asarray(final_robot).tolist(),
+            "final_scene_obs": np.asarray(final_scene).tolist(),
+        }
+
     def summary(self) -> dict[str, Any]:
-        """What the oracle saw since connect: tasks done (first step), step counts, start/final state."""
+        """What the oracle saw: the session's settings, the last episode's fields at top level, and ``episodes``
+        (one entry per judged episode; one unless ``reset_on_return``)."""
         c = self.config
-        done = None if self.target_task is None else self.target_task in self.first_done
+        episodes = [self._episode_summary(ep) for ep in self.episodes]
+        done = [e["target_task_done"] for e in episodes]
         return {
             "robot": self.name,
             "scene": c.scene,
@@ -216,29 +281,22 @@ class CalvinSimRobot(Robot):
             "control": c.control,
             "task": c.task,
             "target_task": self.target_task,
-            "target_task_done": done,
-            "target_task_first_step": self.first_done.get(self.target_task) if self.target_task else None,
-            "completed_tasks": dict(sorted(self.first_done.items(), key=lambda kv: kv[1])),
-            "steps": self.steps,
-            "sim_time_s": self.steps / 30.0,
+            **(episodes[-1] if episodes else {}),
             "return_steps": self.return_steps,
-            "actions": self.actions,
-            "initial_robot_obs": None if self.initial_robot_obs is None else self.initial_robot_obs.tolist(),
-            "final_robot_obs": self.sim.robot_obs().tolist() if self.sim is not None else None,
-            "final_scene_obs": self.sim.scene_obs().tolist() if self.sim is not None else None,
+            "num_episodes": len(episodes),
+            "target_task_success_rate": None if self.target_task is None or not done else sum(done) / len(done),
+            "episodes": episodes,
         }
 
-    def _log_summary(self, summary: dict[str, Any]) -> None:
-        done = summary["completed_tasks"]
-        seen = ", ".join(f"{t} (step {s})" for t, s in done.items()) or "none"
-        if summary["target_task"] is None:
-            logger.info("calvin_sim oracle after %d steps: tasks done: %s", summary["steps"], seen)
+    def _log_episode(self, ep: JudgedEpisode) -> None:
+        seen = ", ".join(f"{t} (step {s})" for t, s in sorted(ep.first_done.items(), key=lambda kv: kv[1])) or "none"
+        prefix = f"calvin_sim oracle, episode {ep.index}," if self.config.reset_on_return else "calvin_sim oracle"
+        if self.target_task is None:
+            logger.info("%s after %d steps: tasks done: %s", prefix, ep.steps, seen)
         else:
-            verdict = f"DONE at step {summary['target_task_first_step']}" if summary["target_task_done"] else "NOT done"
-            logger.info(
-                "calvin_sim oracle after %d steps: task %r %s (tasks done: %s)",
-                summary["steps"], summary["target_task"], verdict, seen,
-            )  # fmt: skip
+            done = self.target_task in ep.first_done
+            verdict = f"DONE at step {ep.first_done[self.target_task]}" if done else "NOT done"
+            logger.info("%s after %d steps: task %r %s (tasks done: %s)", prefix, ep.steps, self.target_task, verdict, seen)
 
 
 def write_json_atomic(path: str | os.PathLike, data: dict) -> None:

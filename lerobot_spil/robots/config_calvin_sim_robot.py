@@ -37,7 +37,12 @@ class CalvinSimRobotConfig(RobotConfig):
         task: a CALVIN task id ("open_drawer") or an instruction sentence ("open the drawer"); the summary
             then says whether the oracle saw that task done. Without it, it lists every task seen done.
         summary_path: JSON file written on disconnect with what the oracle saw (see CalvinSimRobot).
-        max_logged_actions: how many received actions the summary keeps (in order).
+        max_logged_actions: how many received actions the summary keeps per episode (in order).
+        reset_on_return: when LeRobot returns the robot to its initial position (the episodic strategy's
+            reset phase between episodes, and the teardown), reset the whole scene to a fresh initial state
+            and judge a new episode from there: episode k starts from CALVIN initial state
+            ``eval_state_index + k`` ("eval") or draws with ``seed + k`` ("random"). So
+            ``lerobot-rollout --strategy.type=episodic --dataset.num_episodes=N`` records N judged attempts.
     """
 
     scene: str = "D"
@@ -53,6 +58,7 @@ class CalvinSimRobotConfig(RobotConfig):
     task: str | None = None
     summary_path: str | None = None
     max_logged_actions: int = 2000
+    reset_on_return: bool = False
 
     def __post_init__(self):
         super().__post_init__()
