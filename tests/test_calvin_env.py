@@ -176,14 +176,22 @@ def test_single_task_episode():
         env.close()
 
 
-def test_single_task_with_expert_setup():
-    """place_in_drawer needs a held block: the scripted expert lifts one before the episode starts."""
-    env = CalvinEnv(task="place_in_drawer", subtask_steps=3)
+@pytest.mark.parametrize("task", ["place_in_drawer", "lift_pink_block_drawer", "unstack_block"])
+def test_single_task_with_expert_setup(task):
+    """Held, in-drawer or stacked blocks are first brought about by the scripted expert, then the task starts."""
+    from lerobot_spil.envs.calvin.chains import symbolic_state_from_info
+
+    env = CalvinEnv(task=task, subtask_steps=3)
     try:
-        obs, info = env.reset(seed=0)
-        held = env._start_info["robot_info"]["contacts"]
-        assert len(held) == 1 and next(iter(held))[0].startswith("block_")
-        assert obs["environment_state"][1] > 0.11  # drawer open
+        env.reset(seed=0)
+        state = symbolic_state_from_info(env._start_info, "D")
+        expected = {"place_in_drawer": lambda s: s["grasped"] == 1 and s["drawer"] == "open",
+                    "lift_pink_block_drawer": lambda s: s["pink_block"] == "drawer",
+                    "unstack_block": lambda s: "stacked_top" in s.values()}[task]  # fmt: skip
+        assert expected(state), state
+        assert env._steps_in_subtask == 0 and env.task_description == EVAL.first(task)
+        _, r, _, trunc, _ = env.step(NOOP)  # the setup itself does not count as doing the task
+        assert r == 0.0 and not trunc
     finally:
         env.close()
 

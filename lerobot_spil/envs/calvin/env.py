@@ -38,6 +38,8 @@ from lerobot_spil.envs.calvin.chains import (
     initial_condition_to_obs,
     sample_chains,
     single_task_starts,
+    symbolic_state_from_info,
+    task_preconditions_hold,
 )
 from lerobot_spil.envs.calvin.instructions import InstructionTable
 from lerobot_spil.envs.calvin.tasks import TASK_NAMES, TaskOracle
@@ -222,12 +224,13 @@ class CalvinEnv(gym.Env):
         for attempt in range(SETUP_ATTEMPTS):
             start = starts[(episode + attempt) % len(starts)]
             self._start_scene(start.initial_state)
-            if not start.setup:
-                return
-            failed = self._run_expert_setup(start.setup)
+            failed = self._run_expert_setup(start.setup) if start.setup else None
             if failed is None:
-                return
-            errors.append(f"{list(start.setup)} from {dict(start.initial_state)}: expert failed at {failed!r}")
+                info = self.sim.get_info()
+                if task_preconditions_hold(self.protocol, info, self.scene):
+                    return
+                failed = f"(done, but the scene shows {symbolic_state_from_info(info, self.scene)})"
+            errors.append(f"{list(start.setup)} from {dict(start.initial_state)}: setup failed at {failed!r}")
         raise RuntimeError(
             f"CalvinEnv: could not bring about the precondition of {self.protocol!r} in scene {self.scene} "
             f"after {SETUP_ATTEMPTS} attempts: " + "; ".join(errors)
