@@ -39,7 +39,9 @@ HAND_HALF_LENGTH = 0.1  # the hand box: half length along the finger axis, half 
 HAND_HALF_WIDTH = 0.032
 WRIST_RADIUS = 0.045  # link 7, right above the hand
 HAND_ABOVE_TCP_TOP = 0.14  # top of the hand box above the TCP (its bottom is 0.08 above it)
-BUTTON_PRESS_DEPTH = 0.016  # m below the button's top: past the 0.01 toggle point of its 0.02 travel
+BUTTON_PRESS_DEPTH = 0.016
+SWITCH_PITCH = 0.3  # rad the fingers lean forward while working the switch (it is at the edge of the reach)
+SWITCH_OVERSHOOT = 0.02  # m past the switch midpoint (where the bulb changes) the knob is moved  # m below the button's top: past the 0.01 toggle point of its 0.02 travel
 
 
 # Tasks that start with (or may start with) a block in the hand; all others need an empty hand.
@@ -146,6 +148,7 @@ class ScriptedExpert:
         self._noise = np.zeros(6)
         self._speed = self.config.speed
         self._var = self.config.path_variation
+        self._pitch = 0.0  # tilt of the fingers towards +y (rad, as CALVIN euler y with a negative sign)
         self._sync_target()
 
     # ── observation helpers ──────────────────────────────────────────────────────────────────
@@ -177,6 +180,11 @@ class ScriptedExpert:
         """
         self._sync_target()
 
+    def target_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """The controller's target TCP position and CALVIN euler after the last action (CALVIN's absolute
+        ``actions``)."""
+        return self._target[0].copy(), self._target[1].copy()
+
     def _sync_target(self) -> None:
         target = getattr(self.sim, "target_pose", None)
         if callable(target):
@@ -196,7 +204,7 @@ class ScriptedExpert:
         n = np.abs(d).max()
         if n > speed:
             d *= speed / n
-        target_eul = np.array([np.pi, 0.0, t_eul[2] if yaw is None else yaw])
+        target_eul = np.array([np.pi, self._pitch, t_eul[2] if yaw is None else yaw])
         e = np.clip(wrap_angle(target_eul - t_eul) / MAX_REL_ORN, -speed, speed)
         a = np.concatenate([d, e, [gripper]])
         if free and self.config.action_noise > 0:
@@ -620,7 +628,10 @@ class ScriptedExpert:
         """Slide the switch along its slot: up the slope to light the bulb, down to put it out.
 
         Up: the finger pair's side catches the knob's lower outer edge from in front and moves along the slot.
-        Down: the fingertips press on the knob's upper face and move down the slot.
+        Down: the fingertips press on the knob's upper face and move down the slot. The switch sits at the
+        edge of the arm's reach for a vertical hand, so the fingers lean forward (towards +y) by
+        ``SWITCH_PITCH``, which brings the wrist 7 cm closer to the robot; and the knob only goes
+        ``SWITCH_OVERSHOOT`` past the midpoint where the bulb changes, not to the end of the slot.
         """
         g = self.geometry
         state, (lo, hi) = g.switch_state(), g.switch_range()
@@ -630,23 +641,36 @@ class ScriptedExpert:
         centre, half, rot = g.switch_knob_frame()
         axis = g.switch_axis()
         outward = rot[:, 2]  # the knob's outward normal (out of the slope)
-        travel = (hi - state) if sign > 0 else (state - lo)
+        goal_state = mid + sign * (SWITCH_OVERSHOOT + 0.01 * self.rng.random() * (self._var > 0))
+        goal_state = float(np.clip(goal_state, lo, hi))
+        travel = abs(goal_state - state)
         yaw = g.neutral_yaw  # finger pair long along x, like the knob
         x = centre[0] + self._jitter(0.3)[0]
+        lean = np.array([0.0, np.sin(SWITCH_PITCH), -np.cos(SWITCH_PITCH)])  # finger direction
+        tip_to_tcp = -lean * FINGERTIP_BELOW_TCP
         if sign > 0:
             edge = centre - axis * half[1] + outward * half[2]  # lower outer edge of the knob
-            start = np.array([x, edge[1] - FINGER_HALF_THICKNESS - 0.004, edge[2] - 0.012 + FINGERTIP_BELOW_TCP])
+            tip = np.array([x, edge[1] - FINGER_HALF_THICKNESS / np.cos(SWITCH_PITCH) - 0.004, edge[2] - 0.012])
         else:
             face = centre + axis * half[1]  # middle of the knob's upper face
-            start = np.array([x, face[1], face[2] + FINGERTIP_BELOW_TCP + 0.004])
-        goal = start + sign * axis * (travel + 0.012)
-        approach = start + np.array([0.0, -0.04, 0.05]) if sign > 0 else start + np.array([0.0, 0.0, 0.06])
-        yield from self.move(self._via(approach), gripper=GRIPPER_CLOSE, tol=0.03)
-        yield from self.move(approach, yaw=yaw, gripper=GRIPPER_CLOSE, tol=0.006)
-        yield from self.move(start, yaw=yaw, gripper=GRIPPER_CLOSE, speed=0.5, tol=0.004, max_steps=40, free=False)
-        yield from self.push(goal, yaw=yaw, steps=60, tol=0.006)
-        pos, _ = self.tcp()
-        yield from self.move(pos + np.array([0.0, -0.05, 0.05]), speed=0.6, tol=0.01, max_steps=25, free=False)
+            tip = np.array([x, face[1], face[2] + 0.004])
+        start = tip + tip_to_tcp
+        goal = start + sign * axis * (travel + 0.025)  # the contact slips a little: go past
+        approach = start + np.array([0.0, -0.04, 0.05]) if sign > 0 else start + np.array([0.0, -0.01, 0.06])
+        self._pitch = -SWITCH_PITCH
+        try:
+            yield from self.move(self._via(approach), gripper=GRIPPER_CLOSE, tol=0.03)
+            yield from self.move(approach, yaw=yaw, gripper=GRIPPER_CLOSE, tol=0.006)
+            yield from self.move(start, yaw=yaw, gripper=GRIPPER_CLOSE, speed=0.5, tol=0.004, max_steps=40, free=False)
+            yield from self.push(goal, yaw=yaw, steps=60, tol=0.006)
+            pos, _ = self.tcp()
+            away = np.array([0.0, -0.035, 0.0]) if sign > 0 else np.array([0.0, 0.0, 0.03])
+            yield from self.move(pos + away, speed=0.4, tol=0.008, max_steps=20, free=False)
+            self._pitch = 0.0
+            yield from self.move(pos + away + np.array([0.0, -0.03, 0.05]), speed=0.6, tol=0.01, max_steps=25,
+                                 free=False)
+        finally:
+            self._pitch = 0.0
 
 
 class SceneGeometry:

@@ -1,0 +1,341 @@
+"""``lerobot-spil-collect``: scripted play in the MuJoCo CALVIN scenes, written in the project's dataset schema.
+
+Continuous play, like a person playing: the scripted expert (``envs/calvin/expert.py``) carries out random
+feasible tasks one after another — with action noise, random speeds and paths, pauses and free motions in
+between — so each play episode is a long stream holding many tasks, not one task each. Each finished play
+episode is annotated the way CALVIN annotated its play data (``datasets/annotate.py``): 64-frame windows in
+which the task oracle sees exactly one completed task are candidates, and a class-balanced ``--lang-fraction``
+of window starts gets a sentence from the training instruction table. Every annotated window is also written
+as its own language episode with its ``LanguageEpisodeRecord`` (``datasets/schema.py``), through the shared
+``SpilDatasetWriter``.
+
+Reproducible: play episode ``k`` depends only on ``(--seed, k)`` and the scene, so ``--resume`` continues an
+interrupted run with the episodes an uninterrupted run would have written. Stopping it (Ctrl-C, SIGTERM)
+leaves a dataset that loads and holds every finished episode; a hard kill loses at most the episodes after the
+writer's last checkpoint (``--checkpoint-every``), and ``--resume`` rolls back to it.
+
+Example::
+
+    lerobot-spil-collect --scene D --frames 50000 --repo-id local/calvin_d --root data/calvin_d
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from collections import Counter
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from lerobot_spil.datasets import schema
+from lerobot_spil.datasets.annotate import AnnotationConfig, StreamAnnotator, num_window_starts
+from lerobot_spil.datasets.writer import DatasetCardFacts, DatasetWriteInterrupted, SpilDatasetWriter, push_dataset_to_hub
+from lerobot_spil.envs.calvin.chains import check_scene, initial_condition_to_obs, initial_scene_states
+from lerobot_spil.envs.calvin.expert import ExpertConfig, ScriptedExpert, TaskNotFeasible
+from lerobot_spil.envs.calvin.instructions import InstructionTable
+from lerobot_spil.envs.calvin.tasks import TASK_NAMES, TaskOracle
+
+logger = logging.getLogger(__name__)
+
+HOLD = np.array([0, 0, 0, 0, 0, 0, 1.0])
+SETTLE_STEPS = 5  # unrecorded zero-action steps after each reset, so blocks rest on their supports
+
+
+@dataclass
+class PlayConfig:
+    """How the scripted play behaves between and during tasks.
+
+    Args:
+        pause_prob: probability of a pause (robot still) before a task.
+        pause_steps: range [low, high) of a pause's length in steps.
+        free_motion_prob: probability of a free motion through the air before a task.
+        block_jitter: std (m) of the random shift of blocks on the desk at the start of an episode.
+        expert: the expert's options (noise, speeds, path variation) during play.
+    """
+
+    pause_prob: float = 0.25
+    pause_steps: tuple[int, int] = (5, 30)
+    free_motion_prob: float = 0.3
+    block_jitter: float = 0.015
+    expert: ExpertConfig = field(
+        default_factory=lambda: ExpertConfig(speed_range=(0.5, 1.0), action_noise=0.15, path_variation=0.01)
+    )
+
+    def __post_init__(self):
+        for name in ("pause_prob", "free_motion_prob"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"PlayConfig.{name} must be in [0, 1], got {v}")
+        lo, hi = self.pause_steps
+        if not 1 <= lo < hi:
+            raise ValueError(f"PlayConfig.pause_steps must satisfy 1 <= low < high, got {self.pause_steps}")
+        if self.block_jitter < 0:
+            raise ValueError(f"PlayConfig.block_jitter must be >= 0, got {self.block_jitter}")
+
+
+def random_start(sim, rng: np.random.Generator, block_jitter: float) -> None:
+    """Reset to one of CALVIN's initial symbolic states, with the blocks on the desk shifted a little."""
+    states = initial_scene_states()
+    state = states[int(rng.integers(len(states)))]
+    robot_obs, scene_obs = initial_condition_to_obs(state, sim.scene, sim.block_names)
+    for i, name in enumerate(sim.block_names):
+        if state[name.replace("block_", "") + "_block"] == "table" and block_jitter > 0:
+            scene_obs[6 + 6 * i: 8 + 6 * i] += rng.normal(0.0, block_jitter, 2)
+            scene_obs[11 + 6 * i] += rng.normal(0.0, 0.3)
+    sim.reset(robot_obs, scene_obs)
+    for _ in range(SETTLE_STEPS):
+        sim.step(HOLD.copy())
+
+
+def play_actions(expert: ScriptedExpert, rng: np.random.Generator, config: PlayConfig,
+                 task_counts: Counter) -> Iterator[np.ndarray]:
+    """An endless stream of play actions: random feasible tasks with pauses and free motions in between.
+
+    Tasks are drawn without replacement with weights 1 / (1 + times tried), so rare tasks come up as often as
+    the scene allows; ``task_counts`` is updated with every task started.
+    """
+    names = list(TASK_NAMES)
+    while True:
+        if rng.random() < config.pause_prob:
+            yield from expert.wait(int(rng.integers(*config.pause_steps)))
+        if rng.random() < config.free_motion_prob and expert.geometry.held_block() is None:
+            yield from expert.free_motion()
+        weights = np.array([1.0 / (1 + task_counts[t]) for t in names])
+        order = rng.choice(len(names), size=len(names), replace=False, p=weights / weights.sum())
+        started = False
+        for j in order:
+            task = names[j]
+            plan = expert.plan(task)
+            try:
+                first = next(plan)
+            except (TaskNotFeasible, StopIteration):
+                continue
+            task_counts[task] += 1
+            started = True
+            yield first
+            yield from plan
+            break
+        if not started:
+            # nothing feasible: a held block blocks every task that needs an empty hand
+            try:
+                yield from expert.put_down() if expert.geometry.held_block() else expert.free_motion()
+            except TaskNotFeasible:
+                yield from expert.free_motion()
+
+
+@dataclass
+class CollectConfig:
+    """What ``lerobot-spil-collect`` records (see ``--help``)."""
+
+    scenes: tuple[str, ...]
+    frames: int
+    repo_id: str
+    root: Path
+    lang_fraction: float = 0.01
+    seed: int = 0
+    episode_frames: int = 1800
+    use_videos: bool = True
+    static_size: int = 200
+    gripper_size: int = 84
+    resume: bool = False
+    push_to_hub: bool = False
+    private: bool = False
+    checkpoint_every: int = 20
+    play: PlayConfig = field(default_factory=PlayConfig)
+
+    def __post_init__(self):
+        self.scenes = tuple(check_scene(s) for s in self.scenes)
+        if self.frames < 1:
+            raise ValueError(f"--frames must be >= 1, got {self.frames}")
+        if self.episode_frames < 2:
+            raise ValueError(f"--episode-frames must be >= 2, got {self.episode_frames}")
+        if not 0.0 <= self.lang_fraction <= 1.0:
+            raise ValueError(f"--lang-fraction must be in [0, 1], got {self.lang_fraction}")
+        if self.static_size < 8 or self.gripper_size < 8:
+            raise ValueError(f"image sizes must be >= 8, got --static-size {self.static_size} "
+                             f"--gripper-size {self.gripper_size}")
+        self.root = Path(self.root)
+
+
+def _restore_annotator(root: Path, annotator: StreamAnnotator) -> int:
+    """Counts of an earlier run from its records; returns the play frames already recorded."""
+    play = schema.load_play_records(root)
+    frames = 0
+    for rec in play:
+        n = rec.source_end - rec.source_start + 1
+        frames += n
+        annotator.window_starts += num_window_starts(n, annotator.config.window)
+    language = schema.load_language_records(root)
+    annotator.labelled = len(language)
+    annotator.counts.update(r.task_id for r in language)
+    return frames
+
+
+class Collector:
+    """Records play episodes into a :class:`SpilDatasetWriter` (see module doc)."""
+
+    def __init__(self, config: CollectConfig):
+        self.config = config
+        self.oracle = TaskOracle()
+        self.instructions = InstructionTable.default_train()
+        self.annotator = StreamAnnotator(AnnotationConfig(lang_fraction=config.lang_fraction))
+        self._sims: dict[str, object] = {}
+        self.task_counts: Counter = Counter()
+
+    def sim(self, scene: str):
+        from lerobot_spil.envs.calvin.sim import CalvinSim
+
+        if scene not in self._sims:
+            self._sims[scene] = CalvinSim(scene, static_size=self.config.static_size,
+                                          gripper_size=self.config.gripper_size, render=True, fast_render=True)
+        return self._sims[scene]
+
+    def record_play_episode(self, writer: SpilDatasetWriter, episode: int, num_frames: int,
+                            progress: tqdm | None = None) -> tuple[list[dict], list[dict], str]:
+        """Record play episode ``episode`` (``num_frames`` frames); returns its frames, infos and scene."""
+        cfg = self.config
+        scene = cfg.scenes[episode % len(cfg.scenes)]
+        sim = self.sim(scene)
+        rng = np.random.default_rng([cfg.seed, episode])
+        random_start(sim, rng, cfg.play.block_jitter)
+        expert = ScriptedExpert(sim, cfg.play.expert, seed=int(rng.integers(2**63)))
+        actions = play_actions(expert, rng, cfg.play, self.task_counts)
+        writer.start_play_episode(source=f"mujoco:{scene}:seed={cfg.seed}:episode={episode}", source_start=0,
+                                  scene=scene)
+        frames, infos = [], []
+        for _ in range(num_frames):
+            images = sim.render()
+            robot_obs, scene_obs = sim.robot_obs(), sim.scene_obs()
+            infos.append(sim.get_info())
+            action = next(actions)
+            target_pos, target_euler = expert.target_pose()
+            abs_action = np.concatenate([target_pos, target_euler, [action[6]]])
+            frame = schema.make_frame(images["static"], images["gripper"], robot_obs, scene_obs, action, abs_action,
+                                      task=schema.NO_INSTRUCTION)
+            writer.add_frame(frame)
+            frames.append(frame)
+            sim.step(action, mode="rel")
+            if progress is not None:
+                progress.update(1)
+        return frames, infos, scene
+
+    def write_language_episodes(self, writer: SpilDatasetWriter, play_index: int, episode: int,
+                                frames: list[dict], infos: list[dict], scene: str) -> int:
+        """Annotate a finished play episode and write each chosen window as a language episode."""
+        rng = np.random.default_rng([self.config.seed, episode, 1])
+        chosen = self.annotator.annotate_episode(infos, self.oracle.completed, rng)
+        for cand in chosen:
+            instruction = self.instructions.sample(cand.task, rng)
+            writer.write_language_episode(
+                ({**f, "task": instruction} for f in frames[cand.start: cand.end + 1]),
+                task_id=cand.task,
+                instruction=instruction,
+                source=f"play_episode:{play_index}",
+                source_start=cand.start,
+                source_end=cand.end,
+                scene=scene,
+            )
+        return len(chosen)
+
+    def run(self) -> int:
+        """Collect until ``frames`` play frames exist; returns the process exit code."""
+        cfg = self.config
+        shape = lambda n: (n, n, 3)  # noqa: E731
+        try:
+            with SpilDatasetWriter(cfg.repo_id, cfg.root, use_videos=cfg.use_videos, resume=cfg.resume,
+                                   static_shape=shape(cfg.static_size), gripper_shape=shape(cfg.gripper_size),
+                                   checkpoint_every=cfg.checkpoint_every) as writer:
+                done = _restore_annotator(cfg.root, self.annotator) if cfg.resume else 0
+                if cfg.resume:
+                    logger.info("resuming %s: %s", cfg.root, writer.resume_report)
+                episode = writer.num_play_episodes
+                with tqdm(total=cfg.frames, initial=min(done, cfg.frames), unit="frame", desc="play frames",
+                          dynamic_ncols=True, smoothing=0.1) as bar:
+                    while done < cfg.frames:
+                        n = min(cfg.episode_frames, cfg.frames - done)
+                        frames, infos, scene = self.record_play_episode(writer, episode, n, bar)
+                        play_index = writer.end_episode()
+                        self.write_language_episodes(writer, play_index, episode, frames, infos, scene)
+                        done += n
+                        episode += 1
+                        bar.set_postfix(episodes=writer.num_episodes, lang=writer.num_language_episodes,
+                                        lang_frac=f"{self.annotator.fraction:.4f}")
+        except DatasetWriteInterrupted as e:
+            print(f"interrupted ({e}); {cfg.root} holds every finished episode — continue with --resume",
+                  file=sys.stderr)
+            return e.exit_code
+        finally:
+            for sim in self._sims.values():
+                sim.close()
+        self.report()
+        if cfg.push_to_hub:
+            push_dataset_to_hub(cfg.repo_id, cfg.root, self.card_facts(), private=cfg.private)
+        return 0
+
+    def card_facts(self) -> DatasetCardFacts:
+        cfg = self.config
+        return DatasetCardFacts(
+            source=f"scripted play in the MuJoCo re-creation of CALVIN, scene(s) {', '.join(cfg.scenes)}",
+            description=(
+                f"Scripted play (lerobot-spil-collect, seed {cfg.seed}) in CALVIN scene(s) "
+                f"{', '.join(cfg.scenes)}: {cfg.frames} play frames at {schema.FPS} fps in play episodes of up to "
+                f"{cfg.episode_frames} frames. Language fraction {cfg.lang_fraction} of 64-frame window starts "
+                f"(CALVIN's automatic annotation), measured {self.annotator.fraction:.4f} "
+                f"({self.annotator.labelled} language episodes)."
+            ),
+            tags=["calvin", "mujoco", "play", *[f"scene-{s}" for s in cfg.scenes]],
+        )
+
+    def report(self) -> None:
+        a = self.annotator
+        print(f"{self.config.root}: {a.window_starts} window starts, {a.labelled} language episodes "
+              f"(fraction {a.fraction:.4f}, requested {self.config.lang_fraction}); per task: "
+              f"{dict(sorted(a.counts.items()))}")
+
+
+def parse_args(argv: Sequence[str] | None = None) -> CollectConfig:
+    p = argparse.ArgumentParser(prog="lerobot-spil-collect", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--scene", default="D", help="scene, or comma-separated scenes used in turn per episode (A,B,C)")
+    p.add_argument("--frames", type=int, required=True, help="play frames to record (language copies not counted)")
+    p.add_argument("--repo-id", required=True, help="dataset id, e.g. local/calvin_d")
+    p.add_argument("--root", type=Path, required=True, help="dataset folder")
+    p.add_argument("--lang-fraction", type=float, default=0.01, help="share of 64-frame window starts labelled")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--episode-frames", type=int, default=1800, help="frames per play episode (60 s at 30 fps)")
+    p.add_argument("--no-videos", action="store_true", help="store the cameras as PNG instead of MP4")
+    p.add_argument("--static-size", type=int, default=200, help="static camera size (CALVIN: 200)")
+    p.add_argument("--gripper-size", type=int, default=84, help="gripper camera size (CALVIN: 84)")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted collection in --root")
+    p.add_argument("--push-to-hub", action="store_true", help="upload with LeRobot's push_to_hub when done")
+    p.add_argument("--private", action="store_true", help="with --push-to-hub: a private dataset repo")
+    p.add_argument("--checkpoint-every", type=int, default=20,
+                   help="finalize a loadable checkpoint every N saved episodes (bounds the loss on a hard kill)")
+    p.add_argument("--action-noise", type=float, default=0.15, help="expert action noise (action units)")
+    args = p.parse_args(argv)
+    try:
+        play = PlayConfig(expert=ExpertConfig(speed_range=(0.5, 1.0), action_noise=args.action_noise,
+                                              path_variation=0.01))
+        return CollectConfig(
+            scenes=tuple(args.scene.split(",")), frames=args.frames, repo_id=args.repo_id, root=args.root,
+            lang_fraction=args.lang_fraction, seed=args.seed, episode_frames=args.episode_frames,
+            use_videos=not args.no_videos, static_size=args.static_size, gripper_size=args.gripper_size,
+            resume=args.resume, push_to_hub=args.push_to_hub, private=args.private,
+            checkpoint_every=args.checkpoint_every, play=play,
+        )
+    except ValueError as e:
+        p.error(str(e))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    return Collector(parse_args(argv)).run()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
