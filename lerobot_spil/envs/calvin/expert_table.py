@@ -49,11 +49,24 @@ def _settle(sim, steps: int = SETTLE_STEPS) -> None:
         sim.step(HOLD.copy())
 
 
+PREPARE_TRIES = 5  # preliminary lifts (for tasks that start with a block in hand) tried before giving up
+
+
 def prepare_episode(sim, task: str, rng: np.random.Generator, expert_config: ExpertConfig | None = None) -> None:
     """Reset ``sim`` to a random state in which ``task``'s precondition holds (see module doc).
 
-    Raises TaskNotFeasible when the preparation (e.g. the preliminary lift) did not reach such a state.
+    Raises TaskNotFeasible when the preparation (e.g. the preliminary lift) did not reach such a state in
+    ``PREPARE_TRIES`` tries; a preparation is not part of the task, so a failed one is simply redrawn.
     """
+    for attempt in range(PREPARE_TRIES):
+        try:
+            return _prepare_once(sim, task, rng, expert_config)
+        except TaskNotFeasible:
+            if attempt == PREPARE_TRIES - 1:
+                raise
+
+
+def _prepare_once(sim, task: str, rng: np.random.Generator, expert_config: ExpertConfig | None) -> None:
     base_task, needs = _symbolic_requirement(task)
     states = [s for s in initial_scene_states() if symbolic_preconditions_hold(base_task, s)]
     if "drawer" in needs:
