@@ -43,7 +43,7 @@ CHEATS = {
     "turn_on_lightbulb": lambda env: set_joint(env, "base__switch", 0.088),
     "rotate_red_block_left": lambda env: move_block(env, "block_red", dyaw=np.pi / 2),
     "push_into_drawer": lambda env: move_block(
-        env, "block_red", pos=env.sim.data.xpos[env.sim.model.body("drawer_link").id] + [0, -0.06, 0.03]
+        env, "block_red", pos=env.sim.data.xpos[env.sim.model.body("drawer_link").id] + [0, -0.06, 0.027]
     ),
 }
 
@@ -81,7 +81,10 @@ def test_full_chain_rewards_and_instruction_changes(env):
         _, r, term, trunc, info = env.step(NOOP)  # a still step: nothing done
         assert (r, term, trunc) == (0.0, False, False)
         CHEATS[task](env)
-        _, r, term, trunc, info = env.step(NOOP)
+        for _ in range(3):  # a block set just above a surface may take a step or two to land on it
+            _, r, term, trunc, info = env.step(NOOP)
+            if r:
+                break
         total += r
         assert r == 1.0 and info["subtasks_completed"] == i + 1 and task in info["completed_tasks"]
         assert term == (i == 4) and not trunc and info["is_success"] == (i == 4)

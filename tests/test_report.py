@@ -1,8 +1,7 @@
-"""lerobot-spil-report: Table I row from lerobot-eval's eval_info.json, and clear errors for bad files."""
+"""lerobot-spil-report: Table I row from lerobot-eval's eval_info.json, and clear errors for bad files.
+(The console script itself runs on a real lerobot-eval output in test_calvin_eval.py.)"""
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -77,11 +76,3 @@ def test_bad_eval_info(tmp_path, capsys, content, message):
     assert "lerobot-spil-report: error:" in err and str(d) in err
     assert __import__("re").search(message, err), err
     assert not (d / "calvin_report.json").exists()  # nothing half-written
-
-
-def test_console_script(tmp_path):
-    d = write_eval_info(tmp_path / "run", [1, 0])
-    exe = Path(sys.executable).parent / "lerobot-spil-report"
-    proc = subprocess.run([str(exe), str(d)], capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr
-    assert "| policy | D → D | 50.0% | 0.0% | 0.0% | 0.0% | 0.0% | 0.50 |" in proc.stdout
