@@ -15,7 +15,7 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_spil.datasets import schema
 from lerobot_spil.datasets.calvin_raw import CalvinFormatError, CalvinSplit
-from lerobot_spil.datasets.convert_calvin import card_facts, convert_calvin, main
+from lerobot_spil.datasets.convert_calvin import card_facts, convert_calvin, main, plan_episodes
 
 REPO = "local/calvin_test"
 SOURCE = "calvin:task_D_D/training"
@@ -107,6 +107,29 @@ def test_card_names_the_calvin_split(raw):
     facts = card_facts(CalvinSplit(raw.path))
     assert facts.source == "CALVIN task_D_D, training split"
     assert "4 language annotations" in facts.description and facts.license == "mit"
+
+
+def test_plan_cuts_play_at_scene_boundaries_and_max_length(tmp_path):
+    # ABC-style scene_info: scene B ends inside the first segment, scene C holds the rest.
+    scenes = {"calvin_scene_B": [0, 5001], "calvin_scene_C": [5002, 9999]}
+    raw = make_calvin_split(tmp_path / "task_ABC_D" / "training", SMALL_SEGMENTS, SMALL_ANNOTATIONS, scenes,
+                            extra_keys=False)  # fmt: skip
+    with pytest.raises(CalvinFormatError, match=r"entry 0 \(open_drawer\) frames 5001..5003 span two scenes"):
+        CalvinSplit(raw.path)
+    jobs = plan_episodes(CalvinSplit(raw.path, lang_folder=None))
+    assert [(j.start, j.end, j.scene) for j in jobs] == [
+        (5000, 5001, "B"), (5002, 5003, "C"), (5010, 5012, "C"), (5020, 5024, "C")
+    ]  # fmt: skip
+    jobs = plan_episodes(CalvinSplit(raw.path, None), max_play_frames=2)
+    assert [(j.start, j.end) for j in jobs][-3:] == [(5020, 5021), (5022, 5023), (5024, 5024)]
+
+
+def test_split_without_scene_info_takes_scene_option(tmp_path):
+    raw = make_calvin_split(tmp_path / "task_D_D" / "validation", SMALL_SEGMENTS, SMALL_ANNOTATIONS, None,
+                            extra_keys=False)  # fmt: skip
+    split = CalvinSplit(raw.path)
+    assert {j.scene for j in plan_episodes(split)} == {None}
+    assert {j.scene for j in plan_episodes(split, scene="D")} == {"D"}
 
 
 # ── corrupt inputs ──────────────────────────────────────────────────────────────────────────────

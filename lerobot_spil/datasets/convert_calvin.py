@@ -45,6 +45,8 @@ logger = logging.getLogger(__name__)
 
 SOURCE_FILE = "meta/spil_calvin_source.json"
 STATISTICS_FILE = "meta/calvin_statistics.yaml"
+PNG_EPISODE_WARN_FRAMES = 5000
+PNG_BYTES_PER_FRAME = 150_000  # both cameras as PNG, upper estimate (raw 120 kB + 21 kB)
 CALVIN_URL = "http://calvin.cs.uni-freiburg.de"
 CALVIN_PAPER = "https://arxiv.org/abs/2112.03227"
 CALVIN_BIBTEX = """@article{mees2022calvin,
@@ -199,6 +201,14 @@ def convert_calvin(
     if scene is not None and split.scenes is not None:
         raise ValueError(f"--scene {scene} given, but {split.raw_dir}/scene_info.npy already names the scenes")
     jobs = plan_episodes(split, max_play_frames, scene)
+    longest = max(j.num_frames for j in jobs)
+    if not use_videos and longest > PNG_EPISODE_WARN_FRAMES:
+        # LeRobot embeds an episode's PNGs in memory when saving it (measured: 10x longer episodes, 2.5x memory).
+        logger.warning(
+            "PNG mode keeps one episode's images in memory while saving it; the longest play episode has %d "
+            "frames (~%.1f GB). Use --max-play-frames or video mode to bound it.",
+            longest, longest * PNG_BYTES_PER_FRAME / 1e9,
+        )  # fmt: skip
     source = f"calvin:{split.name}"
     writer = SpilDatasetWriter(
         repo_id,
