@@ -58,11 +58,17 @@ def test_chains_reproducible_from_seed():
 def test_chain_validity_rules():
     state = C.initial_scene_states()[0]  # all off/closed, red+blue on the desk, pink on the shelf's right
     assert state["pink_block"] == "slider_right" and state["slider"] == "right"
-    assert C.chain_is_valid(state, ["open_drawer", "move_slider_left", "turn_on_led", "lift_pink_block_slider", "place_in_drawer"])
+    assert C.chain_is_valid(
+        state, ["open_drawer", "move_slider_left", "turn_on_led", "lift_pink_block_slider", "place_in_drawer"]
+    )
     # same category twice (two drawer tasks)
-    assert not C.chain_is_valid(state, ["open_drawer", "close_drawer", "turn_on_led", "move_slider_left", "lift_red_block_table"])
+    assert not C.chain_is_valid(
+        state, ["open_drawer", "close_drawer", "turn_on_led", "move_slider_left", "lift_red_block_table"]
+    )
     # precondition fails in sequence: the door still covers the pink block
-    assert not C.chain_is_valid(state, ["lift_pink_block_slider", "open_drawer", "turn_on_led", "move_slider_left", "stack_block"])
+    assert not C.chain_is_valid(
+        state, ["lift_pink_block_slider", "open_drawer", "turn_on_led", "move_slider_left", "stack_block"]
+    )
     with pytest.raises(ValueError, match="unknown task name"):
         C.chain_is_valid(state, ["open_the_drawer"])
 
@@ -150,10 +156,38 @@ def test_scene_shows_the_symbolic_state(scene):
 @pytest.mark.parametrize(
     ("index", "seed", "values"),
     [
-        (0, 432992106, [0.22999541, -0.11999514, 1.44187093, 0.05000009, -0.12000018, 1.4098807, 0.07034163, 0.09240447, 1.56306162]),
-        (100, 3717197060, [0.05000009, -0.12000018, 1.54772705, -0.24085166, 0.09240447, 1.55295559, 0.22999541, -0.11999514, 1.38804133]),
+        (
+            0,
+            432992106,
+            [
+                0.22999541,
+                -0.11999514,
+                1.44187093,
+                0.05000009,
+                -0.12000018,
+                1.4098807,
+                0.07034163,
+                0.09240447,
+                1.56306162,
+            ],
+        ),
+        (
+            100,
+            3717197060,
+            [
+                0.05000009,
+                -0.12000018,
+                1.54772705,
+                -0.24085166,
+                0.09240447,
+                1.55295559,
+                0.22999541,
+                -0.11999514,
+                1.38804133,
+            ],
+        ),
     ],
-)  # fmt: skip
+)
 def test_concrete_states_match_calvins_get_env_state_for_initial_condition(index, seed, values):
     """Reference values from running calvin_agent's get_env_state_for_initial_condition on these states."""
     state = C.initial_scene_states()[index]

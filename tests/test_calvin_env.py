@@ -17,7 +17,9 @@ EVAL = InstructionTable.default_eval()
 STATE = {"led": 0, "lightbulb": 0, "slider": "right", "drawer": "closed", "red_block": "table",
          "blue_block": "slider_left", "pink_block": "slider_right", "grasped": 0}  # fmt: skip
 # five tasks of five categories that a test can complete by setting joints and poses
-CHEAT_CHAIN = Chain(STATE, ("open_drawer", "move_slider_left", "turn_on_lightbulb", "rotate_red_block_left", "push_into_drawer"))
+CHEAT_CHAIN = Chain(
+    STATE, ("open_drawer", "move_slider_left", "turn_on_lightbulb", "rotate_red_block_left", "push_into_drawer")
+)
 
 
 def set_joint(env, joint, value):
@@ -69,7 +71,12 @@ def test_spaces_and_observation(env):
     # LeRobot's own preprocessing turns it into the schema's keys
     batch = {k: (v[None] if not isinstance(v, dict) else {c: im[None] for c, im in v.items()}) for k, v in obs.items()}
     keys = set(preprocess_observation(batch))
-    assert keys == {"observation.images.static", "observation.images.gripper", "observation.state", "observation.environment_state"}
+    assert keys == {
+        "observation.images.static",
+        "observation.images.gripper",
+        "observation.state",
+        "observation.environment_state",
+    }
 
 
 def test_full_chain_rewards_and_instruction_changes(env):
@@ -98,7 +105,7 @@ def test_chain_stops_at_first_failure(env):
     assert r == 1 and env.current_subtask == "move_slider_left"
     # the slider is not moved: after subtask_steps steps the episode ends unsuccessfully
     rewards = []
-    for step in range(12):
+    for step in range(12):  # noqa: B007 (checked after the loop)
         _, r, term, trunc, info = env.step(NOOP)
         rewards.append(r)
         if term or trunc:
@@ -132,7 +139,9 @@ def test_bad_actions(env):
     env.reset(seed=0)
     state = env.sim.get_state()
     for bad in (np.array([np.nan, 0, 0, 0, 0, 0, 1]), np.array([0, 0, np.inf, 0, 0, 0, 1])):
-        with pytest.raises(ValueError, match="contains NaN or inf .* subtask 'open_drawer'; the simulation state was not changed"):
+        with pytest.raises(
+            ValueError, match="contains NaN or inf .* subtask 'open_drawer'; the simulation state was not changed"
+        ):
             env.step(bad)
         np.testing.assert_array_equal(env.sim.get_state(), state)
     with pytest.raises(ValueError, match=r"shape \(6,\), expected \(7,\)"):

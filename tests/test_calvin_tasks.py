@@ -93,11 +93,15 @@ def test_rotate_rejects_tilt_motion_and_held_only():
     moved = make_info({"block_red": {"yaw": 1.57 + 1.4, "pos": (0.16, -0.12, 0.46)}})
     assert fired(start, moved) == {"push_red_block_right"}
     # rotated while touching only the robot (held in the air): not counted
-    held = make_info({"block_red": {"yaw": 1.57 + 1.4, "contacts": {ROBOT}}}, robot_contacts={("block_red", "base_link")})
+    held = make_info(
+        {"block_red": {"yaw": 1.57 + 1.4, "contacts": {ROBOT}}}, robot_contacts={("block_red", "base_link")}
+    )
     assert "rotate_red_block_left" not in fired(start, held)
 
 
-@pytest.mark.parametrize(("dx", "expected"), [(0.12, "push_blue_block_right"), (-0.12, "push_blue_block_left"), (0.09, None)])
+@pytest.mark.parametrize(
+    ("dx", "expected"), [(0.12, "push_blue_block_right"), (-0.12, "push_blue_block_left"), (0.09, None)]
+)
 def test_push(dx, expected):
     start = make_info()
     end = make_info({"block_blue": {"pos": (0.23 + dx, -0.12, 0.46), "contacts": {TABLE, ROBOT}}})
@@ -176,9 +180,7 @@ def test_place(link, task):
 def test_stack_and_unstack():
     start = make_info()
     on_blue = {"block_red": {"pos": (0.23, -0.12, 0.50), "contacts": {("block_blue", "base_link")}}}
-    stacked = make_info(
-        {**on_blue, "block_blue": {"contacts": {TABLE, ("block_red", "base_link")}}}
-    )
+    stacked = make_info({**on_blue, "block_blue": {"contacts": {TABLE, ("block_red", "base_link")}}})
     assert fired(start, stacked) == {"stack_block"}
     fast = make_info({"block_red": {**on_blue["block_red"], "lin_vel": (0, 0, -1.5)},
                       "block_blue": {"contacts": {TABLE, ("block_red", "base_link")}}})  # fmt: skip
@@ -207,7 +209,9 @@ def test_task_filter_and_unknown_names():
     assert ORACLE.completed(start, end) == {"open_drawer", "turn_on_lightbulb"}
     assert ORACLE.completed(start, end, {"open_drawer"}) == {"open_drawer"}
     assert ORACLE.completed(start, end, ["close_drawer"]) == set()
-    with pytest.raises(ValueError, match="unknown task name.*open_door.*valid CALVIN tasks are: rotate_red_block_right"):
+    with pytest.raises(
+        ValueError, match="unknown task name.*open_door.*valid CALVIN tasks are: rotate_red_block_right"
+    ):
         ORACLE.completed(start, end, {"open_door"})
 
 

@@ -14,12 +14,24 @@ def write_eval_info(path: Path, *groups: list[float]) -> Path:
     """An eval_info.json in lerobot-eval's layout with one per_task entry per group of sum_rewards."""
     path.mkdir(parents=True, exist_ok=True)
     per_task = [
-        {"task_group": "lh_mtlc", "task_id": i, "metrics": {"sum_rewards": list(g), "max_rewards": [min(1.0, x) for x in g],
-                                                             "successes": [x == 5 for x in g], "video_paths": []}}
+        {
+            "task_group": "lh_mtlc",
+            "task_id": i,
+            "metrics": {
+                "sum_rewards": list(g),
+                "max_rewards": [min(1.0, x) for x in g],
+                "successes": [x == 5 for x in g],
+                "video_paths": [],
+            },
+        }
         for i, g in enumerate(groups)
-    ]  # fmt: skip
+    ]
     all_r = [x for g in groups for x in g]
-    info = {"per_task": per_task, "per_group": {}, "overall": {"avg_sum_reward": float(np.mean(all_r)), "n_episodes": len(all_r)}}
+    info = {
+        "per_task": per_task,
+        "per_group": {},
+        "overall": {"avg_sum_reward": float(np.mean(all_r)), "n_episodes": len(all_r)},
+    }
     (path / "eval_info.json").write_text(json.dumps(info))
     return path
 
@@ -63,7 +75,10 @@ def test_main_prints_and_writes(tmp_path, capsys):
         ("{oops", "not valid JSON"),
         (json.dumps({"overall": {}}), "expected a non-empty 'per_task' list"),
         (json.dumps({"per_task": [{"metrics": {}}]}), r"per_task\[0\] has no 'metrics.sum_rewards' list"),
-        (json.dumps({"per_task": [{"metrics": {"sum_rewards": [0.5, 7]}}]}), r"values \[0.5, 7.0\] are not chain lengths 0..5"),
+        (
+            json.dumps({"per_task": [{"metrics": {"sum_rewards": [0.5, 7]}}]}),
+            r"values \[0.5, 7.0\] are not chain lengths 0..5",
+        ),
     ],
 )
 def test_bad_eval_info(tmp_path, capsys, content, message):

@@ -89,7 +89,9 @@ def block_slots(scene: str) -> BlockSlots:
         return (float(q[0] + dx), q[1], q[2])
 
     return BlockSlots(
-        (shift(_D_TABLE[0], table_dx), shift(_D_TABLE[1], table_dx)), shift(_D_LEFT, plank_dx), shift(_D_RIGHT, plank_dx)
+        (shift(_D_TABLE[0], table_dx), shift(_D_TABLE[1], table_dx)),
+        shift(_D_LEFT, plank_dx),
+        shift(_D_RIGHT, plank_dx),
     )
 
 
@@ -212,7 +214,9 @@ def sample_chains(
     else:
         counts = chains_per_state(num_chains)
         chains = []
-        for i, state in enumerate(tqdm(initial_scene_states(), desc="CALVIN chains", disable=not progress, leave=False)):
+        for i, state in enumerate(
+            tqdm(initial_scene_states(), desc="CALVIN chains", disable=not progress, leave=False)
+        ):
             chains.extend(_chains_for_state(state, counts[i], _state_rng(seed, i)))
     np.random.RandomState(seed).shuffle(chains)  # CALVIN: np.random.shuffle under temp_seed(0)
     return chains
@@ -242,7 +246,9 @@ def load_chains(path: str | Path) -> list[Chain]:
             state = {k: item["initial_state"][k] for k in SYMBOLIC_KEYS}
             chain = Chain(state, tuple(item["tasks"]))
         except (KeyError, TypeError) as e:
-            raise ValueError(f"{path}: chain {i} is not {{'initial_state': {{{', '.join(SYMBOLIC_KEYS)}}}, 'tasks': [...]}}") from e
+            raise ValueError(
+                f"{path}: chain {i} is not {{'initial_state': {{{', '.join(SYMBOLIC_KEYS)}}}, 'tasks': [...]}}"
+            ) from e
         if len(chain.tasks) != CHAIN_LENGTH or not chain_is_valid(state, chain.tasks):
             raise ValueError(f"{path}: chain {i} {list(chain.tasks)} is not a valid chain from {state}")
         chains.append(chain)

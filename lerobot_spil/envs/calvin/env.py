@@ -112,7 +112,9 @@ class CalvinEnv(gym.Env):
         if subtask_steps < 1:
             raise ValueError(f"subtask_steps must be >= 1, got {subtask_steps}")
         if n_envs < 1 or episode_index < 0:
-            raise ValueError(f"need n_envs >= 1 and episode_index >= 0, got n_envs={n_envs}, episode_index={episode_index}")
+            raise ValueError(
+                f"need n_envs >= 1 and episode_index >= 0, got n_envs={n_envs}, episode_index={episode_index}"
+            )
         if render_scale < 1:
             raise ValueError(f"render_scale must be >= 1, got {render_scale}")
         if render_mode != "rgb_array":
@@ -140,7 +142,9 @@ class CalvinEnv(gym.Env):
                 raise ValueError(f"chains are only used by the {LH_MTLC!r} protocol, not {self.protocol!r}")
             for i, chain in enumerate(chains):
                 if not chain_is_valid(chain.initial_state, chain.tasks):
-                    raise ValueError(f"chains[{i}] {list(chain.tasks)} is not a valid chain from {dict(chain.initial_state)}")
+                    raise ValueError(
+                        f"chains[{i}] {list(chain.tasks)} is not a valid chain from {dict(chain.initial_state)}"
+                    )
             self._chains = list(chains)
             if not self._chains:
                 raise ValueError("chains must not be empty")
@@ -293,7 +297,13 @@ class CalvinEnv(gym.Env):
         elif self._steps_in_subtask >= self.subtask_steps:
             truncated = True  # this subtask ran out of time: CALVIN stops the chain at its first failure
         obs = self._observation()
-        return obs, reward, terminated, truncated, self._info(is_success=self.current_subtask is None, completed=completed)
+        return (
+            obs,
+            reward,
+            terminated,
+            truncated,
+            self._info(is_success=self.current_subtask is None, completed=completed),
+        )
 
     def _observation(self) -> dict:
         self._frames = self.sim.render()
@@ -325,8 +335,26 @@ class CalvinEnv(gym.Env):
         done = min(self.subtask_index, n)
         header = f"{done}/{n} done" if self.current_subtask is None else f"{done + 1}/{n}: {self.current_subtask}"
         font_scale = 0.35 * max(1, self.render_scale) / 1.5
-        cv2.putText(strip, header, (4, strip.shape[0] // 2 - 3), cv2.FONT_HERSHEY_SIMPLEX, font_scale, (90, 90, 90), 1, cv2.LINE_AA)
-        cv2.putText(strip, self.task_description, (4, strip.shape[0] - 5), cv2.FONT_HERSHEY_SIMPLEX, font_scale, (0, 0, 0), 1, cv2.LINE_AA)
+        cv2.putText(
+            strip,
+            header,
+            (4, strip.shape[0] // 2 - 3),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            font_scale,
+            (90, 90, 90),
+            1,
+            cv2.LINE_AA,
+        )
+        cv2.putText(
+            strip,
+            self.task_description,
+            (4, strip.shape[0] - 5),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            font_scale,
+            (0, 0, 0),
+            1,
+            cv2.LINE_AA,
+        )
         return np.ascontiguousarray(np.concatenate([frame, strip], axis=0))
 
     def close(self) -> None:

@@ -34,10 +34,14 @@ class InstructionTable:
         self, table: Mapping[str, Iterable[str] | str], source: str = "<table>", tasks: Iterable[str] | None = None
     ):
         if not isinstance(table, Mapping):
-            raise ValueError(f"{source}: expected a mapping of task name -> list of sentences, got {type(table).__name__}")
+            raise ValueError(
+                f"{source}: expected a mapping of task name -> list of sentences, got {type(table).__name__}"
+            )
         unknown = sorted(set(table) - set(TASK_NAMES))
         if unknown:
-            raise ValueError(f"{source}: unknown task name(s) {unknown}; valid CALVIN tasks are: {', '.join(TASK_NAMES)}")
+            raise ValueError(
+                f"{source}: unknown task name(s) {unknown}; valid CALVIN tasks are: {', '.join(TASK_NAMES)}"
+            )
         required = list(TASK_NAMES if tasks is None else tasks)
         missing = [t for t in required if t not in table]
         if missing:
@@ -51,7 +55,9 @@ class InstructionTable:
             value = table[task]
             sentences = [value] if isinstance(value, str) else list(value) if isinstance(value, Iterable) else None
             if not sentences or not all(isinstance(s, str) and s.strip() for s in sentences):
-                raise ValueError(f"{source}: task {task!r} must map to a non-empty list of non-empty strings, got {value!r}")
+                raise ValueError(
+                    f"{source}: task {task!r} must map to a non-empty list of non-empty strings, got {value!r}"
+                )
             for s in sentences:
                 s = s.strip()
                 if owner.get(s, task) != task:

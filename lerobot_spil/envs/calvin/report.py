@@ -44,7 +44,9 @@ def chain_lengths_from_eval_info(path: str | Path) -> np.ndarray:
     if path.is_dir():
         path = path / EVAL_INFO
     if not path.is_file():
-        raise FileNotFoundError(f"{path} does not exist: expected the {EVAL_INFO} that lerobot-eval writes into its output dir")
+        raise FileNotFoundError(
+            f"{path} does not exist: expected the {EVAL_INFO} that lerobot-eval writes into its output dir"
+        )
     try:
         info = json.loads(path.read_text(encoding="utf-8"))
     except json.JSONDecodeError as e:
