@@ -107,6 +107,24 @@ def run_loop(ctx, ticks: int, warmup: int, use_policy: bool, desc: str) -> dict[
     return times
 
 
+def time_ee_pipeline(n: int = 1000) -> list[float]:
+    """The real arm's robot-side pipeline alone (spil_franka_ee on the fake client, n relative actions)."""
+    from lerobot_spil.robots import FrankaEEConfig
+    from lerobot_spil.robots.franka_ee import FrankaEE
+
+    with tempfile.TemporaryDirectory() as tmp:
+        robot = FrankaEE(FrankaEEConfig(client_factory="lerobot_spil.robots.fake_ee_arm_client:FakeEEArmClient", calibration_dir=Path(tmp)))
+        robot.connect()
+        rng, times = np.random.default_rng(0), []
+        for _ in range(n):
+            a = dict(zip(robot.action_features, np.clip(rng.normal(0, 0.3, 7), -1, 1).tolist()))
+            t = time.perf_counter()
+            robot.send_action(a)
+            times.append((time.perf_counter() - t) * 1e3)
+        robot.disconnect()
+    return times
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--policy-path", help="a SPIL checkpoint; default: build one with random weights")
@@ -159,6 +177,7 @@ def main() -> None:
         print(f"  policy on queued ticks:                {stats(policy_ms[idx % horizon != 0].tolist())}")
     tick, base_tick = np.mean(full["tick"]), np.mean(base["tick"])
     over = float(np.mean(np.asarray(full["tick"]) > BUDGET_MS))
+    print(f"robot-side EE pipeline alone (spil_franka_ee.send_action on the fake client): {stats(time_ee_pipeline())}")
     print(f"\nbudget {BUDGET_MS:.1f} ms (30 Hz): mean tick / budget = {tick / BUDGET_MS:.2f}, "
           f"p95 tick / budget = {np.percentile(full['tick'], 95) / BUDGET_MS:.2f}, ticks over budget: {over:.0%}")  # fmt: skip
     print(f"mean tick / baseline tick = {tick / base_tick:.2f} (policy share of the tick: {np.mean(full['policy']) / tick:.0%})")

@@ -5,10 +5,11 @@ policy on the digital twin exactly as it would run on the real arm: LeRobot read
 (cameras ``static``/``gripper`` -> ``observation.images.*``, 15-D ``robot_obs`` -> ``observation.state``),
 runs the policy, and calls ``send_action()`` with the 7-D relative action.
 
-After every policy action the task oracle compares the scene with the scene at connect time
+After every policy action the task oracle compares the scene with the scene at the start of the episode
 (``TaskOracle.completed(start_info, current_info)``, CALVIN's per-step success check), and the robot
-records the first step each task was seen done. On disconnect it logs that summary and, with
-``summary_path``, writes it as JSON.
+records the first step each task was seen done. An episode starts at connect and, with ``reset_on_return``,
+again whenever LeRobot returns the robot to its start position. On disconnect the robot logs the verdict
+and, with ``summary_path``, writes the summary as JSON.
 """
 
 import json
