@@ -259,3 +259,20 @@ def test_initial_states_used_are_calvins():
         assert symbolic_state_from_info(env.sim.get_info(), "D") == dict(official[0].initial_state)
     finally:
         env.close()
+
+
+@pytest.mark.parametrize("preset", ["calvin_d_lh_mtlc.yaml", "calvin_d_smoke.yaml"])
+def test_config_presets_parse(preset):
+    """configs/env presets (for `lerobot-eval --config_path=...`) name a valid env config and eval fields."""
+    import dataclasses
+    from pathlib import Path
+
+    import yaml
+    from lerobot.configs.default import EvalConfig
+
+    data = yaml.safe_load((Path(__file__).parents[1] / "configs" / "env" / preset).read_text())
+    env_fields = dict(data["env"])
+    cfg = make_env_config(env_fields.pop("type"), **env_fields)
+    assert cfg.type == "calvin_d" and cfg.task == "lh_mtlc"
+    assert EvalConfig(**data["eval"]).n_episodes == data["eval"]["n_episodes"]
+    assert set(data) == {"env", "eval"} and {f.name for f in dataclasses.fields(EvalConfig)} >= set(data["eval"])
