@@ -2,9 +2,10 @@
 
 Every episode is a chain of *segments* of ``segment_len`` frames; each segment is one pure base skill:
 
-- ``translation``: a constant world-frame translation (random unit direction × magnitude in [0.5, 1]);
-- ``rotation``: a constant world-frame Euler rotation delta (same magnitudes);
-- ``grasp``: no motion, the gripper action flips once inside the segment (open ↔ closed).
+- ``translation``: a constant world-frame translation (along a world axis or any direction, × magnitude U[0.5, 1]);
+- ``rotation``: a constant world-frame Euler rotation delta (same directions and magnitudes);
+- ``grasp``: no motion; the open gripper closes and opens again inside the segment (grasp and release).
+  Outside grasp segments the gripper stays open, so the gripper state carries no within-skill variance.
 
 The robot state integrates the actions like CALVIN's robot (``pos += 0.02·a[0:3]``, ``euler += 0.05·a[3:6]``,
 gripper width follows the gripper action one frame later), starting from a gripper-down pose near CALVIN's
@@ -60,22 +61,39 @@ def _wrap(angle: np.ndarray) -> np.ndarray:
     return (angle + np.pi) % (2 * np.pi) - np.pi
 
 
-def _direction(rng: np.random.Generator) -> np.ndarray:
-    v = rng.normal(size=3)
-    return v / np.linalg.norm(v) * rng.uniform(0.5, 1.0)
+DIRECTIONS = ("axes", "positive_axes", "any")
+
+
+def _direction(rng: np.random.Generator, directions: str) -> np.ndarray:
+    """A motion of magnitude U[0.5, 1] along a random world axis (±, or + only), or along any direction."""
+    if directions == "any":
+        v = rng.normal(size=3)
+        v /= np.linalg.norm(v)
+    else:
+        v = np.zeros(3)
+        v[rng.integers(3)] = 1.0 if directions == "positive_axes" else rng.choice([-1.0, 1.0])
+    return v * rng.uniform(0.5, 1.0)
 
 
 def synthetic_episode(
-    rng: np.random.Generator, skills: list[str], segment_len: int, gripper: float = 1.0
+    rng: np.random.Generator,
+    skills: list[str],
+    segment_len: int,
+    directions: str = "axes",
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """World-frame rel actions (N,7), raw robot_obs (N,15) and absolute actions (N,7) for a segment plan."""
-    pos, euler, width = _START_POS.copy(), _START_EULER.copy(), _GRIPPER_OPEN_WIDTH * (gripper > 0)
+    if segment_len < 3:
+        raise ValueError(f"segment_len must be >= 3 (a grasp closes and reopens the gripper), got {segment_len}")
+    gripper = 1.0
+    pos, euler, width = _START_POS.copy(), _START_EULER.copy(), _GRIPPER_OPEN_WIDTH
     actions, robot_obs, abs_actions = [], [], []
     for skill in skills:
         if skill not in BASE_SKILLS:
             raise ValueError(f"unknown base skill {skill!r}; expected one of {BASE_SKILLS}")
-        move = _direction(rng)
-        flip_at = int(rng.integers(1, segment_len)) if segment_len > 1 else 0
+        move = _direction(rng, directions)
+        # A grasp closes the open gripper and opens it again (the first window of the segment sees the close).
+        close_at = int(rng.integers(1, min(segment_len - 2, 4) + 1))
+        open_at = int(rng.integers(close_at + 1, segment_len))
         for step in range(segment_len):
             a = np.zeros(7)
             if skill == "translation":
@@ -87,8 +105,8 @@ def synthetic_episode(
                 if abs(euler[1] + 0.05 * move[1]) > _PITCH_LIMIT:
                     move[1] *= -1
                 a[3:6] = move
-            elif step == flip_at:
-                gripper = -gripper
+            else:
+                gripper = -1.0 if close_at <= step < open_at else 1.0
             a[6] = gripper
             robot_obs.append(np.concatenate([pos, euler, [width], _JOINTS, [a[6]]]))
             actions.append(a)
@@ -115,6 +133,7 @@ def make_synthetic_play_dataset(
     gripper_size: int | tuple[int, int] = 8,
     language_fraction: float = 0.0,
     segment_len: int = 5,
+    directions: str = "axes",
     seed: int = 0,
 ) -> LeRobotDataset:
     """Create (with ``LeRobotDataset.create``) and finalize a synthetic play dataset at ``root``.
@@ -127,6 +146,9 @@ def make_synthetic_play_dataset(
         static_size, gripper_size: camera sizes (H, W) or one int for square images (stored as PNG).
         language_fraction: share of the episodes that are language episodes (one skill, an instruction).
         segment_len: frames per pure-skill segment (the skill horizon N_h = 5 aligns windows with segments).
+        directions: "axes" (motions along ± world axes), "positive_axes" (+ only: each base skill then has its
+            own mean action, so even a short training run separates the three skills in latent space) or "any"
+            (uniformly random directions).
         seed: seed of the segment plan, directions and flip positions.
 
     Returns:
@@ -136,6 +158,8 @@ def make_synthetic_play_dataset(
         raise ValueError(
             f"num_episodes, episode_len and segment_len must be >= 1, got {num_episodes}, {episode_len}, {segment_len}"
         )
+    if directions not in DIRECTIONS:
+        raise ValueError(f"directions must be one of {DIRECTIONS}, got {directions!r}")
     if not 0.0 <= language_fraction <= 1.0:
         raise ValueError(f"language_fraction must be in [0, 1], got {language_fraction}")
     root = Path(root)
@@ -163,7 +187,9 @@ def make_synthetic_play_dataset(
             plan = [BASE_SKILLS[i] for i in np.concatenate([rng.permutation(3) for _ in range(num_segments // 3 + 1)])]
             plan = plan[:num_segments]
             task = NO_INSTRUCTION
-        actions, robot_obs, abs_actions = synthetic_episode(rng, plan, segment_len, gripper=float(rng.choice([-1, 1])))
+        actions, robot_obs, abs_actions = synthetic_episode(
+            rng, plan, segment_len, directions=directions
+        )
         for t in range(episode_len):
             static, grip = _images(actions[t], static_hw, gripper_hw)
             dataset.add_frame(

@@ -186,8 +186,9 @@ class SkillPriorConfig(PreTrainedConfig):
         return self.skill_horizon - 1 if self.drop_incomplete_windows else 0
 
     @property
-    def observation_delta_indices(self) -> list[int]:
-        return [0] if self.frame_reference == "first" else list(range(self.skill_horizon))
+    def observation_delta_indices(self) -> list[int] | None:
+        # "first": the sample's own frame is the window's first frame, so no extra (image) frames are loaded.
+        return None if self.frame_reference == "first" else list(range(self.skill_horizon))
 
     @property
     def action_delta_indices(self) -> list[int]:

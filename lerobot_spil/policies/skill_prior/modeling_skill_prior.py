@@ -84,6 +84,13 @@ class BaseSkillLocator(nn.Module):
             _mlp(n, config.locator_hidden_dim, config.locator_layers, config.latent_dim), nn.Softplus()
         )
         self.min_scale = config.min_scale
+        # He initialisation keeps the three one-hot codes apart through the ReLU stack. PyTorch's default
+        # Linear init shrinks their differences ~2.5× per layer, so the three Gaussians would start on top of
+        # each other: a symmetric point of eq. 2 that the base-skill regulariser never leaves.
+        for layer in [*self.mu, *self.scale[0]]:
+            if isinstance(layer, nn.Linear):
+                nn.init.kaiming_normal_(layer.weight, nonlinearity="relu")
+                nn.init.zeros_(layer.bias)
 
     def forward(self) -> tuple[Tensor, Tensor]:
         """(mu, scale), each (3, N_z), rows in ``BASE_SKILLS`` order."""

@@ -5,6 +5,7 @@ plot and by stage 2's tests, so that every consumer turns dataset windows into s
 """
 
 import torch
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor
 
@@ -92,3 +93,54 @@ def prepare_windows(batch: dict[str, Tensor], config: SkillPriorConfig) -> tuple
             raise ValueError(f"'{OBS_STATE}' holds NaN/inf TCP poses ({_describe_frames(batch, rows)})")
         x = world_to_frame(x, robot_obs, "tcp", config.euler_convention)
     return pad_after(x, lengths), lengths
+
+
+def dataset_windows(
+    dataset: LeRobotDataset,
+    skill_horizon: int,
+    *,
+    episodes: list[int] | None = None,
+    stride: int = 1,
+) -> dict[str, Tensor]:
+    """Every full action window of a LeRobotDataset as one batch, read from its table (no image decoding).
+
+    Args:
+        dataset: a loaded dataset (any ``delta_timestamps``; only its ``action``/``observation.state`` columns are read).
+        skill_horizon: window length N_h.
+        episodes: episode indices to take windows from (default: all episodes of ``dataset``).
+        stride: frames between window starts within an episode (1: every start frame).
+
+    Returns:
+        A batch like ``lerobot-train``'s: ``action`` (N, N_h, 7), ``action_is_pad`` (N, N_h) all False,
+        ``observation.state`` (N, N_h, D) (the window's states), ``episode_index`` and ``index`` (N,) of each
+        window's first frame.
+    """
+    if ACTION not in dataset.features:
+        raise KeyError(f"dataset '{dataset.repo_id}' has no '{ACTION}' feature (features: {sorted(dataset.features)})")
+    columns = [ACTION, "episode_index", "index"] + ([OBS_STATE] if OBS_STATE in dataset.features else [])
+    table = dataset.hf_dataset.select_columns(columns)[:]
+    data = {key: torch.stack(list(values)) for key, values in table.items()}
+    episode_of = data["episode_index"]
+    wanted = sorted(set(episode_of.tolist())) if episodes is None else list(episodes)
+    starts = []
+    for episode in wanted:
+        rows = (episode_of == episode).nonzero().squeeze(-1)
+        if len(rows) == 0:
+            raise ValueError(f"episode {episode} is not in dataset '{dataset.repo_id}'")
+        first, count = int(rows[0]), len(rows)
+        starts += range(first, first + count - skill_horizon + 1, stride)
+    if not starts:
+        raise ValueError(
+            f"no window of skill_horizon={skill_horizon} actions fits in episodes {wanted[:10]} of dataset "
+            f"'{dataset.repo_id}': every episode is shorter"
+        )
+    idx = torch.as_tensor(starts)[:, None] + torch.arange(skill_horizon)[None, :]
+    batch = {
+        ACTION: data[ACTION][idx],
+        f"{ACTION}_is_pad": torch.zeros(idx.shape, dtype=torch.bool),
+        "episode_index": episode_of[idx[:, 0]],
+        "index": data["index"][idx[:, 0]],
+    }
+    if OBS_STATE in data:
+        batch[OBS_STATE] = data[OBS_STATE][idx]
+    return batch
