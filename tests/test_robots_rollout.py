@@ -8,18 +8,22 @@ the one given on the command line. With ``--strategy.type=episodic`` the attempt
 """
 
 import json
+from threading import Event
 
 import numpy as np
 import pytest
 import torch
 from _deploy_helpers import build_tiny_spil_checkpoint, run_console
+from lerobot.configs import PreTrainedConfig
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.policies import make_pre_post_processors
+from lerobot.rollout import RolloutConfig, build_rollout_context, create_strategy
+from lerobot.rollout.configs import BaseStrategyConfig
 from lerobot.rollout.inference.sync import SyncInferenceEngine
 from lerobot.utils.feature_utils import build_dataset_frame, hw_to_dataset_features
 
 from lerobot_spil.policies.spil.modeling_spil import SPILPolicy
-from lerobot_spil.robots import CalvinSimRobot, CalvinSimRobotConfig
+from lerobot_spil.robots import CalvinSimRobot, CalvinSimRobotConfig, EESafetyConfig, FrankaEEConfig, UnsafeActionError
 from lerobot_spil.robots.robot_features import REL_ACTION_KEYS
 
 INSTRUCTION = "open the drawer"
@@ -126,3 +130,28 @@ def test_lerobot_rollout_drives_the_ee_arm_through_rename_map_and_limits(checkpo
     steps = np.linalg.norm(np.diff(np.vstack([start, world]), axis=0), axis=1)
     assert steps.max() <= 0.01 + 1e-9
     assert {c["gripper_width"] for c in commands} <= {0.0, 0.08}
+
+
+def test_refused_action_stops_lerobots_rollout_loop_before_anything_is_sent(checkpoint, tmp_path, caplog):
+    """In LeRobot's own base-strategy loop (in-process): a target outside the workspace with
+    on_violation=refuse raises before the client is called, and the teardown's return move is refused too."""
+    robot_cfg = FrankaEEConfig(
+        client_factory="lerobot_spil.robots.fake_ee_arm_client:FakeEEArmClient",
+        safety=EESafetyConfig(workspace_min=[0.1, -0.2, 0.3], workspace_max=[0.4, 0.1, 0.8], on_violation="refuse"),
+        calibration_dir=tmp_path,
+    )  # the fake starts at CALVIN's start pose, x = 0.026: outside this box
+    policy_cfg = PreTrainedConfig.from_pretrained(checkpoint)
+    policy_cfg.pretrained_path = str(checkpoint)
+    cfg = RolloutConfig(robot=robot_cfg, policy=policy_cfg, strategy=BaseStrategyConfig(), task=INSTRUCTION, duration=5, device="cpu")
+    ctx = build_rollout_context(cfg, Event())
+    client = ctx.hardware.robot_wrapper.inner.client
+    strategy = create_strategy(cfg.strategy)
+    strategy.setup(ctx)
+    try:
+        with pytest.raises(UnsafeActionError, match="outside workspace"):
+            strategy.run(ctx)
+    finally:
+        with caplog.at_level("WARNING"):
+            strategy.teardown(ctx)
+    assert client.commands == [] and "send_target" not in client.calls
+    assert "disconnect" in client.calls and "Could not return to initial position" in caplog.text
