@@ -107,7 +107,8 @@ def main() -> None:
     base = run_child(big, tmp / "unused", "import", 0)["maxrss_mb"]
     print(f"baseline ru_maxrss (interpreter + imports): {base:.0f} MiB\n")
 
-    print(f"{'mode':6} {'split':22} {'frames':>7} {'frames/s':>9} {'vs raw read':>11} {'maxrss MiB':>10} {'over baseline':>13}")
+    header = f"{'mode':6} {'split':22} {'frames':>7} {'frames/s':>9} {'vs raw read':>11} {'maxrss MiB':>10}"
+    print(header + f" {'over baseline':>13}")
     for mode in args.modes.split(","):
         own = {}
         for name, path in paths.items():

@@ -56,7 +56,9 @@ def test_png_conversion_matches_raw_frame_by_frame(png_dataset):
         item, want = ds[row], expected_frame(frame_id)
         for key, raw_key in ((schema.STATE, "robot_obs"), (schema.ENV_STATE, "scene_obs"),
                              (schema.ACTION, "rel_actions"), (schema.ABS_ACTION, "actions")):  # fmt: skip
-            np.testing.assert_array_equal(item[key].numpy(), want[raw_key].astype(np.float32), err_msg=f"{key} {frame_id}")
+            np.testing.assert_array_equal(
+                item[key].numpy(), want[raw_key].astype(np.float32), err_msg=f"{key} {frame_id}"
+            )
         np.testing.assert_array_equal(image_of(item, schema.STATIC_IMAGE), want["rgb_static"])  # lossless PNG
         np.testing.assert_array_equal(image_of(item, schema.GRIPPER_IMAGE), want["rgb_gripper"])
         episode = int(item["episode_index"])
@@ -149,7 +151,8 @@ def assert_kept_play_segments(root: Path, n: int) -> None:
     assert ds.num_episodes == n and ds.num_frames == sum(e - s + 1 for s, e in SMALL_SEGMENTS[:n])
     assert [r.source_start for r in schema.load_play_records(root)] == [s for s, _ in SMALL_SEGMENTS[:n]]
     last = ds[ds.num_frames - 1]
-    np.testing.assert_array_equal(last[schema.STATE].numpy(), expected_frame(SMALL_SEGMENTS[n - 1][1])["robot_obs"].astype(np.float32))
+    want = expected_frame(SMALL_SEGMENTS[n - 1][1])["robot_obs"].astype(np.float32)
+    np.testing.assert_array_equal(last[schema.STATE].numpy(), want)
 
 
 @pytest.mark.parametrize("workers", [0, 2])
@@ -174,7 +177,8 @@ def test_missing_key_and_wrong_shape_and_dtype(tmp_path, capsys):
     rc, err = run_cli(raw.path, tmp_path / "b", capsys)
     assert rc == 1 and "episode_0005011.npz: key 'rel_actions' has shape (6,), expected (7,)" in err
 
-    write_frame(raw.path / "episode_0005011.npz", 5011, extra_keys=False, rgb_static=np.zeros((200, 200, 3), np.float32))
+    float_image = np.zeros((200, 200, 3), np.float32)
+    write_frame(raw.path / "episode_0005011.npz", 5011, extra_keys=False, rgb_static=float_image)
     rc, err = run_cli(raw.path, tmp_path / "c", capsys)
     assert rc == 1 and "episode_0005011.npz: key 'rgb_static' has dtype float32, expected uint8" in err
     assert_kept_play_segments(tmp_path / "c", 1)
@@ -195,7 +199,8 @@ def test_annotation_outside_segments_is_rejected_before_writing(tmp_path, capsys
     )  # fmt: skip
     rc, err = run_cli(raw.path, tmp_path / "ds", capsys)
     assert rc == 1
-    assert "lang_annotations/auto_lang_ann.npy: entry 1 (close_drawer, 'close the drawer') covers frames 5011..5014" in err
+    entry = "lang_annotations/auto_lang_ann.npy: entry 1 (close_drawer, 'close the drawer') covers frames 5011..5014"
+    assert entry in err
     assert "outside the segments" in err
     assert not (tmp_path / "ds").exists()  # index files are checked before anything is written
 
@@ -230,7 +235,8 @@ def test_resume_after_error_completes_the_same_dataset(tmp_path, capsys):
     ids = [i for s, e in SMALL_SEGMENTS for i in range(s, e + 1)] + list(range(5001, 5004))
     assert ds.num_episodes == 4 and ds.num_frames == len(ids)
     for row, frame_id in enumerate(ids):
-        np.testing.assert_array_equal(ds[row][schema.ABS_ACTION].numpy(), expected_frame(frame_id)["actions"].astype(np.float32))
+        want = expected_frame(frame_id)["actions"].astype(np.float32)
+        np.testing.assert_array_equal(ds[row][schema.ABS_ACTION].numpy(), want)
     assert ds[ds.num_frames - 1]["task"] == "open the drawer"
 
 
@@ -238,7 +244,8 @@ def test_resume_refuses_a_different_split(tmp_path, capsys):
     raw = small_split(tmp_path)
     root = tmp_path / "ds"
     assert run_cli(raw.path, root, capsys, "--no-language")[0] == 0
-    other = make_calvin_split(tmp_path / "task_ABC_D" / "training", ((7000, 7003), (7010, 7011), (7020, 7021), (7030, 7031)), (), extra_keys=False)
+    segments = ((7000, 7003), (7010, 7011), (7020, 7021), (7030, 7031))
+    other = make_calvin_split(tmp_path / "task_ABC_D" / "training", segments, (), extra_keys=False)
     rc, err = run_cli(other.path, root, capsys, "--resume")
     assert rc == 1 and "episode 0 is PlayEpisodeRecord" in err and "calvin:task_ABC_D/training" in err
 

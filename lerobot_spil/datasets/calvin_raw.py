@@ -104,7 +104,9 @@ def check_frame(name: str, data: dict) -> dict[str, np.ndarray]:
 def load_frame(path: Path) -> dict[str, np.ndarray]:
     """Read and check one ``episode_XXXXXXX.npz`` (only the six used keys are decompressed)."""
     if not path.is_file():
-        raise CalvinFormatError(f"{path.name}: file is missing in {path.parent} (a frame id listed in ep_start_end_ids.npy)")
+        raise CalvinFormatError(
+            f"{path.name}: file is missing in {path.parent} (a frame id listed in ep_start_end_ids.npy)"
+        )
     try:
         with np.load(path, allow_pickle=False) as npz:
             names = sorted(npz.files)
@@ -199,12 +201,15 @@ class CalvinSplit:
         segments = [Segment(i, int(s), int(e)) for i, (s, e) in enumerate(ids)]
         for seg in segments:
             if seg.start > seg.end or seg.start < 0:
-                raise CalvinFormatError(f"ep_start_end_ids.npy: row {seg.index} is [{seg.start}, {seg.end}], expected 0 <= start <= end")
+                raise CalvinFormatError(
+                    f"ep_start_end_ids.npy: row {seg.index} is [{seg.start}, {seg.end}], expected 0 <= start <= end"
+                )
         ordered = sorted(segments, key=lambda s: s.start)
         for a, b in zip(ordered, ordered[1:]):
             if b.start <= a.end:
                 raise CalvinFormatError(
-                    f"ep_start_end_ids.npy: rows {a.index} [{a.start}, {a.end}] and {b.index} [{b.start}, {b.end}] overlap"
+                    f"ep_start_end_ids.npy: rows {a.index} [{a.start}, {a.end}] and {b.index} "
+                    f"[{b.start}, {b.end}] overlap"
                 )
         return segments
 
@@ -214,12 +219,16 @@ class CalvinSplit:
         raw = self._load_npy("scene_info.npy", pickled=True)
         raw = raw.item() if raw.dtype == object and raw.shape == () else raw
         if not isinstance(raw, dict) or not raw:
-            raise CalvinFormatError(f"scene_info.npy: holds {type(raw).__name__}, expected a dict scene -> [first, last]")
+            raise CalvinFormatError(
+                f"scene_info.npy: holds {type(raw).__name__}, expected a dict scene -> [first, last]"
+            )
         scenes = {}
         for key, rng in raw.items():
             rng = np.asarray(rng)
             if rng.shape != (2,) or not np.issubdtype(rng.dtype, np.integer) or rng[0] > rng[1]:
-                raise CalvinFormatError(f"scene_info.npy: entry {key!r} is {rng.tolist()}, expected [first, last] frame ids")
+                raise CalvinFormatError(
+                    f"scene_info.npy: entry {key!r} is {rng.tolist()}, expected [first, last] frame ids"
+                )
             scenes[scene_letter(str(key))] = (int(rng[0]), int(rng[1]))
         return scenes
 
@@ -254,10 +263,14 @@ class CalvinSplit:
         annotations = []
         for i, (sentence, task, rng) in enumerate(zip(anns, tasks, indx)):
             if not isinstance(sentence, str) or not sentence.strip() or not isinstance(task, str):
-                raise CalvinFormatError(f"{name}: entry {i} has sentence {sentence!r} and task {task!r}, expected strings")
+                raise CalvinFormatError(
+                    f"{name}: entry {i} has sentence {sentence!r} and task {task!r}, expected strings"
+                )
             rng = np.asarray(rng)
             if rng.shape != (2,) or not np.issubdtype(rng.dtype, np.integer):
-                raise CalvinFormatError(f"{name}: entry {i} ({task}) has info.indx {rng.tolist()}, expected (start, end)")
+                raise CalvinFormatError(
+                    f"{name}: entry {i} ({task}) has info.indx {rng.tolist()}, expected (start, end)"
+                )
             start, end = int(rng[0]), int(rng[1])
             seg = next((s for s in self.segments if s.start <= start and end <= s.end), None)
             if start > end or seg is None:

@@ -271,7 +271,8 @@ def _write_source_meta(root: Path, split: CalvinSplit, num_episodes: int) -> Non
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="lerobot-spil-convert-calvin",
-        description="Convert a raw CALVIN split (episode_XXXXXXX.npz frames) into a LeRobotDataset v3 in the SPIL schema.",
+        description="Convert a raw CALVIN split (episode_XXXXXXX.npz frames) into a LeRobotDataset v3 "
+        "in the SPIL schema.",
     )
     p.add_argument("--raw-dir", required=True, type=Path, help="CALVIN split folder, e.g. task_D_D/training")
     p.add_argument("--repo-id", required=True, help="dataset id, e.g. local/calvin_dd or user/calvin_dd")
@@ -285,7 +286,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=2, help="npz decoding threads (0: none); default %(default)s")
     p.add_argument("--image-writer-threads", type=int, default=0, help="LeRobot's async PNG writer threads")
     p.add_argument("--max-play-frames", type=int, default=None,
-                   help="cut play segments into episodes of at most this many frames (default: whole segments)")  # fmt: skip
+                   help="cut play segments into episodes of at most this many frames (default: whole)")  # fmt: skip
     p.add_argument("--scene", default=None, help="scene letter for splits without scene_info.npy (validation: D)")
     p.add_argument("--checkpoint-every", type=int, default=200, help="episodes between finalizations")
     p.add_argument("--push-to-hub", action="store_true", help="upload with LeRobot's push_to_hub and a dataset card")
@@ -317,7 +318,8 @@ def main(argv: list[str] | None = None) -> int:
             private=args.private or None,
         )
     except DatasetWriteInterrupted as e:
-        print(f"interrupted; {args.root} holds every finished episode: rerun with --resume to continue", file=sys.stderr)
+        print(f"interrupted; {args.root} holds every finished episode: rerun with --resume to continue",
+              file=sys.stderr)  # fmt: skip
         return e.exit_code
     except (CalvinFormatError, FileExistsError, ValueError, RuntimeError) as e:
         print(f"error: {e}", file=sys.stderr)

@@ -35,8 +35,8 @@ Interruptions:
 
 Usage (the collector's loop)::
 
-    from lerobot_spil.datasets.schema import make_frame
-    from lerobot_spil.datasets.writer import SpilDatasetWriter
+    from lerobot_spil.datasets.schema import NO_INSTRUCTION, make_frame
+    from lerobot_spil.datasets.writer import DatasetCardFacts, SpilDatasetWriter, push_dataset_to_hub
 
     with SpilDatasetWriter("local/calvin_d", root="data/calvin_d", use_videos=True, resume=args.resume) as w:
         print(w.resume_report)                      # how far an earlier run got (zeros for a new dataset)
@@ -338,7 +338,9 @@ class SpilDatasetWriter:
         if not schema.is_language_task(instruction) or not instruction.strip():
             raise ValueError(f"language episode of task {task_id!r}: instruction {instruction!r} is not a sentence")
         if source_end < source_start:
-            raise ValueError(f"language episode of task {task_id!r}: source_end {source_end} < source_start {source_start}")
+            raise ValueError(
+                f"language episode of task {task_id!r}: source_end {source_end} < source_start {source_start}"
+            )
         self._open = _OpenEpisode(
             "language",
             instruction,
@@ -357,7 +359,9 @@ class SpilDatasetWriter:
         instruction of a language episode). Any other task string that differs is an error.
         """
         if self._open is None:
-            raise RuntimeError("add_frame() called with no open episode: call start_play_episode() or start_language_episode()")
+            raise RuntimeError(
+                "add_frame() called with no open episode: call start_play_episode() or start_language_episode()"
+            )
         task = frame.get("task", self._open.task)
         # A copied play frame (task NO_INSTRUCTION) may go into a language episode: it takes the instruction.
         if task not in (self._open.task, NO_INSTRUCTION):
