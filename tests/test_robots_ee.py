@@ -276,3 +276,36 @@ def test_return_to_initial_position_follows_position_and_holds_orientation(tmp_p
         robot.send_action(target)
     np.testing.assert_allclose(command_world_pose(robot.client.commands[-1])[:3], CALVIN_START_TCP_WORLD, atol=1e-9)
     robot.disconnect()
+
+
+def test_fit_frame_crops_to_the_target_aspect_then_resizes():
+    from lerobot_spil.robots.franka_ee import fit_frame
+
+    tall = np.zeros((400, 100, 3), dtype=np.uint8)
+    tall[:150] = 255  # only the top 150 rows are white: a centre crop (rows 150..249) drops them
+    out = fit_frame(tall, 84, 84)
+    assert out.shape == (84, 84, 3) and out.max() == 0
+    with pytest.raises(ValueError, match=r"expected \(H, W, 3\) uint8"):
+        fit_frame(np.zeros((10, 10), dtype=np.uint8), 84, 84)
+    with pytest.raises(ValueError, match="uint8"):
+        fit_frame(np.zeros((10, 10, 3), dtype=np.float32), 84, 84)
+
+
+def test_bad_client_readings_are_reported(tmp_path):
+    robot = make_arm(tmp_path)
+    robot.client._state.joint_positions = np.zeros(6)
+    with pytest.raises(ValueError, match=r"joints \(6,\).*expected \(7,\)"):
+        robot.get_observation()
+    robot.client._state.joint_positions = np.full(7, np.nan)
+    with pytest.raises(ValueError, match="non-finite"):
+        robot.send_action(rel(0, 0, 0, 0, 0, 0, 1))
+    assert robot.client.commands == []
+    robot.disconnect()
+
+
+def test_missing_camera_is_reported(tmp_path):
+    robot = make_arm(tmp_path, cameras={"static": EECameraConfig(200, 200), "top": EECameraConfig(84, 84)})
+    robot.client.camera_names = ["static"]
+    with pytest.raises(KeyError, match="camera 'top' is configured"):
+        robot.get_observation()
+    robot.disconnect()
