@@ -73,9 +73,10 @@ def _prepare_once(sim, task: str, rng: np.random.Generator, expert_config: Exper
         states = [s for s in states if s["drawer"] == needs["drawer"]]
     if needs.get("hold") or needs.get("stack"):
         states = [s for s in states if [s[f"{c}_block"] for c in ("red", "blue", "pink")].count("table") == 2]
-    if task == "place_in_slider":  # CALVIN: the free shelf side must be empty for a place there
+    if task == "place_in_slider":  # the shelf part the door leaves open (left when it is right) must be empty
+        open_side = {"right": "slider_left", "left": "slider_right"}
         states = [s for s in states if not any(
-            s[f"{c}_block"] == f"slider_{s['slider']}" for c in ("red", "blue", "pink"))]
+            s[f"{c}_block"] == open_side[s["slider"]] for c in ("red", "blue", "pink"))]
     if not states:
         raise TaskNotFeasible(f"no CALVIN initial state fits task {task!r}")
     state = states[int(rng.integers(len(states)))]

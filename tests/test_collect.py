@@ -1,0 +1,183 @@
+"""Play collector: continuous scripted play, CALVIN-style annotation, language episodes, interruption and resume."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lerobot_spil.datasets import schema
+from lerobot_spil.datasets.annotate import num_window_starts
+from lerobot_spil.datasets.collect import PlayConfig, main, parse_args, play_actions, random_start
+from lerobot_spil.envs.calvin.expert import ScriptedExpert
+from lerobot_spil.envs.calvin.instructions import InstructionTable
+from lerobot_spil.envs.calvin.sim import CalvinSim
+from lerobot_spil.envs.calvin.tasks import TaskOracle
+
+REPO = "local/collect_test"
+
+
+def _columns(root: Path, keys: list[str]) -> dict[str, np.ndarray]:
+    """Non-image columns of a dataset as numpy arrays (no image decoding)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    ds = LeRobotDataset(REPO, root=root)
+    table = ds.hf_dataset.select_columns(keys).with_format("numpy")
+    return {k: np.asarray(table[k]) for k in keys}, ds
+
+
+def test_play_is_a_stream_of_many_tasks():
+    """Physics only: a few hundred steps of play hold several different completed tasks."""
+    sim = CalvinSim("D", render=False)
+    rng = np.random.default_rng(0)
+    config = PlayConfig()
+    random_start(sim, rng, config.block_jitter)
+    expert = ScriptedExpert(sim, config.expert, seed=1)
+    counts = Counter()
+    actions = play_actions(expert, rng, config, counts)
+    oracle, infos = TaskOracle(), [sim.get_info()]
+    for _ in range(500):
+        sim.step(next(actions))
+        infos.append(sim.get_info())
+    done = set()
+    for a, b in zip(infos[:-1:10], infos[10::10], strict=False):
+        done |= oracle.completed(a, b)
+    assert sum(counts.values()) >= 3, counts  # several tasks started one after another, not one per episode
+    assert len(done) >= 2, done
+    assert np.all(np.isfinite(sim.robot_obs()))
+
+
+def test_cli_validation():
+    with pytest.raises(SystemExit):
+        parse_args(["--scene", "E", "--frames", "10", "--repo-id", REPO, "--root", "/tmp/x"])
+    with pytest.raises(SystemExit):
+        parse_args(["--frames", "10", "--repo-id", REPO, "--root", "/tmp/x", "--lang-fraction", "2"])
+    cfg = parse_args(["--scene", "a,B", "--frames", "10", "--repo-id", REPO, "--root", "/tmp/x", "--no-videos"])
+    assert cfg.scenes == ("A", "B") and not cfg.use_videos and cfg.lang_fraction == 0.01
+
+
+def _replayed_oracle(sim: CalvinSim, oracle: TaskOracle, states: np.ndarray, env_states: np.ndarray) -> set[str]:
+    """Tasks the oracle sees between the first and last stored frame, re-created in the sim from robot_obs and
+    scene_obs (contacts recomputed by the physics)."""
+    sim.reset(states[0].astype(np.float64), env_states[0].astype(np.float64))
+    start = sim.get_info()
+    sim.reset(states[-1].astype(np.float64), env_states[-1].astype(np.float64))
+    return oracle.completed(start, sim.get_info())
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_collected_dataset_labels_its_windows_and_trains(tmp_path):
+    root = tmp_path / "play"
+    frames, episode_frames, fraction = 2000, 500, 0.02
+    assert main(["--scene", "D", "--frames", str(frames), "--episode-frames", str(episode_frames),
+                 "--repo-id", REPO, "--root", str(root), "--lang-fraction", str(fraction), "--no-videos",
+                 "--static-size", "48", "--gripper-size", "32", "--seed", "3"]) == 0  # fmt: skip
+    play = schema.load_play_records(root)
+    language = schema.load_language_records(root)
+    assert [r.source_end - r.source_start + 1 for r in play] == [episode_frames] * (frames // episode_frames)
+    starts = sum(num_window_starts(r.source_end - r.source_start + 1, 64) for r in play)
+    # the requested share of window starts is labelled (the budget rounds to whole windows)
+    assert len(language) == round(fraction * starts), (len(language), starts)
+
+    cols, ds = _columns(root, ["episode_index", "frame_index", schema.STATE, schema.ENV_STATE, "task_index"])
+    assert ds.meta.total_episodes == len(play) + len(language)
+    assert ds.meta.total_frames == frames + sum(r.source_end - r.source_start + 1 for r in language)
+    tasks = ds.meta.tasks  # task string -> index table
+    index_of = {t: int(i) for t, i in zip(tasks.index, tasks["task_index"], strict=True)}
+    train = InstructionTable.default_train()
+    sim, oracle = CalvinSim("D", render=False), TaskOracle()
+    verified = exact = 0
+    for rec in language:
+        sel = cols["episode_index"] == rec.episode_index
+        src = cols["episode_index"] == int(rec.source.split(":")[1])
+        src_frames = np.flatnonzero(src)[rec.source_start: rec.source_end + 1]
+        # a language episode is a verbatim copy of its play window, with the instruction as its task
+        np.testing.assert_array_equal(cols[schema.STATE][sel], cols[schema.STATE][src_frames])
+        np.testing.assert_array_equal(cols[schema.ENV_STATE][sel], cols[schema.ENV_STATE][src_frames])
+        assert rec.instruction in train.sentences(rec.task_id)
+        assert np.all(cols["task_index"][sel] == index_of[rec.instruction])
+        assert rec.source_end - rec.source_start + 1 <= 64
+        # the oracle, re-run on the stored states of the window, sees the labelled task. (A reset re-creates
+        # the stored poses and lets the physics settle one step, so a block resting on an edge may touch
+        # one surface more than it did: a few contact-based checks can differ from the recording.)
+        done = _replayed_oracle(sim, oracle, cols[schema.STATE][sel], cols[schema.ENV_STATE][sel])
+        verified += rec.task_id in done
+        exact += done == {rec.task_id}
+    assert verified >= 0.9 * len(language), (verified, len(language))
+    assert exact >= 0.8 * len(language), (exact, len(language))
+    assert np.all(cols["task_index"][np.isin(cols["episode_index"], [r.episode_index for r in play])]
+                  == index_of[schema.NO_INSTRUCTION])
+
+    # the dataset trains under the real lerobot-train (stage 1)
+    out = tmp_path / "train"
+    exe = shutil.which("lerobot-train") or str(Path(sys.executable).parent / "lerobot-train")
+    cmd = [exe, "--policy.type=spil_skill_prior", f"--dataset.repo_id={REPO}", f"--dataset.root={root}",
+           f"--output_dir={out}", "--policy.device=cpu", "--wandb.enable=false", "--steps=3", "--batch_size=4",
+           "--num_workers=0", "--save_freq=3", "--log_freq=1", "--policy.encoder_hidden_dim=32",
+           "--policy.decoder_hidden_dim=32", "--policy.locator_hidden_dim=16"]  # fmt: skip
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", "OMP_NUM_THREADS": "2"}
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    assert (out / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file()
+
+
+def _collector_cmd(root: Path, frames: int, resume: bool = False) -> list[str]:
+    cmd = [sys.executable, "-m", "lerobot_spil.datasets.collect", "--scene", "D", "--frames", str(frames),
+           "--episode-frames", "120", "--repo-id", REPO, "--root", str(root), "--lang-fraction", "0.05",
+           "--static-size", "32", "--gripper-size", "32", "--checkpoint-every", "1", "--seed", "5"]  # fmt: skip
+    return cmd + (["--resume"] if resume else [])
+
+
+def _wait_for_play_episodes(root: Path, n: int, proc: subprocess.Popen, timeout: float = 300) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, f"collector ended early:\n{proc.stderr.read()[-3000:]}"
+        if len(schema.load_play_records(root)) >= n:
+            return
+        time.sleep(0.5)
+    raise AssertionError(f"no {n} play episodes after {timeout} s")
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_killed_collector_leaves_a_loadable_dataset_and_resumes(tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = tmp_path / "play"
+    env = {**os.environ, "MUJOCO_GL": "egl", "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
+    total = 1200
+
+    # SIGTERM: the writer finishes what it is saving and finalizes; every finished episode loads
+    proc = subprocess.Popen(_collector_cmd(root, total), env=env, stderr=subprocess.PIPE, text=True)
+    _wait_for_play_episodes(root, 2, proc)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=300) == 128 + signal.SIGTERM
+    ds = LeRobotDataset(REPO, root=root)
+    kept = ds.meta.total_episodes
+    assert kept >= 2 and len(schema.load_play_records(root)) + len(schema.load_language_records(root)) == kept
+    first_frames = ds.meta.total_frames
+
+    # SIGKILL mid-run: --resume rolls back to the last checkpoint and continues to the requested frames
+    proc = subprocess.Popen(_collector_cmd(root, total, resume=True), env=env, stderr=subprocess.PIPE, text=True)
+    _wait_for_play_episodes(root, len(schema.load_play_records(root)) + 1, proc)
+    proc.kill()
+    proc.wait(timeout=60)
+    done = subprocess.run(_collector_cmd(root, total, resume=True), env=env, capture_output=True, text=True,
+                          timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    ds = LeRobotDataset(REPO, root=root)
+    play = schema.load_play_records(root)
+    assert sum(r.source_end - r.source_start + 1 for r in play) == total
+    assert [r.source for r in play] == [f"mujoco:D:seed=5:episode={k}" for k in range(len(play))]
+    assert ds.meta.total_frames > first_frames
+    assert ds.meta.total_episodes == len(play) + len(schema.load_language_records(root))
+    info = json.loads((root / "meta" / "info.json").read_text())
+    assert info["total_episodes"] == ds.meta.total_episodes
