@@ -294,3 +294,23 @@ def test_converted_dataset_trains_spil_skill_prior(raw, tmp_path):
     assert (out / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file()
     logs = proc.stdout + proc.stderr
     assert "reconstruction_loss:" in logs and "step:4" in logs.replace(" ", "")
+
+
+def test_push_to_hub_from_the_command_line_names_the_split(tmp_path, capsys, monkeypatch):
+    import lerobot.datasets.lerobot_dataset as lerobot_dataset
+    from huggingface_hub import DatasetCard
+
+    calls = []
+
+    class FakeApi:  # records LeRobot's Hub calls instead of making them
+        def __getattr__(self, name):
+            return lambda *a, **k: calls.append((name, k))
+
+    monkeypatch.setattr(lerobot_dataset, "HfApi", FakeApi)
+    monkeypatch.setattr(DatasetCard, "push_to_hub", lambda self, **k: calls.append(("card", self.content)))
+    raw = small_split(tmp_path)
+    rc, _ = run_cli(raw.path, tmp_path / "ds", capsys, "--push-to-hub")
+    assert rc == 0
+    assert [c[0] for c in calls][:2] == ["create_repo", "upload_folder"]
+    card = dict(calls)["card"]
+    assert "**Source:** CALVIN task_D_D, training split" in card and "license: mit" in card
