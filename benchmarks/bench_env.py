@@ -18,6 +18,8 @@ import os
 import time
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("LP_NUM_THREADS", "1")  # Mesa llvmpipe: render on the calling thread (one core)
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
@@ -25,15 +27,20 @@ import numpy as np  # noqa: E402
 from lerobot_spil.envs.calvin.sim import SUBSTEPS, CalvinSim  # noqa: E402
 
 
-def _rate(fn, steps: int, repeats: int) -> float:
-    """Best steps/s over `repeats` runs of `steps` calls (best, because the machine is shared)."""
-    best = 0.0
+def _rate(fn, steps: int, repeats: int) -> tuple[float, float]:
+    """Best (CPU-time, wall-clock) steps/s over `repeats` runs of `steps` calls.
+
+    CPU time of the process (all its threads, the software renderer's included) is the one-core figure; it does
+    not depend on what else runs on a shared machine. Wall clock is printed beside it.
+    """
+    best_cpu = best_wall = 0.0
     for _ in range(repeats):
-        start = time.perf_counter()
+        cpu, wall = time.process_time(), time.perf_counter()
         for i in range(steps):
             fn(i)
-        best = max(best, steps / (time.perf_counter() - start))
-    return best
+        best_cpu = max(best_cpu, steps / (time.process_time() - cpu))
+        best_wall = max(best_wall, steps / (time.perf_counter() - wall))
+    return best_cpu, best_wall
 
 
 def main() -> None:
@@ -60,20 +67,21 @@ def main() -> None:
         env_blind(i)
         sim.render()
 
-    def timed(fn) -> float:
+    def timed(fn) -> tuple[float, float]:
         sim.reset()
         return _rate(lambda i: (i % 150 == 0 and sim.reset()) or fn(i), args.steps, args.repeats)
 
-    physics_rate = timed(physics)
-    blind_rate = timed(env_blind)
-    camera_rate = timed(env_cameras)
+    rows = [("physics only (8 mj_step)", timed(physics), ""),
+            ("env, no cameras", timed(env_blind), ">= 2000"),
+            ("env, both cameras", timed(env_cameras), ">= 300")]
     sim.close()
 
-    print(f"CalvinSim scene {args.scene}: {args.steps} steps × best of {args.repeats}, reset every 150 steps")
-    print(f"{'':28s}{'steps/s':>10s}{'vs physics':>12s}{'target':>10s}")
-    print(f"{'physics only (8 mj_step)':28s}{physics_rate:10.0f}{1.0:12.2f}{'':>10s}")
-    print(f"{'env, no cameras':28s}{blind_rate:10.0f}{blind_rate / physics_rate:12.2f}{'>= 2000':>10s}")
-    print(f"{'env, both cameras':28s}{camera_rate:10.0f}{camera_rate / physics_rate:12.2f}{'>= 300':>10s}")
+    physics_cpu = rows[0][1][0]
+    print(f"CalvinSim scene {args.scene}: {args.steps} steps x best of {args.repeats}, reset every 150 steps, "
+          f"random relative actions; step + robot_obs + scene_obs + get_info (+ render)")
+    print(f"{'':28s}{'steps/s (1 core)':>18s}{'vs physics':>12s}{'wall steps/s':>14s}{'target':>10s}")
+    for label, (cpu, wall), target in rows:
+        print(f"{label:28s}{cpu:18.0f}{cpu / physics_cpu:12.2f}{wall:14.0f}{target:>10s}")
 
 
 if __name__ == "__main__":

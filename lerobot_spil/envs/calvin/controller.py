@@ -70,8 +70,8 @@ class ControlConfig:
     gripper_open_force: float = 2.0
     gripper_close_force: float = 200.0
     gripper_max_velocity: float = 1.0
-    ik_iterations: int = 4
-    ik_tolerance: float = 1e-5
+    ik_iterations: int = 3
+    ik_tolerance: float = 1e-4
     ik_damping: float = 0.05
     ik_max_step: float = 0.3
     ik_null_space_gain: float = 0.05
@@ -150,32 +150,44 @@ class TcpIK:
         self._jacp = np.zeros((3, model.nv))
         self._jacr = np.zeros((3, model.nv))
         self._err = np.zeros(6)
+        self._jac = np.zeros((6, len(joint_ids)))
+        self._sol = np.zeros(6)
+        self._damp = config.ik_damping**2 * np.eye(6)
+        self._eps = 1e-8 * np.eye(6)
         self._quat = np.zeros(4)
         self._quat_err = np.zeros(3)
+
+    def _chol_solve(self, mat: np.ndarray, vec: np.ndarray) -> np.ndarray:
+        """x with mat @ x = vec for a symmetric positive definite 6×6 mat (MuJoCo's Cholesky: no numpy overhead)."""
+        mujoco.mju_cholFactor(mat, 1e-12)
+        mujoco.mju_cholSolve(self._sol, mat, vec)
+        return self._sol.copy()
 
     def solve(self, q_start: np.ndarray, target_pos: np.ndarray, target_quat: np.ndarray) -> np.ndarray:
         """Joint positions that put the site at (target_pos, target_quat wxyz), within the joint limits."""
         m, d, cfg = self.model, self.data, self.config
         q = np.clip(np.asarray(q_start, dtype=np.float64), self.lower, self.upper)
-        n = len(q)
-        eye = np.eye(n)
-        damp = cfg.ik_damping**2 * np.eye(6)
+        err, jac = self._err, self._jac
         for _ in range(cfg.ik_iterations):
             d.qpos[self.qpos_adr] = q
             mujoco.mj_kinematics(m, d)
             mujoco.mj_comPos(m, d)
-            self._err[:3] = target_pos - d.site_xpos[self.site_id]
+            err[:3] = target_pos - d.site_xpos[self.site_id]
             mujoco.mju_mat2Quat(self._quat, d.site_xmat[self.site_id])
             # rotation (in the site frame) taking the current orientation to the target; rotate it to world
             mujoco.mju_subQuat(self._quat_err, target_quat, self._quat)
-            self._err[3:] = d.site_xmat[self.site_id].reshape(3, 3) @ self._quat_err
-            if np.linalg.norm(self._err) < cfg.ik_tolerance:
+            err[3:] = d.site_xmat[self.site_id].reshape(3, 3) @ self._quat_err
+            if err @ err < cfg.ik_tolerance**2:
                 break
             mujoco.mj_jacSite(m, d, self._jacp, self._jacr, self.site_id)
-            jac = np.vstack([self._jacp[:, self.dof_adr], self._jacr[:, self.dof_adr]])
-            jac_pinv = jac.T @ np.linalg.inv(jac @ jac.T + damp)
-            dq = jac_pinv @ self._err
-            dq += (eye - jac_pinv @ jac) @ (cfg.ik_null_space_gain * (self.rest - q))
+            jac[:3] = self._jacp[:, self.dof_adr]
+            jac[3:] = self._jacr[:, self.dof_adr]
+            jjt = jac @ jac.T
+            dq = jac.T @ self._chol_solve(jjt + self._damp, err)  # damped least squares
+            # null-space pull toward the rest pose, projected with the (nearly) undamped pseudo-inverse so that it
+            # does not leak into the task
+            pull = cfg.ik_null_space_gain * (self.rest - q)
+            dq += pull - jac.T @ self._chol_solve(jjt + self._eps, jac @ pull)
             largest = np.abs(dq).max()
             if largest > cfg.ik_max_step:
                 dq *= cfg.ik_max_step / largest

@@ -53,6 +53,13 @@ SCENE_OBS_DIM = 24
 _EXTRA_STATE = 10  # target pos (3), target euler (3), gripper action, led, bulb, button pressed last step
 
 
+def _as_slice(index: np.ndarray) -> slice | np.ndarray:
+    """A contiguous ascending index array as a slice (cheaper to index with every substep), else unchanged."""
+    if len(index) and np.array_equal(index, np.arange(index[0], index[0] + len(index))):
+        return slice(int(index[0]), int(index[0]) + len(index))
+    return index
+
+
 @dataclass
 class _LightLogic:
     led: int = 0
@@ -108,8 +115,8 @@ class CalvinSim:
         self._finger_act = np.array([m.actuator(n).id for n in FINGER_JOINTS])
         # motors: arm + fingers, velocity servos whose ctrlrange is the velocity limit (clamped by MuJoCo)
         c = self.control
-        self._motor_act = np.concatenate([self._arm_act, self._finger_act])
-        self._motor_qpos = np.concatenate([self._arm_qpos, self._finger_qpos])
+        self._motor_act = _as_slice(np.concatenate([self._arm_act, self._finger_act]))
+        self._motor_qpos = _as_slice(np.concatenate([self._arm_qpos, self._finger_qpos]))
         self._motor_gain = np.array([c.position_gain] * 7 + [c.gripper_position_gain] * 2)
         self._motor_target = np.zeros(9)
         m.actuator_ctrlrange[self._arm_act] = (-c.max_joint_velocity, c.max_joint_velocity)
@@ -148,8 +155,6 @@ class CalvinSim:
                 labels.append((name, "base_link"))
         self._body_label = labels
         self._geom_label = [labels[b] for b in m.geom_bodyid]
-        self._robot_geom = np.array([labels[b][0] == "robot" for b in m.geom_bodyid])
-        self._geom_owner = [labels[b][0] for b in m.geom_bodyid]
 
     # ------------------------------------------------------------------------------------------------ reset
     def reset(self, robot_obs: np.ndarray | None = None, scene_obs: np.ndarray | None = None) -> None:
@@ -233,7 +238,11 @@ class CalvinSim:
             d.ctrl[self._motor_act] = motor_velocity(self._motor_target, d.qpos[self._motor_qpos], self._motor_gain,
                                                      PHYSICS_DT)
             mujoco.mj_step(m, d)
-        mujoco.mj_forward(m, d)  # positions, contacts and sensors of the state we report
+        # Poses (bodies, sites, cameras) of the state reached. Contacts stay those of the last substep's collision
+        # detection, as PyBullet's getContactPoints after stepSimulation; a full mj_forward would cost ~10 % more.
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_camlight(m, d)
 
     def _update_scene_logic(self) -> None:
         button = float(self.data.qpos[self._part_qpos[2]])
@@ -282,17 +291,17 @@ class CalvinSim:
 
     def contacts(self) -> dict[str, set[tuple[str, str]]]:
         """For the robot and each block, the (body, link) pairs of everything it touches now."""
-        owners = {"robot": set(), **{name: set() for name in self.block_names}}
-        d = self.data
-        if d.ncon:
-            geoms = d.contact.geom[: d.ncon]
-            for g1, g2 in geoms:
-                o1, o2 = self._geom_owner[g1], self._geom_owner[g2]
-                if o1 in owners:
-                    owners[o1].add(self._geom_label[g2])
-                if o2 in owners:
-                    owners[o2].add(self._geom_label[g1])
-        return owners
+        found: dict[str, set[tuple[str, str]]] = {"robot": set(), **{name: set() for name in self.block_names}}
+        ncon = self.data.ncon
+        if ncon:
+            labels = self._geom_label
+            for g1, g2 in self.data.contact.geom[:ncon].tolist():
+                side1, side2 = labels[g1], labels[g2]
+                if side1[0] in found:
+                    found[side1[0]].add(side2)
+                if side2[0] in found:
+                    found[side2[0]].add(side1)
+        return found
 
     def get_info(self) -> dict:
         """calvin_env's `info`: robot TCP + contacts, door/button/switch joints, lights, blocks (xyzw quats)."""

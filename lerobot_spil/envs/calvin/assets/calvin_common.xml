@@ -37,8 +37,9 @@
       </default>
     </default>
     <default class="block">
-      <!-- calvin_env blocks: 1 kg, lateral friction 0.7, spinning friction 0.001 -->
-      <geom type="box" contype="1" conaffinity="3" condim="4" friction="0.7 0.001 0.0001"/>
+      <!-- calvin_env blocks: 1 kg, lateral friction 0.7. Their spinning friction (0.001) is negligible, so condim 3
+           (no torsional friction) on block-desk contacts; block-finger contacts take the fingers' condim 4. -->
+      <geom type="box" contype="1" conaffinity="3" condim="3" friction="0.7 0.001 0.0001"/>
     </default>
   </default>
 
@@ -56,9 +57,9 @@
   <worldbody>
     <light name="sun" directional="true" pos="0 0 3" dir="-0.3 0.3 -1" diffuse="0.55 0.55 0.55"
            specular="0.1 0.1 0.1" castshadow="true"/>
-    <!-- calvin_env plane.urdf: the floor at z = 0 (finite: an infinite plane is drawn as a huge grid, ~2 ms a
-         frame on a software renderer; 3 m x 3 m covers both cameras' views) -->
-    <geom name="floor" type="plane" size="3 3 0.05" material="floor" contype="1" conaffinity="3"/>
+    <!-- calvin_env plane.urdf: the floor at z = 0. Finite (3 m x 3 m covers both cameras' views) and drawn as few
+         quads (third size = grid spacing): a fine grid costs ~1 ms a frame on a software renderer. -->
+    <geom name="floor" type="plane" size="3 3 1" material="floor" contype="1" conaffinity="3"/>
     <!-- calvin_env static camera: look_from (2.871459, -2.166602, 2.555160), look_at (-0.026242, -0.030233, 0.392),
          up (0.404140, 0.226298, 0.886262), vertical fov 10 deg -->
     <camera name="static" pos="2.871459 -2.166602 2.555160"
