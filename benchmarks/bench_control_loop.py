@@ -54,7 +54,9 @@ def build_context(policy_path: str, robot_cfg, task: str, device: str):
     policy_cfg = PreTrainedConfig.from_pretrained(policy_path)
     policy_cfg.pretrained_path = policy_path
     policy_cfg.device = device
-    cfg = RolloutConfig(robot=robot_cfg, policy=policy_cfg, strategy=BaseStrategyConfig(), task=task, device=device)
+    cfg = RolloutConfig(
+        robot=robot_cfg, policy=policy_cfg, strategy=BaseStrategyConfig(), task=task, device=device
+    )
     return build_rollout_context(cfg, Event())
 
 
@@ -113,7 +115,12 @@ def time_ee_pipeline(n: int = 1000) -> list[float]:
     from lerobot_spil.robots.franka_ee import FrankaEE
 
     with tempfile.TemporaryDirectory() as tmp:
-        robot = FrankaEE(FrankaEEConfig(client_factory="lerobot_spil.robots.fake_ee_arm_client:FakeEEArmClient", calibration_dir=Path(tmp)))
+        robot = FrankaEE(
+            FrankaEEConfig(
+                client_factory="lerobot_spil.robots.fake_ee_arm_client:FakeEEArmClient",
+                calibration_dir=Path(tmp),
+            )
+        )
         robot.connect()
         rng, times = np.random.default_rng(0), []
         for _ in range(n):
@@ -126,12 +133,20 @@ def time_ee_pipeline(n: int = 1000) -> list[float]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--policy-path", help="a SPIL checkpoint; default: build one with random weights")
-    parser.add_argument("--size", choices=("paper", "tiny"), default="paper", help="size of the built checkpoint")
-    parser.add_argument("--control", choices=("rel", "ee_pipeline"), default="rel", help="calvin_sim --robot.control")
+    parser.add_argument(
+        "--size", choices=("paper", "tiny"), default="paper", help="size of the built checkpoint"
+    )
+    parser.add_argument(
+        "--control", choices=("rel", "ee_pipeline"), default="rel", help="calvin_sim --robot.control"
+    )
     parser.add_argument("--ticks", type=int, default=300)
-    parser.add_argument("--warmup", type=int, default=10, help="untimed first ticks (sentence model load, first skills)")
+    parser.add_argument(
+        "--warmup", type=int, default=10, help="untimed first ticks (sentence model load, first skills)"
+    )
     parser.add_argument("--task", default="open the drawer")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--device", default="cpu", help="policy device (cpu, cuda)")
@@ -148,7 +163,9 @@ def main() -> None:
         from _deploy_helpers import build_tiny_spil_checkpoint
 
         policy_path = str(build_tiny_spil_checkpoint(Path(tmp.name), paper_size=args.size == "paper"))
-    robot_cfg = CalvinSimRobotConfig(initial_state="eval", control=args.control, calibration_dir=Path(tmp.name) / "calib")
+    robot_cfg = CalvinSimRobotConfig(
+        initial_state="eval", control=args.control, calibration_dir=Path(tmp.name) / "calib"
+    )
 
     ctx = build_context(policy_path, robot_cfg, args.task, args.device)
     n_params = sum(p.numel() for p in ctx.policy.policy.parameters())
@@ -159,28 +176,38 @@ def main() -> None:
         ctx.hardware.robot_wrapper.inner.disconnect()
         tmp.cleanup()
 
-    print(f"\ncalvin_sim control loop, {args.ticks} ticks after {args.warmup} warm-up, control={args.control}")
-    print(f"policy: {policy_path if args.policy_path else f'{args.size}-size SPIL, random weights'} ({n_params / 1e6:.2f} M params)")
-    print(f"device {args.device}, torch threads {args.threads}, load average {os.getloadavg()[0]:.1f}, allocator: {os.environ.get('LD_PRELOAD') or 'glibc (no LD_PRELOAD)'}, "
-          f"MUJOCO_GL={os.environ.get('MUJOCO_GL')}")  # fmt: skip
-    print(f"{'':10s}{'baseline (observe + send, no policy)':>60s}")
+    which = policy_path if args.policy_path else f"{args.size}-size SPIL, random weights"
+    allocator = os.environ.get("LD_PRELOAD") or "glibc (no LD_PRELOAD)"
+    print(
+        f"\ncalvin_sim control loop, {args.ticks} ticks after {args.warmup} warm-up, control={args.control}"
+    )
+    print(f"policy: {which} ({n_params / 1e6:.2f} M params)")
+    print(f"device {args.device}, torch threads {args.threads}, load average {os.getloadavg()[0]:.1f}")
+    print(f"allocator: {allocator}, MUJOCO_GL={os.environ.get('MUJOCO_GL')}")
+    print("baseline (observe + send, constant action, no policy)")
     for part in ("observe", "send", "tick"):
         print(f"  {part:8s}{stats(base[part])}")
     print("with the policy")
     for part in ("observe", "policy", "send", "tick"):
         print(f"  {part:8s}{stats(full[part])}")
     horizon = getattr(ctx.policy.policy.config, "skill_horizon", None)
-    if horizon:  # SPIL decodes one skill of N_h actions on the first tick of every N_h (warm-up is a multiple)
+    if (
+        horizon
+    ):  # SPIL decodes one skill of N_h actions on the first of every N_h ticks (warm-up is a multiple)
         idx = np.arange(len(full["policy"])) + args.warmup
         policy_ms = np.asarray(full["policy"])
-        print(f"  policy on new-skill ticks (1 in {horizon}): {stats(policy_ms[idx % horizon == 0].tolist())}")
-        print(f"  policy on queued ticks:                {stats(policy_ms[idx % horizon != 0].tolist())}")
+        print(f"  policy, new-skill ticks (1 in {horizon}): {stats(policy_ms[idx % horizon == 0].tolist())}")
+        print(f"  policy, queued ticks:              {stats(policy_ms[idx % horizon != 0].tolist())}")
+    print(f"robot-side EE pipeline alone (spil_franka_ee on the fake client): {stats(time_ee_pipeline())}")
     tick, base_tick = np.mean(full["tick"]), np.mean(base["tick"])
     over = float(np.mean(np.asarray(full["tick"]) > BUDGET_MS))
-    print(f"robot-side EE pipeline alone (spil_franka_ee.send_action on the fake client): {stats(time_ee_pipeline())}")
-    print(f"\nbudget {BUDGET_MS:.1f} ms (30 Hz): mean tick / budget = {tick / BUDGET_MS:.2f}, "
-          f"p95 tick / budget = {np.percentile(full['tick'], 95) / BUDGET_MS:.2f}, ticks over budget: {over:.0%}")  # fmt: skip
-    print(f"mean tick / baseline tick = {tick / base_tick:.2f} (policy share of the tick: {np.mean(full['policy']) / tick:.0%})")
+    p95 = np.percentile(full["tick"], 95)
+    print(
+        f"\nbudget {BUDGET_MS:.1f} ms (30 Hz): mean tick / budget = {tick / BUDGET_MS:.2f}, "
+        f"p95 tick / budget = {p95 / BUDGET_MS:.2f}, ticks over budget: {over:.0%}"
+    )
+    share = np.mean(full["policy"]) / tick
+    print(f"mean tick / baseline tick = {tick / base_tick:.2f} (policy share of the tick: {share:.0%})")
 
 
 if __name__ == "__main__":

@@ -15,7 +15,16 @@ from pathlib import Path
 import torch
 from lerobot.configs import FeatureType, PolicyFeature
 
-from lerobot_spil.datasets.schema import ACTION, ACTION_DIM, GRIPPER_IMAGE, GRIPPER_SHAPE, ROBOT_OBS_DIM, STATE, STATIC_IMAGE, STATIC_SHAPE
+from lerobot_spil.datasets.schema import (
+    ACTION,
+    ACTION_DIM,
+    GRIPPER_IMAGE,
+    GRIPPER_SHAPE,
+    ROBOT_OBS_DIM,
+    STATE,
+    STATIC_IMAGE,
+    STATIC_SHAPE,
+)
 
 TINY_SPIL = dict(
     visual_features=8, goal_hidden_dim=16, latent_goal_dim=8, plan_transformer_heads=2, plan_transformer_layers=1,
@@ -48,7 +57,10 @@ def build_tiny_spil_checkpoint(root: Path, seed: int = 0, paper_size: bool = Fal
     SkillPriorPolicy(prior_cfg).save_pretrained(root / "prior")
 
     cfg = SPILConfig(
-        device="cpu", skill_prior_path=str(root / "prior"), plan_sampling="mode", **{**({} if paper_size else TINY_SPIL), **spil_overrides}
+        device="cpu",
+        skill_prior_path=str(root / "prior"),
+        plan_sampling="mode",
+        **{**({} if paper_size else TINY_SPIL), **spil_overrides},
     )
     cfg.input_features = {
         STATIC_IMAGE: PolicyFeature(type=FeatureType.VISUAL, shape=(3, *STATIC_SHAPE[:2])),
@@ -67,7 +79,13 @@ def build_tiny_spil_checkpoint(root: Path, seed: int = 0, paper_size: bool = Fal
 
 def lerobot_env() -> dict[str, str]:
     """Environment for LeRobot console commands in a subprocess: offline, headless, 2 threads."""
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", "OMP_NUM_THREADS": "2", "MUJOCO_GL": "egl"}
+    env = {
+        **os.environ,
+        "HF_HUB_OFFLINE": "1",
+        "WANDB_MODE": "disabled",
+        "OMP_NUM_THREADS": "2",
+        "MUJOCO_GL": "egl",
+    }
     env["PYOPENGL_PLATFORM"] = "egl"
     env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
     return env
@@ -78,4 +96,6 @@ def console(name: str) -> str:
 
 
 def run_console(args: list[str], timeout: float = 300) -> subprocess.CompletedProcess:
-    return subprocess.run([console(args[0]), *args[1:]], env=lerobot_env(), capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [console(args[0]), *args[1:]], env=lerobot_env(), capture_output=True, text=True, timeout=timeout
+    )

@@ -35,7 +35,9 @@ def make_sim(tmp_path):
 
 def test_registered_features_and_lerobot_state_layout(tmp_path):
     assert RobotConfig.get_choice_class("calvin_sim") is CalvinSimRobotConfig
-    robot = make_robot_from_config(CalvinSimRobotConfig(static_size=96, gripper_size=48, calibration_dir=tmp_path))
+    robot = make_robot_from_config(
+        CalvinSimRobotConfig(static_size=96, gripper_size=48, calibration_dir=tmp_path)
+    )
     assert isinstance(robot, CalvinSimRobot) and not robot.is_connected
     feats = robot.observation_features
     assert list(feats)[:15] == STATE_KEYS and all(feats[k] is float for k in STATE_KEYS)
@@ -51,7 +53,9 @@ def test_observation_matches_the_sim(make_sim):
     obs = robot.get_observation()
     assert obs["static"].shape == (200, 200, 3) and obs["static"].dtype == np.uint8
     assert obs["gripper"].shape == (84, 84, 3) and obs["gripper"].std() > 0  # a real rendering, not a blank
-    frame = build_dataset_frame(hw_to_dataset_features(robot.observation_features, "observation"), obs, "observation")
+    frame = build_dataset_frame(
+        hw_to_dataset_features(robot.observation_features, "observation"), obs, "observation"
+    )
     np.testing.assert_allclose(frame["observation.state"], robot.sim.robot_obs(), atol=1e-6)
     # CALVIN's evaluation start: the eval reset pose (TCP by FK to within 1e-5 m, same joints)
     np.testing.assert_allclose(frame["observation.state"][:3], EVAL_ROBOT_OBS[:3], atol=1e-5)
@@ -64,7 +68,11 @@ def test_initial_state_options(make_sim):
     ev = make_sim(initial_state="eval", eval_state_index=7)
     np.testing.assert_allclose(ev.sim.scene_obs()[:2], scene_obs[:2], atol=1e-6)
     np.testing.assert_allclose(ev.sim.scene_obs()[6:9], scene_obs[6:9], atol=1e-3)
-    r1, r1b, r2 = make_sim(initial_state="random", seed=1), make_sim(initial_state="random", seed=1), make_sim(initial_state="random", seed=2)
+    r1, r1b, r2 = (
+        make_sim(initial_state="random", seed=1),
+        make_sim(initial_state="random", seed=1),
+        make_sim(initial_state="random", seed=2),
+    )
     np.testing.assert_allclose(r1.sim.robot_obs(), r1b.sim.robot_obs())
     assert np.abs(r1.sim.robot_obs()[7:14] - r2.sim.robot_obs()[7:14]).max() > 1e-3
     assert np.abs(r1.sim.robot_obs()[7:14] - EVAL_ROBOT_OBS[7:14]).max() > 1e-3  # joint noise applied
@@ -160,7 +168,10 @@ def test_ee_pipeline_control_enforces_the_workspace(make_sim):
         free.send_action(rel(1, 0, 0, 0, 0, 0, 1))
     assert limited.sim.robot_obs()[0] < x0 + 0.045
     assert free.sim.robot_obs()[0] > x0 + 0.15
-    refusing = make_sim(control="ee_pipeline", safety=EESafetyConfig(workspace_max=[x0 + 0.01, 0.25, 0.9], on_violation="refuse"))
+    refusing = make_sim(
+        control="ee_pipeline",
+        safety=EESafetyConfig(workspace_max=[x0 + 0.01, 0.25, 0.9], on_violation="refuse"),
+    )
     with pytest.raises(UnsafeActionError):
         refusing.send_action(rel(1, 0, 0, 0, 0, 0, 1))
     assert refusing.steps == 0
@@ -210,7 +221,13 @@ def test_task_given_as_an_instruction_sentence(tmp_path):
 def test_reset_on_return_judges_one_episode_per_attempt(make_sim, tmp_path):
     """LeRobot's episodic reset phase (state-keyed actions) starts a fresh, separately judged episode."""
     path = tmp_path / "summary.json"
-    robot = make_sim(task="open_drawer", initial_state="eval", eval_state_index=0, reset_on_return=True, summary_path=str(path))
+    robot = make_sim(
+        task="open_drawer",
+        initial_state="eval",
+        eval_state_index=0,
+        reset_on_return=True,
+        summary_path=str(path),
+    )
     start = {k: v for k, v in robot.get_observation().items() if k.endswith(".pos")}
     drawer0 = robot.sim.scene_obs()[1]
     for _ in range(3):
@@ -221,8 +238,12 @@ def test_reset_on_return_judges_one_episode_per_attempt(make_sim, tmp_path):
     robot.send_action(rel(0, 0, 0, 0, 0, 0, 1))  # episode 0: open_drawer done at step 4
     for _ in range(5):  # reset phase: the first state-keyed action resets the scene
         robot.send_action(start)
-    expected_robot, expected_scene = initial_condition_to_obs(initial_scene_states()[1], "D", robot.sim.block_names)
-    np.testing.assert_allclose(robot.sim.scene_obs()[:2], expected_scene[:2], atol=1e-3)  # CALVIN state 1, drawer shut
+    expected_robot, expected_scene = initial_condition_to_obs(
+        initial_scene_states()[1], "D", robot.sim.block_names
+    )
+    np.testing.assert_allclose(
+        robot.sim.scene_obs()[:2], expected_scene[:2], atol=1e-3
+    )  # CALVIN state 1, drawer shut
     np.testing.assert_allclose(robot.sim.robot_obs()[7:14], expected_robot[7:14], atol=0.05)
     for _ in range(2):
         robot.send_action(rel(0, 0, 1, 0, 0, 0, 1))  # episode 1: nothing done

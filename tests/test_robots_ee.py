@@ -31,7 +31,9 @@ def rel(*values) -> dict[str, float]:
 def make_arm(tmp_path, still: bool = False, **kwargs) -> FrankaEE:
     """A connected arm on the fake client; ``still=True``: the fake never moves (targets only recorded)."""
     options = {"track": "false"} if still else {}
-    cfg = FrankaEEConfig(client_factory=FAKE, client_options=options, calibration_dir=tmp_path / "calib", **kwargs)
+    cfg = FrankaEEConfig(
+        client_factory=FAKE, client_options=options, calibration_dir=tmp_path / "calib", **kwargs
+    )
     robot = make_robot_from_config(cfg)
     robot.connect()
     return robot
@@ -59,7 +61,12 @@ def test_registered_and_built_by_lerobot(tmp_path):
 def test_relative_actions_accumulate_into_absolute_targets(tmp_path, still):
     """CALVIN's use_target_pose: p* += 0.02·a, e* += 0.05·a, whether or not the arm has moved yet."""
     robot = make_arm(tmp_path, still=still)
-    actions = [rel(1, 0, 0, 0, 0, 0, 1), rel(0, -0.5, 0.25, 0, 0, 0, 1), rel(0, 0, 0, 0, 0, 1, -1), rel(0.5, 0, 0, -1, 0, 0, -1)]
+    actions = [
+        rel(1, 0, 0, 0, 0, 0, 1),
+        rel(0, -0.5, 0.25, 0, 0, 0, 1),
+        rel(0, 0, 0, 0, 0, 1, -1),
+        rel(0.5, 0, 0, -1, 0, 0, -1),
+    ]
     expected = np.concatenate([CALVIN_START_TCP_WORLD, CALVIN_START_EULER])
     for action in actions:
         robot.send_action(action)
@@ -69,7 +76,9 @@ def test_relative_actions_accumulate_into_absolute_targets(tmp_path, still):
         np.testing.assert_allclose(got[:3], expected[:3], atol=1e-9)
         assert same_rotation(got[3:], expected[3:]) < 1e-9
     assert len(robot.client.commands) == len(actions)
-    np.testing.assert_allclose(robot.client.commands[0].position, CALVIN_START_TCP_WORLD + [0.02, 0, 0] - BASE, atol=1e-9)
+    np.testing.assert_allclose(
+        robot.client.commands[0].position, CALVIN_START_TCP_WORLD + [0.02, 0, 0] - BASE, atol=1e-9
+    )
     robot.disconnect()
 
 
@@ -109,7 +118,13 @@ def test_workspace_refuse_sends_nothing(tmp_path):
 def test_per_step_speed_limits(on_violation):
     """A coarse scaling (0.1 m, 0.5 rad per unit) exceeds the per-step limits: clipped onto them or refused."""
     pipeline = make_ee_action_pipeline(
-        EESafetyConfig(pos_step_m=0.1, rot_step_rad=0.5, max_step_translation_m=0.03, max_step_rotation_rad=0.1, on_violation=on_violation)
+        EESafetyConfig(
+            pos_step_m=0.1,
+            rot_step_rad=0.5,
+            max_step_translation_m=0.03,
+            max_step_rotation_rad=0.1,
+            on_violation=on_violation,
+        )
     )
     start = np.array([0.0, -0.2, 0.6, 3.0, 0.0, 1.5])
     obs = dict(zip(MEASURED_POSE_KEYS, start.tolist()))
@@ -122,7 +137,9 @@ def test_per_step_speed_limits(on_violation):
     target = np.array([out[f"ee.{a}"] for a in ("x", "y", "z", "ex", "ey", "ez")])
     step = target[:3] - start[:3]
     assert np.linalg.norm(step) == pytest.approx(0.03)
-    np.testing.assert_allclose(step / np.linalg.norm(step), [2**-0.5, 2**-0.5, 0], atol=1e-9)  # direction kept
+    np.testing.assert_allclose(
+        step / np.linalg.norm(step), [2**-0.5, 2**-0.5, 0], atol=1e-9
+    )  # direction kept
     assert same_rotation(start[3:], target[3:]) == pytest.approx(0.1, rel=1e-4)
 
 
@@ -162,7 +179,9 @@ def test_wrong_action_keys_are_refused(tmp_path):
     robot.disconnect()
 
 
-@pytest.mark.parametrize(("g", "width", "close"), [(1.0, 0.08, False), (0.3, 0.08, False), (0.0, 0.0, True), (-1.0, 0.0, True)])
+@pytest.mark.parametrize(
+    ("g", "width", "close"), [(1.0, 0.08, False), (0.3, 0.08, False), (0.0, 0.0, True), (-1.0, 0.0, True)]
+)
 def test_gripper_mapping(tmp_path, g, width, close):
     """Documented: a > 0 opens to gripper_open_width_m; a <= 0 grasps at gripper_closed_width_m."""
     robot = make_arm(tmp_path)
@@ -185,7 +204,11 @@ def test_custom_gripper_widths(tmp_path):
 
 def test_pipeline_save_load_round_trip(tmp_path):
     safety = EESafetyConfig(
-        pos_step_m=0.01, workspace_min=[-0.2, -0.5, 0.4], workspace_max=[0.04, 0.1, 0.8], on_violation="clip", gripper_open_width_m=0.07
+        pos_step_m=0.01,
+        workspace_min=[-0.2, -0.5, 0.4],
+        workspace_max=[0.04, 0.1, 0.8],
+        on_violation="clip",
+        gripper_open_width_m=0.07,
     )
     make_ee_action_pipeline(safety).save_pretrained(tmp_path / "pipe")
     saved = json.loads((tmp_path / "pipe" / PIPELINE_CONFIG_FILENAME).read_text())
@@ -195,7 +218,9 @@ def test_pipeline_save_load_round_trip(tmp_path):
     ]  # fmt: skip
     from_fields = make_arm(tmp_path, safety=safety)
     from_file = make_arm(tmp_path, action_pipeline_path=str(tmp_path / "pipe"))  # default `safety` is ignored
-    assert [s.get_config() for s in from_file.commander.pipeline.steps] == [s.get_config() for s in from_fields.commander.pipeline.steps]
+    assert [s.get_config() for s in from_file.commander.pipeline.steps] == [
+        s.get_config() for s in from_fields.commander.pipeline.steps
+    ]
     actions = [rel(1, 0.5, 0, 0, 0, 0.2, 1)] * 3 + [rel(0, 0, -1, 0.4, 0, 0, -1)]
     for a in actions:
         from_fields.send_action(a)
@@ -204,7 +229,9 @@ def test_pipeline_save_load_round_trip(tmp_path):
         np.testing.assert_allclose(c1.position, c2.position)
         np.testing.assert_allclose(c1.quaternion, c2.quaternion)
         assert (c1.gripper_width, c1.gripper_close) == (c2.gripper_width, c2.gripper_close)
-    assert command_world_pose(from_file.client.commands[2])[0] == pytest.approx(0.04)  # the saved workspace applies
+    assert command_world_pose(from_file.client.commands[2])[0] == pytest.approx(
+        0.04
+    )  # the saved workspace applies
 
 
 def test_loading_a_pipeline_without_safety_steps_is_refused(tmp_path):
@@ -221,7 +248,11 @@ def test_client_factory_errors(tmp_path):
     with pytest.raises(ValueError, match="module:callable"):
         FrankaEE(FrankaEEConfig(client_factory="no_colon", calibration_dir=tmp_path)).connect()
     with pytest.raises(AttributeError, match="has no attribute"):
-        FrankaEE(FrankaEEConfig(client_factory="lerobot_spil.robots.fake_ee_arm_client:Nope", calibration_dir=tmp_path)).connect()
+        FrankaEE(
+            FrankaEEConfig(
+                client_factory="lerobot_spil.robots.fake_ee_arm_client:Nope", calibration_dir=tmp_path
+            )
+        ).connect()
 
 
 def test_bad_safety_values_fail_at_config_time():
@@ -251,7 +282,10 @@ def test_observation_is_calvin_robot_obs_and_cameras_map_through_rename(tmp_path
     assert frame["observation.state"][6] == pytest.approx(0.08) and frame["observation.state"][14] == 1.0
 
     rename = RenameObservationsProcessorStep(
-        rename_map={"observation.images.front": "observation.images.static", "observation.images.wrist": "observation.images.gripper"}
+        rename_map={
+            "observation.images.front": "observation.images.static",
+            "observation.images.wrist": "observation.images.gripper",
+        }
     )
     renamed = rename.observation(frame)
     assert set(renamed) == {"observation.state", "observation.images.static", "observation.images.gripper"}
@@ -274,7 +308,9 @@ def test_return_to_initial_position_follows_position_and_holds_orientation(tmp_p
     assert robot.client.commands[-1].gripper_close is False  # start had the gripper open
     for _ in range(5):
         robot.send_action(target)
-    np.testing.assert_allclose(command_world_pose(robot.client.commands[-1])[:3], CALVIN_START_TCP_WORLD, atol=1e-9)
+    np.testing.assert_allclose(
+        command_world_pose(robot.client.commands[-1])[:3], CALVIN_START_TCP_WORLD, atol=1e-9
+    )
     robot.disconnect()
 
 

@@ -23,12 +23,23 @@ from lerobot.rollout.inference.sync import SyncInferenceEngine
 from lerobot.utils.feature_utils import build_dataset_frame, hw_to_dataset_features
 
 from lerobot_spil.policies.spil.modeling_spil import SPILPolicy
-from lerobot_spil.robots import CalvinSimRobot, CalvinSimRobotConfig, EESafetyConfig, FrankaEEConfig, UnsafeActionError
+from lerobot_spil.robots import (
+    CalvinSimRobot,
+    CalvinSimRobotConfig,
+    EESafetyConfig,
+    FrankaEEConfig,
+    UnsafeActionError,
+)
 from lerobot_spil.robots.robot_features import REL_ACTION_KEYS
 
 INSTRUCTION = "open the drawer"
 OTHER_INSTRUCTION = "push the sliding door to the left side"
-ROBOT_FLAGS = ["--robot.type=calvin_sim", "--robot.initial_state=eval", "--robot.eval_state_index=3", f"--robot.task={INSTRUCTION}"]
+ROBOT_FLAGS = [
+    "--robot.type=calvin_sim",
+    "--robot.initial_state=eval",
+    "--robot.eval_state_index=3",
+    f"--robot.task={INSTRUCTION}",
+]
 
 
 @pytest.fixture(scope="module")
@@ -40,10 +51,15 @@ def first_actions(checkpoint, task: str, n: int, tmp_path) -> np.ndarray:
     """The first ``n`` actions LeRobot's SyncInferenceEngine computes on the twin's first observation."""
     policy = SPILPolicy.from_pretrained(checkpoint)
     pre, post = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
-    robot = CalvinSimRobot(CalvinSimRobotConfig(initial_state="eval", eval_state_index=3, calibration_dir=tmp_path))
+    robot = CalvinSimRobot(
+        CalvinSimRobotConfig(initial_state="eval", eval_state_index=3, calibration_dir=tmp_path)
+    )
     robot.connect()
     try:
-        features = {**hw_to_dataset_features(robot.observation_features, "observation"), **hw_to_dataset_features(robot.action_features, "action")}
+        features = {
+            **hw_to_dataset_features(robot.observation_features, "observation"),
+            **hw_to_dataset_features(robot.action_features, "action"),
+        }
         engine = SyncInferenceEngine(policy, pre, post, features, REL_ACTION_KEYS, task, "cpu", robot.name)
         engine.reset()
         frame = build_dataset_frame(features, robot.get_observation(), prefix="observation")
@@ -100,7 +116,9 @@ def test_lerobot_rollout_episodic_records_the_attempt_as_a_dataset(checkpoint, t
     assert {f["task"] for f in frames} == {INSTRUCTION}
     recorded = torch.stack([f["action"] for f in frames]).numpy()
     np.testing.assert_allclose(recorded, np.array(summary["actions"]), atol=1e-6)  # what was saved was sent
-    np.testing.assert_allclose(frames[0]["observation.state"].numpy(), summary["initial_robot_obs"], atol=1e-5)
+    np.testing.assert_allclose(
+        frames[0]["observation.state"].numpy(), summary["initial_robot_obs"], atol=1e-5
+    )
 
 
 @pytest.mark.slow
@@ -137,12 +155,21 @@ def test_refused_action_stops_lerobots_rollout_loop_before_anything_is_sent(chec
     on_violation=refuse raises before the client is called, and the teardown's return move is refused too."""
     robot_cfg = FrankaEEConfig(
         client_factory="lerobot_spil.robots.fake_ee_arm_client:FakeEEArmClient",
-        safety=EESafetyConfig(workspace_min=[0.1, -0.2, 0.3], workspace_max=[0.4, 0.1, 0.8], on_violation="refuse"),
+        safety=EESafetyConfig(
+            workspace_min=[0.1, -0.2, 0.3], workspace_max=[0.4, 0.1, 0.8], on_violation="refuse"
+        ),
         calibration_dir=tmp_path,
     )  # the fake starts at CALVIN's start pose, x = 0.026: outside this box
     policy_cfg = PreTrainedConfig.from_pretrained(checkpoint)
     policy_cfg.pretrained_path = str(checkpoint)
-    cfg = RolloutConfig(robot=robot_cfg, policy=policy_cfg, strategy=BaseStrategyConfig(), task=INSTRUCTION, duration=5, device="cpu")
+    cfg = RolloutConfig(
+        robot=robot_cfg,
+        policy=policy_cfg,
+        strategy=BaseStrategyConfig(),
+        task=INSTRUCTION,
+        duration=5,
+        device="cpu",
+    )
     ctx = build_rollout_context(cfg, Event())
     client = ctx.hardware.robot_wrapper.inner.client
     strategy = create_strategy(cfg.strategy)

@@ -253,18 +253,24 @@ class EESafetyLimitsStep(RobotActionProcessorStep):
 
         pos, euler = target[:3], target[3:]
         if np.any(pos < lo) or np.any(pos > hi):
-            self._violation(f"target position {np.round(pos, 4).tolist()} outside workspace [{lo.tolist()}, {hi.tolist()}]")
+            self._violation(
+                f"target position {np.round(pos, 4).tolist()} outside workspace [{lo.tolist()}, {hi.tolist()}]"
+            )
             pos = np.clip(pos, lo, hi)
 
         step = pos - ref[:3]
         dist = float(np.linalg.norm(step))
         if dist > self.max_step_translation_m:
-            self._violation(f"translation step {dist:.4f} m > max_step_translation_m={self.max_step_translation_m}")
+            self._violation(
+                f"translation step {dist:.4f} m > max_step_translation_m={self.max_step_translation_m}"
+            )
             pos = ref[:3] + step * (self.max_step_translation_m / dist)
 
         angle = rotation_angle(ref[3:], euler)
         if angle > self.max_step_rotation_rad:
-            self._violation(f"rotation step {angle:.4f} rad > max_step_rotation_rad={self.max_step_rotation_rad}")
+            self._violation(
+                f"rotation step {angle:.4f} rad > max_step_rotation_rad={self.max_step_rotation_rad}"
+            )
             d_euler = euler - ref[3:]
             for _ in range(3):  # shrink along the Euler delta; converges in 1-2 passes for small steps
                 d_euler = d_euler * (self.max_step_rotation_rad / max(angle, 1e-12))
@@ -325,7 +331,11 @@ class GripperCommandStep(RobotActionProcessorStep):
         return out
 
     def get_config(self) -> dict[str, Any]:
-        return {"open_width_m": self.open_width_m, "closed_width_m": self.closed_width_m, "threshold": self.threshold}
+        return {
+            "open_width_m": self.open_width_m,
+            "closed_width_m": self.closed_width_m,
+            "threshold": self.threshold,
+        }
 
     def transform_features(self, features):
         act = features[PipelineFeatureType.ACTION]
@@ -455,7 +465,9 @@ class EETargetCommander:
         if not scale:
             raise ValueError(f"pipeline {pipeline} has no spil_scale_relative_action step")
         self.scale = scale[0]
-        self.reference = next((s.reference for s in pipeline.steps if isinstance(s, AccumulateEETargetStep)), "commanded")
+        self.reference = next(
+            (s.reference for s in pipeline.steps if isinstance(s, AccumulateEETargetStep)), "commanded"
+        )
         self.commanded_pose: np.ndarray | None = None
 
     def reset(self) -> None:
@@ -470,6 +482,10 @@ class EETargetCommander:
         pos, euler, width, close = pose_target_from_output(self.pipeline((dict(action), observation)))
         self.commanded_pose = np.concatenate([pos, euler])
         executed = np.concatenate(
-            [(pos - ref[:3]) / self.scale.pos_step_m, (euler - ref[3:]) / self.scale.rot_step_rad, [-1.0 if close else 1.0]]
+            [
+                (pos - ref[:3]) / self.scale.pos_step_m,
+                (euler - ref[3:]) / self.scale.rot_step_rad,
+                [-1.0 if close else 1.0],
+            ]
         )
         return EETarget(pos, euler, width, close, executed)

@@ -77,7 +77,13 @@ def load_client_factory(spec: str) -> Callable[[Any], EEArmClient]:
 
 def make_client(spec: str, config: Any) -> EEArmClient:
     client = load_client_factory(spec)(config)
-    missing = [m for m in ("connect", "disconnect", "read_state", "read_cameras", "send_target") if not callable(getattr(client, m, None))]
+    missing = [
+        m
+        for m in ("connect", "disconnect", "read_state", "read_cameras", "send_target")
+        if not callable(getattr(client, m, None))
+    ]
     if missing:
-        raise TypeError(f"client_factory={spec!r} returned {type(client).__name__}, which lacks {missing} (see EEArmClient)")
+        raise TypeError(
+            f"client_factory={spec!r} returned {type(client).__name__}, which lacks {missing} (see EEArmClient)"
+        )
     return client

@@ -59,7 +59,11 @@ def rel_action_to_features(action: np.ndarray) -> dict[str, float]:
 def is_state_target(action: dict) -> bool:
     """True for an action made of state keys: LeRobot's return-to-initial-position teardown (and the
     episodic strategy's reset phase) interpolates the ``.pos`` observation keys and sends them as actions."""
-    return bool(action) and set(action) <= set(STATE_KEYS) and {"tcp_x.pos", "tcp_y.pos", "tcp_z.pos"} <= set(action)
+    return (
+        bool(action)
+        and set(action) <= set(STATE_KEYS)
+        and {"tcp_x.pos", "tcp_y.pos", "tcp_z.pos"} <= set(action)
+    )
 
 
 def state_target_to_rel_action(
@@ -72,7 +76,9 @@ def state_target_to_rel_action(
     both ends. The gripper follows the sign of ``gripper_action.pos`` (>0 open). The result goes through
     the same clipping and safety limits as a policy action.
     """
-    delta = np.array([action["tcp_x.pos"], action["tcp_y.pos"], action["tcp_z.pos"]]) - np.asarray(tcp_position)
+    delta = np.array([action["tcp_x.pos"], action["tcp_y.pos"], action["tcp_z.pos"]]) - np.asarray(
+        tcp_position
+    )
     gripper = 1.0 if float(action.get("gripper_action.pos", 1.0)) > 0 else -1.0
     rel = np.zeros(ACTION_DIM)
     rel[:3] = np.clip(delta / pos_step_m, -1.0, 1.0)
