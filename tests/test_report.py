@@ -91,3 +91,22 @@ def test_bad_eval_info(tmp_path, capsys, content, message):
     assert "lerobot-spil-report: error:" in err and str(d) in err
     assert __import__("re").search(message, err), err
     assert not (d / "calvin_report.json").exists()  # nothing half-written
+
+
+def test_single_task_evaluations(tmp_path, capsys):
+    def single(path, task, rewards):
+        path.mkdir()
+        entry = {"task_group": task, "task_id": 0, "metrics": {"sum_rewards": rewards}}
+        (path / "eval_info.json").write_text(json.dumps({"per_task": [entry]}))
+        return str(path)
+
+    a, b = single(tmp_path / "a", "open_drawer", [1, 0, 1, 1]), single(tmp_path / "b", "stack_block", [0, 0])
+    assert main([a, b, "--single-task", "--out", str(tmp_path / "rep")]) == 0
+    out = capsys.readouterr().out
+    assert "| open_drawer | 4 | 75.0% |" in out and "| stack_block | 2 | 0.0% |" in out
+    # the chain row refuses single-task results, and --single-task refuses chains
+    assert main([a]) == 2
+    assert "single-task evaluations, not LH-MTLC chains" in capsys.readouterr().err
+    chains = write_eval_info(tmp_path / "chains", [2, 3])
+    assert main([str(chains), "--single-task"]) == 2
+    assert "an LH-MTLC evaluation" in capsys.readouterr().err

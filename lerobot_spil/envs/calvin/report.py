@@ -7,6 +7,7 @@ of chains with at least k instructions done, and the average length (mean of ``s
 "mean% (std)" over them, as in the paper.
 
     lerobot-spil-report outputs/eval/spil_d [more dirs ...] [--method SPIL] [--split "D -> D"]
+    lerobot-spil-report outputs/eval/open_drawer outputs/eval/stack_block --single-task
 
 Writes ``calvin_report.json`` and ``calvin_report.md`` into the (first) eval directory, or ``--out``.
 """
@@ -25,6 +26,8 @@ import numpy as np
 
 from lerobot_spil.envs.calvin.chains import CHAIN_LENGTH
 
+LH_MTLC = "lh_mtlc"  # lerobot-eval's task group of chain evaluations (CalvinEnvConfig.task)
+
 EVAL_INFO = "eval_info.json"
 
 
@@ -38,8 +41,8 @@ class ChainResults:
     avg_len: float  # mean chain length (0..5)
 
 
-def chain_lengths_from_eval_info(path: str | Path) -> np.ndarray:
-    """Per-episode chain lengths (``sum_reward``) of an ``eval_info.json`` or of the directory holding it."""
+def read_eval_info(path: str | Path) -> tuple[Path, dict[str, list[float]]]:
+    """The ``eval_info.json`` (path or its directory) and its per-episode ``sum_reward`` lists by task group."""
     path = Path(path)
     if path.is_dir():
         path = path / EVAL_INFO
@@ -54,13 +57,25 @@ def chain_lengths_from_eval_info(path: str | Path) -> np.ndarray:
     per_task = info.get("per_task") if isinstance(info, dict) else None
     if not isinstance(per_task, list) or not per_task:
         raise ValueError(f"{path}: expected a non-empty 'per_task' list (lerobot-eval's eval_info.json layout)")
-    lengths: list[float] = []
+    groups: dict[str, list[float]] = {}
     for i, entry in enumerate(per_task):
         rewards = entry.get("metrics", {}).get("sum_rewards") if isinstance(entry, dict) else None
         if not isinstance(rewards, list):
             raise ValueError(f"{path}: per_task[{i}] has no 'metrics.sum_rewards' list")
-        lengths.extend(rewards)
-    arr = np.asarray(lengths, dtype=float)
+        groups.setdefault(str(entry.get("task_group", LH_MTLC)), []).extend(rewards)
+    return path, groups
+
+
+def chain_lengths_from_eval_info(path: str | Path) -> np.ndarray:
+    """Per-episode chain lengths (``sum_reward``) of an LH-MTLC ``eval_info.json`` or of the directory holding it."""
+    path, groups = read_eval_info(path)
+    singles = sorted(set(groups) - {LH_MTLC})
+    if singles:
+        raise ValueError(
+            f"{path}: task group(s) {singles} are single-task evaluations, not LH-MTLC chains "
+            "(use --single-task for their success rates)"
+        )
+    arr = np.asarray(groups[LH_MTLC], dtype=float)
     if arr.size == 0:
         raise ValueError(f"{path}: no episodes in 'metrics.sum_rewards'")
     bad = [x for x in arr.tolist() if not (math.isfinite(x) and 0 <= x <= CHAIN_LENGTH and float(x).is_integer())]
@@ -111,6 +126,24 @@ def table_row(runs: list[ChainResults], method: str, split: str) -> dict:
     }
 
 
+def single_task_table(eval_dirs: list[str]) -> dict:
+    """Success rate per task of single-task evaluations (``--env.task=<task>``), over all given runs."""
+    per_task: dict[str, list[float]] = {}
+    for d in eval_dirs:
+        path, groups = read_eval_info(d)
+        if LH_MTLC in groups:
+            raise ValueError(f"{path}: an LH-MTLC evaluation; leave out --single-task for its Table I row")
+        for task, rewards in groups.items():
+            bad = [x for x in rewards if x not in (0, 1)]
+            if bad:
+                raise ValueError(f"{path}: task {task!r} has sum_reward values {bad[:5]}, expected 0 or 1")
+            per_task.setdefault(task, []).extend(rewards)
+    rows = {t: {"n_episodes": len(r), "success_rate": float(np.mean(r))} for t, r in sorted(per_task.items())}
+    lines = ["| Task | Episodes | Success |", "|---|---|---|"]
+    lines += [f"| {t} | {v['n_episodes']} | {100 * v['success_rate']:.1f}% |" for t, v in rows.items()]
+    return {"tasks": rows, "markdown": "\n".join(lines) + "\n"}
+
+
 def _write_atomic(path: Path, text: str) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(text, encoding="utf-8")
@@ -123,20 +156,29 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--method", default="policy", help="row label (default: policy)")
     parser.add_argument("--split", default="D → D", help="Train → Test column (default: D → D)")
     parser.add_argument("--out", default=None, help="directory for calvin_report.{json,md} (default: first eval dir)")
+    parser.add_argument(
+        "--single-task", action="store_true", help="success rate per task of single-task evals (--env.task=<task>)"
+    )
     args = parser.parse_args(argv)
     try:
-        runs = [chain_results(chain_lengths_from_eval_info(d), source=str(d)) for d in args.eval_dirs]
+        if args.single_task:
+            row = single_task_table(args.eval_dirs)
+        else:
+            runs = [chain_results(chain_lengths_from_eval_info(d), source=str(d)) for d in args.eval_dirs]
+            row = table_row(runs, args.method, args.split)
     except (FileNotFoundError, ValueError) as e:
         print(f"lerobot-spil-report: error: {e}", file=sys.stderr)
         return 2
-    row = table_row(runs, args.method, args.split)
     first = Path(args.eval_dirs[0])
     out = Path(args.out) if args.out else (first if first.is_dir() else first.parent)
     out.mkdir(parents=True, exist_ok=True)
     _write_atomic(out / "calvin_report.json", json.dumps(row, indent=2) + "\n")
     _write_atomic(out / "calvin_report.md", row["markdown"])
-    n = ", ".join(str(c) for c in row["n_chains"])
-    print(f"LH-MTLC, no. instructions in a row ({n} chains{' per run' if len(runs) > 1 else ''}):")
+    if args.single_task:
+        print("Single-task evaluation, success per task:")
+    else:
+        n = ", ".join(str(c) for c in row["n_chains"])
+        print(f"LH-MTLC, no. instructions in a row ({n} chains{' per run' if len(runs) > 1 else ''}):")
     print(row["markdown"], end="")
     print(f"written: {out / 'calvin_report.json'}, {out / 'calvin_report.md'}")
     return 0
