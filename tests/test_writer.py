@@ -154,7 +154,7 @@ CHILD = textwrap.dedent(
     from lerobot_spil.datasets.writer import SpilDatasetWriter, DatasetWriteInterrupted
     resume = sys.argv[2] == "resume"
     try:
-        with SpilDatasetWriter("local/writer_test", sys.argv[1], use_videos=False, resume=resume,
+        with SpilDatasetWriter("local/writer_test", sys.argv[1], use_videos=sys.argv[4] == "video", resume=resume,
                                checkpoint_every=int(sys.argv[3])) as w:
             start = w.num_episodes
             for e in range(start, start + 100):
@@ -171,10 +171,10 @@ CHILD = textwrap.dedent(
 )
 
 
-def run_child_until(root: Path, mode: str, checkpoint_every: int, sig: int) -> int:
+def run_child_until(root: Path, mode: str, checkpoint_every: int, sig: int, cameras: str = "png") -> int:
     code = CHILD.format(tests=str(Path(__file__).parent))
     proc = subprocess.Popen(
-        [sys.executable, "-c", code, str(root), mode, str(checkpoint_every)],
+        [sys.executable, "-c", code, str(root), mode, str(checkpoint_every), cameras],
         stdout=subprocess.PIPE,
         stderr=subprocess.DEVNULL,
         text=True,
@@ -206,13 +206,15 @@ def test_sigterm_finalizes_finished_episodes_and_resume_continues(tmp_path):
 
 
 @pytest.mark.timeout(300)
-def test_sigkill_rolls_back_to_last_checkpoint_on_resume(tmp_path):
+@pytest.mark.parametrize("cameras", ["png", "video"])
+def test_sigkill_rolls_back_to_last_checkpoint_on_resume(tmp_path, cameras):
     root = tmp_path / "ds"
-    assert run_child_until(root, "new", checkpoint_every=2, sig=signal.SIGKILL) == -signal.SIGKILL
+    use_videos = cameras == "video"
+    assert run_child_until(root, "new", checkpoint_every=2, sig=signal.SIGKILL, cameras=cameras) == -signal.SIGKILL
     # Episodes 0, 1 are checkpointed; episode 2 was saved after it into a parquet file without footer.
     info = json.loads((root / "meta/info.json").read_text())
     assert info["total_episodes"] == 3
-    with SpilDatasetWriter(REPO, root, use_videos=False, resume=True) as w:
+    with SpilDatasetWriter(REPO, root, use_videos=use_videos, resume=True) as w:
         report = w.resume_report
         assert (report.num_episodes, report.rolled_back_episodes, report.dropped_records) == (2, 1, 1)
         w.start_play_episode("unit", 20)
@@ -223,7 +225,13 @@ def test_sigkill_rolls_back_to_last_checkpoint_on_resume(tmp_path):
     assert ds.num_episodes == 3 and ds.num_frames == 9
     assert [r.episode_index for r in schema.load_play_records(root)] == [0, 1, 2]
     for i in range(3):
-        assert_frame(ds[6 + i], 2 + i)
+        if use_videos:  # lossy: the frame must be closest to the frame written there
+            assert float(ds[6 + i][schema.STATE][0]) == 2 + i
+            static = (ds[6 + i][schema.STATIC_IMAGE].numpy().transpose(1, 2, 0) * 255).astype(float)
+            errors = [np.abs(static - frame(j)[schema.STATIC_IMAGE]).mean() for j in range(6)]
+            assert int(np.argmin(errors)) == 2 + i
+        else:
+            assert_frame(ds[6 + i], 2 + i)
 
 
 def test_sigterm_in_process_raises_in_loop(tmp_path):
