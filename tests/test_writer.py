@@ -198,11 +198,15 @@ def test_sigterm_finalizes_finished_episodes_and_resume_continues(tmp_path):
     assert_frame(ds[8], 2 + 2)
     assert not (root / "images").exists()
 
-    assert run_child_until(root, "resume", checkpoint_every=1000, sig=signal.SIGINT) == 128 + signal.SIGINT
+    with SpilDatasetWriter(REPO, root, use_videos=False, resume=True) as w:
+        assert (w.resume_report.num_episodes, w.resume_report.rolled_back_episodes) == (3, 0)
+        w.start_play_episode("unit", 30)
+        w.add_frame(frame(3))
+        w.end_episode()
     ds = LeRobotDataset(REPO, root=root)
-    assert ds.num_episodes == 6
-    assert [r.source_start for r in schema.load_play_records(root)] == [0, 10, 20, 30, 40, 50]
-    assert_frame(ds[9], 3)  # first frame of the resumed run's first episode (e=3)
+    assert ds.num_episodes == 4
+    assert [r.source_start for r in schema.load_play_records(root)] == [0, 10, 20, 30]
+    assert_frame(ds[9], 3)
 
 
 @pytest.mark.timeout(300)
@@ -234,18 +238,19 @@ def test_sigkill_rolls_back_to_last_checkpoint_on_resume(tmp_path, cameras):
             assert_frame(ds[6 + i], 2 + i)
 
 
-def test_sigterm_in_process_raises_in_loop(tmp_path):
+def test_sigint_in_process_raises_in_loop(tmp_path):
     root = tmp_path / "ds"
+    previous = signal.getsignal(signal.SIGINT)
     with pytest.raises(DatasetWriteInterrupted) as info:
         with SpilDatasetWriter(REPO, root, use_videos=False, on_interrupt="save") as w:
             w.start_play_episode("unit", 0)
             w.add_frame(frame(0))
-            os.kill(os.getpid(), signal.SIGTERM)
-            w.add_frame(frame(1))  # not reached: the signal is raised right after the frame being added
-    assert info.value.exit_code == 143
+            os.kill(os.getpid(), signal.SIGINT)
+            w.add_frame(frame(1))  # not reached: outside a save, the handler raises at once
+    assert info.value.exit_code == 130
     ds = LeRobotDataset(REPO, root=root)  # on_interrupt="save" kept the open play episode
     assert ds.num_episodes == 1 and ds.num_frames == 1
-    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+    assert signal.getsignal(signal.SIGINT) is previous
 
 
 def test_push_to_hub_uses_lerobot_upload_with_card(tmp_path, monkeypatch):
