@@ -240,3 +240,28 @@ def test_config_validation_names_the_value(kwargs, match):
 def test_select_action_explains_that_the_prior_is_not_a_controller():
     with pytest.raises(RuntimeError, match="stage-1 skill prior"):
         make_policy().select_action(make_batch())
+
+
+@pytest.mark.parametrize("preset", ["skill_prior_d_d.yaml", "skill_prior_abc_d.yaml"])
+def test_presets_parse_as_lerobot_train_configs(preset, monkeypatch, tmp_path):
+    """`lerobot-train --config_path=configs/policy/<preset>` builds a spil_skill_prior TrainPipelineConfig."""
+    import sys
+    from pathlib import Path
+
+    from lerobot.configs import parser
+    from lerobot.configs.train import TrainPipelineConfig
+
+    path = Path(__file__).resolve().parents[1] / "configs" / "policy" / preset
+
+    @parser.wrap()
+    def parse(cfg: TrainPipelineConfig) -> TrainPipelineConfig:
+        return cfg
+
+    argv = [f"--config_path={path}", "--dataset.repo_id=local/x", f"--dataset.root={tmp_path}", "--policy.device=cpu"]
+    monkeypatch.setattr(sys, "argv", ["lerobot-train", *argv])
+    cfg = parse()
+    assert isinstance(cfg.policy, SkillPriorConfig)
+    assert (cfg.policy.kl_beta, cfg.policy.skill_beta, cfg.policy.skill_horizon) == (1e-4, 1e-5, 5)
+    assert cfg.policy.window_augmentation and cfg.policy.action_frame == "tcp" and cfg.batch_size == 256
+    cfg.validate()  # what lerobot-train runs before training (push_to_hub stays off: no repo_id needed)
+    assert cfg.optimizer.lr == pytest.approx(2e-4)
