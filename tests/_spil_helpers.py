@@ -3,11 +3,12 @@
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 from lerobot.configs import FeatureType, PolicyFeature
 
 from lerobot_spil.datasets.schema import NO_INSTRUCTION
-from lerobot_spil.datasets.synthetic import _images, synthetic_episode
+from lerobot_spil.datasets.synthetic import synthetic_episode
 from lerobot_spil.language import OBS_LANGUAGE_EMBEDDING
 from lerobot_spil.policies.skill_prior.configuration_skill_prior import SkillPriorConfig
 from lerobot_spil.policies.skill_prior.modeling_skill_prior import SkillPriorPolicy
@@ -18,6 +19,16 @@ EMB = 16  # sentence-embedding size of the unit tests (real 384-d embeddings are
 WINDOW = 10
 STATE_FEATURE = {"observation.state": PolicyFeature(FeatureType.STATE, (15,))}
 ACTION_FEATURE = {"action": PolicyFeature(FeatureType.ACTION, (7,))}
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """One intra-op thread: on the shared 2-core machine, two OpenMP threads of tiny ops mostly wait on each
+    other (measured up to 10× slower)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
 
 
 def spil_input_features(image: int = IMAGE) -> dict:
@@ -45,16 +56,31 @@ def synthetic_arrays(seed: int = 0, episode_len: int = 60) -> tuple[np.ndarray, 
     return actions.astype(np.float32), robot_obs.astype(np.float32)
 
 
-def save_prior(folder: Path, train_steps: int = 0, **overrides) -> Path:
-    """A stage-1 checkpoint folder; with ``train_steps`` the prior is first fitted to synthetic actions."""
+def skill_windows(batch: dict, n_h: int = 5) -> tuple[torch.Tensor, torch.Tensor]:
+    """The N_h-action skills of a window batch and the robot_obs at each skill's first frame (stage-1 inputs)."""
+    t = batch["action"].shape[1]
+    x = torch.cat([batch["action"][:, s : s + n_h] for s in range(0, t - n_h + 1, n_h)])
+    obs = torch.cat([batch["observation.state"][:, s : s + 1] for s in range(0, t - n_h + 1, n_h)])
+    return x, obs
+
+
+def save_prior(
+    folder: Path, train_steps: int = 0, lr: float = 3e-3, windows: tuple | None = None, **overrides
+) -> Path:
+    """A stage-1 checkpoint folder; with ``train_steps`` the prior is first fitted to action windows
+    (``windows`` = (actions (N, 5, 7), robot_obs (N, 1, 15)), default: all windows of a synthetic stream)."""
     torch.manual_seed(0)
     policy = SkillPriorPolicy(tiny_prior_config(**overrides))
     if train_steps:
-        actions, robot_obs = synthetic_arrays(seed=1, episode_len=300)
-        starts = np.arange(0, len(actions) - 5)
-        x = torch.from_numpy(np.stack([actions[s : s + 5] for s in starts]))
-        obs = torch.from_numpy(np.stack([robot_obs[s : s + 1] for s in starts]))
-        opt = torch.optim.Adam(policy.parameters(), 3e-3)
+        if windows is None:
+            actions, robot_obs = synthetic_arrays(seed=1, episode_len=300)
+            starts = np.arange(0, len(actions) - 5)
+            windows = (
+                torch.from_numpy(np.stack([actions[s : s + 5] for s in starts])),
+                torch.from_numpy(np.stack([robot_obs[s : s + 1] for s in starts])),
+            )
+        x, obs = windows
+        opt = torch.optim.Adam(policy.parameters(), lr)
         policy.train()
         for _ in range(train_steps):
             loss, _ = policy.forward({"action": x, "observation.state": obs, "action_is_pad": torch.zeros(x.shape[:2], dtype=torch.bool)})
@@ -81,23 +107,49 @@ def tiny_spil_config(prior_path: Path | str | None, **overrides) -> SPILConfig:
     return SPILConfig(**kwargs)
 
 
+def informative_images(action: np.ndarray, image: int = IMAGE) -> tuple[np.ndarray, np.ndarray]:
+    """Camera frames from which the action can be read by HULC's encoders: the static camera's spatial
+    softmax sees positions (a bright blob placed by the translation), the gripper camera's MLP head sees
+    colours (rotation and gripper) and a blob placed by the remaining two pose dims."""
+    grid = np.arange(image, dtype=np.float32)
+    c = (image - 1) / 2
+
+    def blob(u: float, v: float) -> np.ndarray:
+        y, x = c + 0.35 * image * v, c + 0.35 * image * u
+        return np.exp(-((grid[:, None] - y) ** 2 + (grid[None, :] - x) ** 2) / 8.0)
+
+    static = np.zeros((image, image, 3), dtype=np.float32)
+    static[..., 0] = blob(action[0], action[1])
+    static[..., 1] = blob(action[1], action[2])
+    static[..., 2] = blob(action[2], action[0])
+    gripper = np.empty((image, image, 3), dtype=np.float32)
+    gripper[..., 0] = 0.5 + 0.4 * action[3]
+    gripper[..., 1] = 0.5 + 0.4 * action[6]
+    gripper[..., 2] = blob(action[4], action[5])
+    return (static * 255).astype(np.uint8), (gripper * 255).astype(np.uint8)
+
+
 def sentence_vector(sentence: str) -> torch.Tensor:
     """A fixed stand-in sentence embedding per string (the real embedder is tested in test_language.py)."""
     seed = sum(ord(ch) * (i + 1) for i, ch in enumerate(sentence)) % (2**31)
     return torch.randn(EMB, generator=torch.Generator().manual_seed(seed))
 
 
-def window_batch(n_play: int, n_lang: int, seed: int = 0, window: int = WINDOW, image: int = IMAGE) -> dict:
-    """A training batch of synthetic windows: n_play play windows then n_lang language windows."""
+def window_batch(
+    n_play: int, n_lang: int, seed: int = 0, window: int = WINDOW, image: int = IMAGE, aligned: bool = False
+) -> dict:
+    """A training batch of synthetic windows: n_play play windows then n_lang language windows (``aligned``:
+    windows start at segment boundaries, so every skill of N_h = 5 frames is one pure base skill)."""
     gen = torch.Generator().manual_seed(seed)
     actions, robot_obs = synthetic_arrays(seed=seed, episode_len=120)
     b = n_play + n_lang
-    starts = torch.randint(0, len(actions) - window, (b,), generator=gen).tolist()
+    starts = torch.randint(0, len(actions) - window, (b,), generator=gen)
+    starts = (starts // 5 * 5 if aligned else starts).tolist()
     act = torch.from_numpy(np.stack([actions[s : s + window] for s in starts]))
     obs = torch.from_numpy(np.stack([robot_obs[s : s + window] for s in starts]))
     static, gripper = [], []
     for s in starts:
-        frames = [_images(actions[s + t], (image, image), (image, image)) for t in range(window)]
+        frames = [informative_images(actions[s + t], image) for t in range(window)]
         static.append(np.stack([f[0] for f in frames]))
         gripper.append(np.stack([f[1] for f in frames]))
     to_img = lambda x: torch.from_numpy(np.stack(x)).permute(0, 1, 4, 2, 3).float() / 255  # noqa: E731

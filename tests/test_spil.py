@@ -15,7 +15,7 @@ from lerobot_spil.language import OBS_LANGUAGE_EMBEDDING
 from lerobot_spil.policies.spil.configuration_spil import SPILAdamConfig, SPILConfig
 from lerobot_spil.policies.spil.modeling_spil import SPILPolicy
 
-from _spil_helpers import WINDOW, observation, save_prior, tiny_spil_config, window_batch
+from _spil_helpers import one_thread, WINDOW, observation, save_prior, tiny_spil_config, window_batch  # noqa: F401
 
 
 @pytest.fixture(scope="module")

@@ -368,6 +368,11 @@ class SPIL(nn.Module):
         self.base_skill_selector = BaseSkillSelector(config) if config.use_base_skills else None
         self.skill_generator = generator.requires_grad_(False).eval()
         self.base_skill_locator = locator.requires_grad_(False).eval()
+        # Training randomness (truncation, shifts, plan samples, dropout) is drawn from a stream seeded by
+        # (rng_seed, training_forwards), both saved in the weights: a resumed run continues it exactly, however
+        # the trainer's own RNG was consumed in between (e.g. by a new DataLoader iterator).
+        self.register_buffer("rng_seed", torch.tensor(torch.initial_seed() % (2**31), dtype=torch.int64))
+        self.register_buffer("training_forwards", torch.zeros((), dtype=torch.int64))
 
     def train(self, mode: bool = True) -> "SPIL":
         super().train(mode)
@@ -522,6 +527,17 @@ class SPILPolicy(PreTrainedPolicy):
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         """Loss of one batch of windows (eq. 5 + plan KL + contrastive loss); the batch is not modified."""
+        if not self.training:
+            return self._loss(batch)
+        rank = torch.distributed.get_rank() if torch.distributed.is_initialized() else 0
+        seed = (int(self.model.rng_seed) * 1_000_003 + int(self.model.training_forwards) * 7_919 + rank) % (2**63)
+        self.model.training_forwards += 1
+        device = self.model.rng_seed.device
+        with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
+            torch.manual_seed(seed)
+            return self._loss(batch)
+
+    def _loss(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         cfg, model, n_h = self.config, self.model, self.skill_horizon
         static, gripper = batch[cfg.static_image_key], batch[cfg.gripper_image_key]
         if static.ndim != 5:
