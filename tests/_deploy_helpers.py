@@ -36,11 +36,18 @@ TINY_SPIL = dict(
 TINY_PRIOR = dict(encoder_hidden_dim=16, decoder_hidden_dim=16, locator_hidden_dim=8)
 
 
-def build_tiny_spil_checkpoint(root: Path, seed: int = 0, paper_size: bool = False, **spil_overrides) -> Path:
+def build_tiny_spil_checkpoint(
+    root: Path,
+    seed: int = 0,
+    paper_size: bool = False,
+    cache_sentences: tuple[str, ...] = (),
+    **spil_overrides,
+) -> Path:
     """Stage 1 (random) -> stage 2 (random, ``plan_sampling="mode"`` so inference is deterministic) -> folder.
 
     ``paper_size=True`` keeps the configs' defaults (the paper's network sizes) instead of tiny ones, for
-    timing the real model.
+    timing the real model. ``cache_sentences`` are embedded into the preprocessor's saved sentence cache, as a
+    trained checkpoint holds its training instructions: rollouts with them never load the sentence model.
     """
     from lerobot_spil.policies.skill_prior.configuration_skill_prior import SkillPriorConfig
     from lerobot_spil.policies.skill_prior.modeling_skill_prior import SkillPriorPolicy
@@ -72,6 +79,9 @@ def build_tiny_spil_checkpoint(root: Path, seed: int = 0, paper_size: bool = Fal
     out = root / "spil"
     policy.save_pretrained(out)
     pre, post = make_spil_pre_post_processors(cfg, dataset_stats=None)
+    if cache_sentences:
+        language = next(step for step in pre.steps if hasattr(step, "embedder"))
+        language.embedder(list(cache_sentences))
     pre.save_pretrained(out)
     post.save_pretrained(out)
     return out

@@ -44,7 +44,11 @@ ROBOT_FLAGS = [
 
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory):
-    return build_tiny_spil_checkpoint(tmp_path_factory.mktemp("tiny_spil"))
+    # The test instructions are in the checkpoint's sentence cache (as a trained checkpoint's training
+    # instructions are), so the first control tick does not wait for the sentence model to load.
+    return build_tiny_spil_checkpoint(
+        tmp_path_factory.mktemp("tiny_spil"), cache_sentences=(INSTRUCTION, OTHER_INSTRUCTION)
+    )
 
 
 def first_actions(checkpoint, task: str, n: int, tmp_path) -> np.ndarray:
@@ -79,7 +83,7 @@ def test_lerobot_rollout_drives_calvin_sim_with_the_instruction(checkpoint, tmp_
     assert proc.returncode == 0, logs[-4000:]
     summary = json.loads(summary_path.read_text())
     steps = summary["steps"]
-    # the first tick loads the sentence model (seconds on a busy CPU): the count depends on the machine
+    # the step count depends on the machine's load; two policy steps already exercise the whole path
     assert steps >= 2, f"only {steps} policy steps reached the simulator:\n{logs[-3000:]}"
     assert f"calvin_sim oracle after {steps} steps: task 'open_drawer'" in logs
     assert summary["target_task"] == "open_drawer" and isinstance(summary["target_task_done"], bool)
