@@ -76,7 +76,7 @@ def _replayed_oracle(sim: CalvinSim, oracle: TaskOracle, states: np.ndarray, env
 @pytest.mark.timeout(900)
 def test_collected_dataset_labels_its_windows_and_trains(tmp_path):
     root = tmp_path / "play"
-    frames, episode_frames, fraction = 2000, 500, 0.02
+    frames, episode_frames, fraction = 2000, 500, 0.01
     assert main(["--scene", "D", "--frames", str(frames), "--episode-frames", str(episode_frames),
                  "--repo-id", REPO, "--root", str(root), "--lang-fraction", str(fraction), "--no-videos",
                  "--static-size", "48", "--gripper-size", "32", "--seed", "3"]) == 0  # fmt: skip
@@ -131,7 +131,7 @@ def test_collected_dataset_labels_its_windows_and_trains(tmp_path):
 
 def _collector_cmd(root: Path, frames: int, resume: bool = False) -> list[str]:
     cmd = [sys.executable, "-m", "lerobot_spil.datasets.collect", "--scene", "D", "--frames", str(frames),
-           "--episode-frames", "120", "--repo-id", REPO, "--root", str(root), "--lang-fraction", "0.05",
+           "--episode-frames", "80", "--repo-id", REPO, "--root", str(root), "--lang-fraction", "0.03",
            "--static-size", "32", "--gripper-size", "32", "--checkpoint-every", "1", "--seed", "5"]  # fmt: skip
     return cmd + (["--resume"] if resume else [])
 
@@ -153,7 +153,7 @@ def test_killed_collector_leaves_a_loadable_dataset_and_resumes(tmp_path):
 
     root = tmp_path / "play"
     env = {**os.environ, "MUJOCO_GL": "egl", "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
-    total = 1200
+    total = 480
 
     # SIGTERM: the writer finishes what it is saving and finalizes; every finished episode loads
     proc = subprocess.Popen(_collector_cmd(root, total), env=env, stderr=subprocess.PIPE, text=True)

@@ -37,6 +37,7 @@ FINGER_HALF_THICKNESS = 0.0105
 FINGER_HALF_LENGTH = 0.027
 HAND_HALF_LENGTH = 0.1  # the hand box: half length along the finger axis, half width across it (m)
 HAND_HALF_WIDTH = 0.032
+HAND_WALL_OVERLAP = 0.006  # m the hand's corners may press into the cabinet's sloped sides on the shelf
 WRIST_RADIUS = 0.045  # link 7, right above the hand
 HAND_ABOVE_TCP_TOP = 0.14  # top of the hand box above the TCP (its bottom is 0.08 above it)
 BUTTON_PRESS_DEPTH = 0.016
@@ -386,8 +387,9 @@ class ScriptedExpert:
         if on_shelf:
             grasp[0] = g.shelf_tcp_x(grasp[0], yaw, close_dir)
             # grasp off-centre along the pads (towards the robot) when the wrist would touch the roof
-            grasp[1] = max(min(grasp[1], g.under_roof_y(yaw)), grasp[1] - (half[1] - 0.007) * abs(close_dir[0]))
+            grasp[1] = max(min(grasp[1], g.under_roof_y(yaw, low=True)), grasp[1] - (half[1] - 0.007) * abs(close_dir[0]))
             descend = grasp.copy()
+            descend[1] = min(grasp[1], g.under_roof_y(yaw))  # the hand box passes the roof on the way down
         above = descend + np.array([0.0, 0.0, 0.09]) + self._jitter() * np.array([1, 1, 0.5])
         above[2] = max(above[2], grasp[2] + 0.05)
         if on_shelf:
@@ -443,21 +445,11 @@ class ScriptedExpert:
         yield from self.retreat(0.08, gripper=GRIPPER_OPEN)
 
     def _push_block(self, block: str, sign: int) -> Iterator[np.ndarray]:
-        g = self.geometry
-        if g.block_support(block) != "table":
+        """Push a block on the desk 12.5 cm (+ variation) to the right (``sign`` +1) or left (-1)."""
+        if self.geometry.block_support(block) != "table":
             raise TaskNotFeasible(f"push: {block} is not on the table")
-        pos, _, _ = g.block_grasp(block)
-        r = g.block_extent_along(block, np.array([1.0, 0.0, 0.0]))
-        z = g.table_height + FINGERTIP_BELOW_TCP + 0.012
-        y = pos[1] + self._jitter(0.1)[1]
-        start = np.array([pos[0] - sign * (r + 0.03), y, z])
-        end = np.array([pos[0] + sign * (0.125 + 0.015 * self.rng.random() * (self._var > 0)) - sign * r, y, z])
-        yaw = g.neutral_yaw  # fingers closed along x: the flat of the finger pair pushes
-        yield from self.move(self._via(start + [0, 0, 0.08]), gripper=GRIPPER_CLOSE, tol=0.03)
-        yield from self.move(start + [0, 0, 0.08], yaw=yaw, gripper=GRIPPER_CLOSE, tol=0.01)
-        yield from self.move(start, yaw=yaw, gripper=GRIPPER_CLOSE, speed=0.6, tol=0.005, max_steps=40)
-        yield from self.push(end, yaw=yaw, steps=80, tol=0.005)
-        yield from self.retreat(0.08, gripper=GRIPPER_CLOSE)
+        distance = 0.125 + 0.015 * self.rng.random() * (self._var > 0)
+        yield from self._push_along(block, np.array([float(sign), 0.0, 0.0]), distance)
 
     def _place_at(self, spot: np.ndarray, half_z: float) -> Iterator[np.ndarray]:
         """With a block in hand: carry it above ``spot`` (the block's resting centre), lower, release, leave."""
@@ -527,28 +519,47 @@ class ScriptedExpert:
         yield from self._place_at(spot + self._tcp_offset(top), g.block_grasp(top)[2][2])
 
     def _push_into_drawer(self) -> Iterator[np.ndarray]:
+        """Push a block on the desk over the front edge into the open drawer.
+
+        A block beside the drawer (scene B's desk area lies left of its drawer) is first pushed sideways until
+        it is in front of the drawer, then towards the robot.
+        """
         g = self.geometry
         if g.drawer_state() < 0.12:
             raise TaskNotFeasible("push_into_drawer: the drawer is not open")
         lo, hi = g.drawer_x_range()
-        blocks = [b for b in g.block_names if g.block_support(b) == "table"
-                  and lo + 0.03 < g.block_pose(b)[0][0] < hi - 0.03]
+        blocks = [b for b in g.block_names if g.block_support(b) == "table"]
         if not blocks:
-            raise TaskNotFeasible("push_into_drawer: no block on the table in front of the drawer")
-        block = blocks[int(self.rng.integers(len(blocks)))]
-        pos, _, _ = g.block_grasp(block)
-        r = g.block_extent_along(block, np.array([0.0, 1.0, 0.0]))
+            raise TaskNotFeasible("push_into_drawer: no block on the desk")
+        # the block needing the shortest sideways push, ties broken at random
+        need = [max(0.0, lo + 0.05 - g.block_pose(b)[0][0], g.block_pose(b)[0][0] - (hi - 0.05)) for b in blocks]
+        best = [b for b, n in zip(blocks, need, strict=True) if n <= min(need) + 1e-6]
+        block = best[int(self.rng.integers(len(best)))]
+        x = g.block_pose(block)[0][0]
+        if x < lo + 0.05 or x > hi - 0.05:
+            target = float(np.clip(x, lo + 0.07, hi - 0.07))
+            yield from self._push_along(block, np.array([np.sign(target - x), 0.0, 0.0]), abs(target - x))
+        pos = g.block_pose(block)[0]
+        yield from self._push_along(block, np.array([0.0, -1.0, 0.0]), pos[1] - (g.table_front_y - 0.06))
+        yield from self.wait(10)
+
+    def _push_along(self, block: str, direction: np.ndarray, distance: float) -> Iterator[np.ndarray]:
+        """Push ``block`` along a horizontal world ``direction`` by ``distance`` with the closed finger pair,
+        coming down behind it, then lift away."""
+        g = self.geometry
+        pos = g.block_pose(block)[0]
+        r = g.block_extent_along(block, direction)
         z = g.table_height + FINGERTIP_BELOW_TCP + 0.012
-        start = np.array([pos[0], pos[1] + r + 0.03, z])
-        end = np.array([pos[0], g.table_front_y - 0.06, z])
-        yaw = g.neutral_yaw + np.pi / 2  # finger pair across y: its flat pushes towards the robot
-        yaw = g.clamp_yaw(yaw)
+        lateral = np.array([-direction[1], direction[0], 0.0]) * self._jitter(0.1)[0]
+        start = np.array([pos[0], pos[1], z]) - direction * (r + 0.03) + lateral
+        end = start + direction * distance
+        # the finger pair's broad side (5.4 cm, along the closing direction) faces the push
+        yaw = g.clamp_yaw(float(np.arctan2(direction[0], -direction[1])) + np.pi / 2)
         yield from self.move(self._via(start + [0, 0, 0.08]), gripper=GRIPPER_CLOSE, tol=0.03)
         yield from self.move(start + [0, 0, 0.08], yaw=yaw, gripper=GRIPPER_CLOSE, tol=0.01)
         yield from self.move(start, yaw=yaw, gripper=GRIPPER_CLOSE, speed=0.6, tol=0.005, max_steps=40)
-        yield from self.push(end, yaw=yaw, steps=80, tol=0.006)
-        yield from self.retreat(0.10, gripper=GRIPPER_CLOSE)
-        yield from self.wait(10)
+        yield from self.push(end, yaw=yaw, steps=90, tol=0.006)
+        yield from self.retreat(0.08, gripper=GRIPPER_CLOSE)
 
     # ── articulated parts ────────────────────────────────────────────────────────────────────
 
@@ -882,16 +893,21 @@ class SceneGeometry:
     def roof_bottom_z(self) -> float:
         return float(self._geom_box("cabinet_roof")[0][2])
 
-    def under_roof_y(self, yaw: float) -> float:
-        """Largest TCP y at which the hand passes in front of the cabinet roof."""
-        reach = max(self.hand_half_extents(yaw)[1], WRIST_RADIUS)
-        return float(self._geom_box("cabinet_roof")[0][1]) - reach - 0.006
+    def under_roof_y(self, yaw: float, low: bool = False) -> float:
+        """Largest TCP y at which the hand (and the wrist above it) stays in front of the cabinet roof.
+
+        ``low``: with the TCP at grasp height on the shelf, where the hand box is already under the roof and
+        only the wrist reaches its height.
+        """
+        reach = WRIST_RADIUS if low else max(self.hand_half_extents(yaw)[1], WRIST_RADIUS)
+        return float(self._geom_box("cabinet_roof")[0][1]) - reach - (0.002 if low else 0.006)
 
     def shelf_tcp_x(self, x: float, yaw: float, close_dir: np.ndarray) -> float:
         """TCP x for a grasp on the shelf: shifted (along a closing direction close to x, at most 2 cm) so the
         0.2 m long hand stays inside the part of the cabinet opening the door leaves free."""
         lo, hi = self.shelf_free_x()
-        ext = self.hand_half_extents(yaw)[0] + 0.006
+        # the hand's far corners reach the cabinet's sloped sides only a few mm deep: allow that much
+        ext = self.hand_half_extents(yaw)[0] - HAND_WALL_OVERLAP
         max_shift = 0.022 * abs(close_dir[0])
         target = float(np.clip(x, lo + ext, hi - ext)) if hi - lo > 2 * ext else 0.5 * (lo + hi)
         return float(np.clip(target, x - max_shift, x + max_shift))

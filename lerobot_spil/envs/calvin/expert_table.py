@@ -80,7 +80,7 @@ def _prepare_once(sim, task: str, rng: np.random.Generator, expert_config: Exper
     if not states:
         raise TaskNotFeasible(f"no CALVIN initial state fits task {task!r}")
     state = states[int(rng.integers(len(states)))]
-    robot_obs, scene_obs = initial_condition_to_obs(state, sim.scene, sim.block_names)
+    robot_obs, scene_obs = initial_obs(sim, state)
     if "into_drawer" in needs:
         _put_block_in_drawer(sim, scene_obs, needs["into_drawer"], rng)
     if needs.get("stack"):
@@ -98,6 +98,14 @@ def _prepare_once(sim, task: str, rng: np.random.Generator, expert_config: Exper
             sim.step(action)
         if expert.geometry.held_block() is None:
             raise TaskNotFeasible(f"preparing {task!r}: the preliminary lift of {block} failed")
+
+
+def initial_obs(sim, state: dict) -> tuple[np.ndarray, np.ndarray]:
+    """``initial_condition_to_obs`` of a symbolic state, with the door's "left" (CALVIN's 0.28) clipped to the
+    scene's slider range (0.24 in scene C: 0.28 would start the door beyond its joint limit)."""
+    robot_obs, scene_obs = initial_condition_to_obs(state, sim.scene, sim.block_names)
+    scene_obs[0] = min(scene_obs[0], float(sim.scene_params.slider_range))
+    return robot_obs, scene_obs
 
 
 def _put_block_in_drawer(sim, scene_obs: np.ndarray, block: str, rng: np.random.Generator) -> None:
