@@ -148,8 +148,11 @@ def test_scene_shows_the_symbolic_state(scene):
         sim.step(np.array([0, 0, 0, 0, 0, 0, 1.0]))
         info = sim.get_info()
         assert C.symbolic_state_from_info(info, scene) == state, (scene, state)
+        assert C.symbolic_state_from_scene_obs(sim.scene_obs(), scene) == state, (scene, state)
         for task in ("open_drawer", "lift_red_block_table", "push_into_drawer", "turn_on_led"):
-            assert C.task_preconditions_hold(task, info, scene) == C.task_preconditions_hold(task, state)
+            expected = C.task_preconditions_hold(task, state)
+            assert C.task_preconditions_hold(task, info, scene) == expected
+            assert C.task_preconditions_hold(task, sim.scene_obs(), scene) == expected
     sim.close()
 
 

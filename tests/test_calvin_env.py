@@ -191,7 +191,7 @@ def test_single_task_episode():
 @pytest.mark.parametrize("task", ["place_in_drawer", "lift_pink_block_drawer", "unstack_block"])
 def test_single_task_with_expert_setup(task):
     """Held, in-drawer or stacked blocks are first brought about by the scripted expert, then the task starts."""
-    from lerobot_spil.envs.calvin.chains import symbolic_state_from_info
+    from lerobot_spil.envs.calvin.chains import symbolic_state_from_info, symbolic_state_from_scene_obs
 
     env = CalvinEnv(task=task, subtask_steps=3)
     try:
@@ -201,6 +201,8 @@ def test_single_task_with_expert_setup(task):
                     "lift_pink_block_drawer": lambda s: s["pink_block"] == "drawer",
                     "unstack_block": lambda s: "stacked_top" in s.values()}[task]  # fmt: skip
         assert expected(state), state
+        # the geometric reading of scene_obs alone agrees with the contact-based one
+        assert symbolic_state_from_scene_obs(env.sim.scene_obs(), "D") == state
         assert env._steps_in_subtask == 0 and env.task_description == EVAL.first(task)
         _, r, _, trunc, _ = env.step(NOOP)  # the setup itself does not count as doing the task
         assert r == 0.0 and not trunc

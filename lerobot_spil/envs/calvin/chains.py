@@ -358,10 +358,67 @@ def symbolic_state_from_info(info: Mapping, scene: str = "D") -> SymbolicState:
     return {k: state[k] for k in SYMBOLIC_KEYS}
 
 
-def task_preconditions_hold(task: str, state: Mapping, scene: str = "D") -> bool:
-    """Whether ``task`` can be done now: ``state`` is a symbolic state or a sim ``info`` dict."""
-    if "scene_info" in state:
+def symbolic_state_from_scene_obs(scene_obs: Sequence[float], scene: str = "D") -> SymbolicState:
+    """The symbolic state read from a ``scene_obs`` (24,) alone, by geometry — for when no ``info`` is at hand.
+
+    Joints and lights as in :func:`symbolic_state_from_info`; a block is "drawer" below the desk top over the
+    drawer, on the shelf side of the plank's centre behind the cabinet front, "stacked_top" when it rests a
+    block height above another block, "grasped" when it is otherwise off its support, else "table". Without
+    contacts a block held low cannot be told from one on the desk: prefer :func:`symbolic_state_from_info`.
+    """
+    from lerobot_spil.envs.calvin.scene_params import (
+        BLOCK_Z,
+        CABINET_FRONT_Y,
+        TABLE_TOP_Z,
+        get_scene_params,
+    )
+
+    params = get_scene_params(check_scene(scene))
+    obs = np.asarray(scene_obs, dtype=float)
+    if obs.shape != (24,):
+        raise ValueError(f"scene_obs has shape {obs.shape}, expected (24,)")
+    state: SymbolicState = {
+        "led": int(round(obs[5])),
+        "lightbulb": int(round(obs[4])),
+        "slider": "left" if obs[0] > params.slider_range / 2 else "right",
+        "drawer": "open" if obs[1] > params.drawer_range / 2 else "closed",
+    }
+    pos = {name: obs[6 + 6 * i : 9 + 6 * i] for i, name in enumerate(params.block_names)}
+    lo, hi = params.drawer_cavity_x
+    for name, p in pos.items():
+        below = [
+            o
+            for o, q in pos.items()
+            if o != name and np.linalg.norm(p[:2] - q[:2]) < 0.04 and 0.03 < p[2] - q[2] < 0.05
+        ]
+        if p[2] < TABLE_TOP_Z - 0.03 and lo <= p[0] <= hi:
+            place = "drawer"
+        elif below:
+            place = "stacked_top"
+            state[f"{below[0].removeprefix('block_')}_block"] = "stacked_bottom"
+        elif p[2] > BLOCK_Z + 0.015:
+            place = "grasped"
+        elif p[1] > CABINET_FRONT_Y:
+            place = "slider_left" if p[0] < params.plank_x else "slider_right"
+        else:
+            place = "table"
+        key = f"{name.removeprefix('block_')}_block"
+        if state.get(key) != "stacked_bottom":
+            state[key] = place
+    state["grasped"] = int(any(state[f"{c}_block"] == "grasped" for c in COLORS))
+    return {k: state[k] for k in SYMBOLIC_KEYS}
+
+
+def task_preconditions_hold(task: str, state: Mapping | Sequence[float], scene: str = "D") -> bool:
+    """Whether ``task`` can be done now (exactly one symbolic rule applies).
+
+    ``state``: a symbolic state, a sim ``info`` dict (read with contacts), or a ``scene_obs`` (24,) (read by
+    geometry, :func:`symbolic_state_from_scene_obs`).
+    """
+    if isinstance(state, Mapping) and "scene_info" in state:
         state = symbolic_state_from_info(state, scene)
+    elif not isinstance(state, Mapping):
+        state = symbolic_state_from_scene_obs(state, scene)
     return len(next_symbolic_states(state, task)) == 1
 
 
