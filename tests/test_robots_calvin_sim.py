@@ -257,3 +257,12 @@ def test_reset_on_return_judges_one_episode_per_attempt(make_sim, tmp_path):
     assert (e1["steps"], e1["target_task_done"]) == (2, False)
     assert summary["target_task_success_rate"] == 0.5
     assert summary["steps"] == 2 and summary["episode"] == 1  # top level = the last episode
+
+
+def test_scene_choice(make_sim):
+    """Scenes differ in layout: the same eval start state puts the blocks where that scene's slots are."""
+    a, d = make_sim(scene="a", initial_state="eval"), make_sim(scene="D", initial_state="eval")
+    assert a.config.scene == "A" and a.sim.scene == "A"
+    _, expected = initial_condition_to_obs(initial_scene_states()[0], "A", a.sim.block_names)
+    np.testing.assert_allclose(a.sim.scene_obs()[6:9], expected[6:9], atol=1e-3)
+    assert not np.allclose(a.get_observation()["static"], d.get_observation()["static"])
