@@ -436,8 +436,7 @@ class ScriptedExpert:
         # grasp at the yaw candidate that leaves room to turn the wrist by `turn`
         yield from self._grasp(block, yaw_near=self.geometry.neutral_yaw - 0.5 * turn)
         pos, eul = self.tcp()
-        lift = pos + np.array([0.0, 0.0, 0.03])
-        yield from self.move(lift, gripper=GRIPPER_CLOSE, speed=0.5, tol=0.006, max_steps=30, free=False)
+        # the block turns while still resting on the desk: lifted, its weight slips it out of the soft grasp
         yield from self.turn(turn, gripper=GRIPPER_CLOSE)
         yield from self.move(pos + np.array([0.0, 0.0, 0.004]), gripper=GRIPPER_CLOSE, speed=0.4, tol=0.004,
                              max_steps=30, free=False)

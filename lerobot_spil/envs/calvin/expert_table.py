@@ -129,31 +129,69 @@ def run_episode(sim, task: str, seed: int, expert_config: ExpertConfig | None = 
     return expert.run(task, max_steps=max_steps, oracle=oracle)
 
 
-def success_table(tasks: Sequence[str], scenes: Sequence[str], episodes: int, seed: int = 0,
-                  expert_config: ExpertConfig | None = None, progress: bool = True) -> dict[str, dict[str, float]]:
-    """``{task: {scene: success rate}}`` over ``episodes`` seeded episodes per cell."""
+def episode_seed(seed: int, scene: str, task: str, episode: int) -> int:
+    """The seed of one table episode: independent streams per (seed, scene, task, episode)."""
+    return int(np.random.SeedSequence([seed, SCENES.index(scene), TASK_NAMES.index(task), episode]).generate_state(1)[0])
+
+
+def _scene_cells(scene: str, tasks: Sequence[str], episodes: int, seed: int, expert_config: ExpertConfig | None,
+                 queue=None) -> dict[str, float]:
+    """Success rate of every task in one scene (a worker's share of the table)."""
     from lerobot_spil.envs.calvin.sim import CalvinSim
 
-    oracle = TaskOracle()
-    table: dict[str, dict[str, float]] = {t: {} for t in tasks}
-    bar = tqdm(total=len(tasks) * len(scenes) * episodes, desc="expert episodes", disable=not progress)
-    for scene in scenes:
-        sim = CalvinSim(scene, render=False)
-        for ti, task in enumerate(tasks):
-            wins = 0
-            for e in range(episodes):
-                episode_seed = int(np.random.SeedSequence([seed, SCENES.index(scene), TASK_NAMES.index(task), e])
-                                   .generate_state(1)[0])
-                try:
-                    wins += run_episode(sim, task, episode_seed, expert_config, oracle)
-                except TaskNotFeasible:
-                    pass  # a failed preparation counts as a failure of the expert
+    sim, oracle, rates = CalvinSim(scene, render=False), TaskOracle(), {}
+    for task in tasks:
+        wins = 0
+        for e in range(episodes):
+            try:
+                wins += run_episode(sim, task, episode_seed(seed, scene, task, e), expert_config, oracle)
+            except TaskNotFeasible:
+                pass  # a failed preparation counts as a failure of the expert
+            if queue is not None:
+                queue.put(1)
+        rates[task] = wins / episodes
+    sim.close()
+    return rates
+
+
+def success_table(tasks: Sequence[str], scenes: Sequence[str], episodes: int, seed: int = 0,
+                  expert_config: ExpertConfig | None = None, progress: bool = True,
+                  workers: int = 1) -> dict[str, dict[str, float]]:
+    """``{task: {scene: success rate}}`` over ``episodes`` seeded episodes per cell.
+
+    ``workers`` > 1 runs scenes in parallel processes; results do not depend on it (every episode is seeded
+    on its own).
+    """
+    total = len(tasks) * len(scenes) * episodes
+    bar = tqdm(total=total, desc="expert episodes", disable=not progress)
+    if workers <= 1:
+        per_scene = {}
+        for scene in scenes:
+            per_scene[scene] = _scene_cells(scene, tasks, episodes, seed, expert_config, _BarQueue(bar))
+    else:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")
+        with ctx.Manager() as manager, ctx.Pool(min(workers, len(scenes))) as pool:
+            queue = manager.Queue()
+            jobs = {s: pool.apply_async(_scene_cells, (s, tasks, episodes, seed, expert_config, queue)) for s in scenes}
+            done = 0
+            while done < total:
+                done += queue.get()
                 bar.update(1)
-            table[task][scene] = wins / episodes
-            bar.set_postfix_str(f"{scene} {task} {wins}/{episodes}")
-        sim.close()
+            per_scene = {s: job.get() for s, job in jobs.items()}
     bar.close()
-    return table
+    return {t: {s: per_scene[s][t] for s in scenes} for t in tasks}
+
+
+class _BarQueue:
+    """The ``put`` of a queue, advancing a progress bar (single-process runs)."""
+
+    def __init__(self, bar):
+        self.bar = bar
+
+    def put(self, n: int) -> None:
+        self.bar.update(n)
 
 
 def format_table(table: dict[str, dict[str, float]], scenes: Sequence[str], episodes: int) -> str:
@@ -175,6 +213,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--noise", type=float, default=0.0, help="expert action noise (ExpertConfig.action_noise)")
     parser.add_argument("--path-variation", type=float, default=0.0, help="ExpertConfig.path_variation (m)")
+    parser.add_argument("--workers", type=int, default=1, help="processes (scenes run in parallel)")
     parser.add_argument("--output", type=Path, default=None, help="write the markdown table (and a .json) here")
     args = parser.parse_args(argv)
     if args.episodes < 1:
@@ -185,7 +224,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         config = ExpertConfig(action_noise=args.noise, path_variation=args.path_variation)
     except ValueError as e:
         parser.error(str(e))
-    table = success_table(tasks, scenes, args.episodes, args.seed, config)
+    table = success_table(tasks, scenes, args.episodes, args.seed, config, workers=args.workers)
     text = format_table(table, scenes, args.episodes)
     print(text)
     if args.output is not None:
