@@ -59,19 +59,45 @@ def test_gripper_profile_matches_calvin(sim):
     assert sim.robot_obs()[14] == 1.0
 
 
-def move_to(sim, goal, gripper=-1.0, max_steps=40, speed=0.5, tol=0.003):
-    """A hand-written policy step: relative actions toward `goal` at `speed` (fraction of full speed)."""
+def move_to(sim, goal, gripper=-1.0, max_steps=40, speed=0.5, tol=0.003, yaw=None):
+    """A hand-written policy step: relative actions toward `goal` at `speed` (fraction of full speed), optionally
+    turning the TCP to `yaw` (rad) on the way."""
     for _ in range(max_steps):
-        err = np.asarray(goal, dtype=float) - sim.robot_obs()[:3]
-        if np.linalg.norm(err) < tol:
+        obs = sim.robot_obs()
+        err = np.asarray(goal, dtype=float) - obs[:3]
+        yaw_err = 0.0 if yaw is None else (yaw - obs[5] + np.pi) % (2 * np.pi) - np.pi
+        if np.linalg.norm(err) < tol and abs(yaw_err) < 0.01:
             return
         action = np.zeros(7)
         action[:3] = err / 0.02
         norm = np.linalg.norm(action[:3])
         if norm > speed:
             action[:3] *= speed / norm
+        action[5] = np.clip(yaw_err / 0.05, -1, 1)
         action[6] = gripper
         sim.step(action)
+
+
+def test_robot_grasps_and_lifts_a_block_off_the_table(sim):
+    sim.reset()
+    red = sim.block_names.index("block_red")
+    x, y, _, _, _, block_yaw = sim.scene_obs()[6 + 6 * red: 12 + 6 * red]
+    assert sim.get_info()["scene_info"]["movable_objects"]["block_red"]["contacts"] == {("table", "base_link")}
+    # fingers open along the hand's y = world (sin yaw, -cos yaw): turn them across the block's 0.04 m sides
+    grasp_yaw = (block_yaw + np.pi + np.pi) % (2 * np.pi) - np.pi
+    move_to(sim, [x, y, 0.53], gripper=1.0, yaw=grasp_yaw, max_steps=60)  # crosses the ±π Euler seam
+    move_to(sim, [x, y, 0.47], gripper=1.0, yaw=grasp_yaw)  # fingertips 1.5 cm above the desk
+    for _ in range(5):
+        sim.step(np.array([0, 0, 0, 0, 0, 0, -1.0]))
+    assert sim.robot_obs()[6] == pytest.approx(0.04 - 2 * 0.0039, abs=0.002)  # pads (0.0039 inset) on the block
+    move_to(sim, [x, y, 0.56], gripper=-1.0, yaw=grasp_yaw)
+    info = sim.get_info()
+    block = info["scene_info"]["movable_objects"]["block_red"]
+    assert block["current_pos"][2] > 0.46 + 0.05  # CALVIN's lift_*_block_table: dz > 0.05 ...
+    assert block["contacts"] == {("robot", "base_link")}  # ... touching only the robot
+    assert ("block_red", "base_link") in info["robot_info"]["contacts"]
+    move_to(sim, [x + 0.15, y + 0.03, 0.56], gripper=-1.0, yaw=grasp_yaw)  # carried along
+    assert np.linalg.norm(sim.scene_obs()[6 + 6 * red: 8 + 6 * red] - [x + 0.15, y + 0.03]) < 0.02
 
 
 def test_robot_presses_button_and_led_toggles(sim):
@@ -121,21 +147,23 @@ def test_robot_pulls_the_drawer_open_by_its_handle(sim):
 def test_robot_flips_the_switch_and_the_bulb_follows(sim):
     sim.reset()
     sx = sim.scene_params.switch_x
-    start = np.array([sx, -0.03, 0.52])  # fingers in front of the switch's lower edge
-    for goal in ([sx, -0.06, 0.56], start, start + [0, 0.025, 0], start + [0, 0.03, 0] + 0.05 * SLOPE_UP):
+    start = np.array([sx, -0.03, 0.52])  # fingertips in front of the switch's lower edge
+    for goal in ([sx, -0.06, 0.56], start, start + [0, 0.025, 0]):
         move_to(sim, goal)
-    assert sim.scene_obs()[4] == 0 or sim.scene_obs()[3] > 0.044
-    move_to(sim, start + [0, 0.035, 0] + 0.1 * SLOPE_UP)
+    assert ("table", "switch_link") in sim.get_info()["robot_info"]["contacts"]
+    assert sim.scene_obs()[4] == 0
+    for k in range(12):  # push it up the slope in 1 cm waypoints, pressing into its edge
+        move_to(sim, start + [0, 0.03, 0] + 0.01 * k * SLOPE_UP, max_steps=3)
     scene = sim.scene_obs()
     assert scene[3] > 0.044 and scene[4] == 1  # bulb on iff switch past its midpoint
     assert scene[3] <= sim.scene_params.switch_range + 0.005
     info = sim.get_info()["scene_info"]
     assert info["lights"]["lightbulb"]["logical_state"] == 1
     assert info["switches"]["base__switch"]["joint_state"] == pytest.approx(scene[3])
-    # pushing it back down turns the bulb off
-    above = np.array([sx, -0.045, 0.62])
-    move_to(sim, above)
-    top_edge = np.array([sx, 0.045, 0.0]) + [0, 0, 0.62]
-    move_to(sim, top_edge)
-    move_to(sim, top_edge - 0.14 * SLOPE_UP)
+    # pushing it back down from above its top edge turns the bulb off
+    top = np.array([sx, 0.045, 0.62])
+    move_to(sim, [sx, -0.045, 0.62])
+    move_to(sim, top)
+    for k in range(15):
+        move_to(sim, top - 0.01 * k * SLOPE_UP, max_steps=3)
     assert sim.scene_obs()[3] < 0.044 and sim.scene_obs()[4] == 0

@@ -10,6 +10,10 @@
   Actuators are VELOCITY servos: lerobot_spil.envs.calvin.controller recomputes their targets every physics
   substep the way PyBullet's POSITION_CONTROL motor does (v = gain * error / dt, clipped to the joint's maximum
   velocity), so ctrlrange is the velocity limit and forcerange the motor force limit.
+  The finger servo gain (kv 50) is lower than the arm's: with it a blocked finger squeezes with ~20 N, enough to
+  lift the 1 kg blocks (friction 1) without slipping. A stiffer finger (or CALVIN's full 200 N) makes the light
+  finger sink into the block, because MuJoCo's soft contacts scale with the effective mass, and an implicit servo
+  damping far above the finger's inertia weakens the contact impulse further.
   This file is included by the scene built in scene_params.py; the base pose is CALVIN's robot_base_position.
 -->
 <mujoco model="panda_longer_finger">
@@ -22,10 +26,10 @@
         <geom contype="0" conaffinity="0" group="2" mass="0"/>
       </default>
       <default class="panda_finger">
-        <joint type="slide" range="0 0.04" armature="0.001" damping="0"/>
+        <joint type="slide" range="0 0.04" armature="0.02" damping="0"/>
         <!-- CALVIN finger contact: lateral friction 1.0, spinning 0.1 -->
         <geom type="box" condim="4" friction="1 0.1 0.0001" solref="0.004 1" material="panda_grey" mass="0.05"/>
-        <velocity kv="200" ctrlrange="-1 1" forcerange="-200 200"/>
+        <velocity kv="50" ctrlrange="-1 1" forcerange="-200 200"/>
       </default>
     </default>
   </default>
