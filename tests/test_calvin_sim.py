@@ -262,3 +262,25 @@ def test_control_config_validation():
         ControlConfig(position_gain=1.5)
     with pytest.raises(ValueError, match="max_rel_pos must be > 0"):
         ControlConfig(max_rel_pos=0)
+
+
+def test_full_render_path_adds_shadows_but_keeps_the_view():
+    fast = CalvinSim("D", render=True, fast_render=True).render()["static"].astype(int)
+    full_sim = CalvinSim("D", render=True, fast_render=False)
+    full = full_sim.render()["static"].astype(int)
+    full_sim.close()
+    assert full.shape == fast.shape
+    # same camera and layout: images agree on average, but shadows darken some pixels
+    assert np.abs(full - fast).mean() < 25
+    assert ((fast.sum(-1) - full.sum(-1)) > 60).sum() > 200
+
+
+def test_two_sims_given_the_same_actions_agree():
+    rng = np.random.default_rng(3)
+    actions = rng.uniform(-1, 1, size=(20, 7))
+    a, b = CalvinSim("B", render=False), CalvinSim("B", render=False)
+    for action in actions:
+        a.step(action)
+        b.step(action)
+    np.testing.assert_array_equal(a.robot_obs(), b.robot_obs())
+    np.testing.assert_array_equal(a.scene_obs(), b.scene_obs())

@@ -8,7 +8,9 @@ calvin_env (`calvin_env/robot/robot.py`) turns a relative action into motion lik
 3. joint position control with PyBullet's POSITION_CONTROL motor law, evaluated at every physics substep:
    commanded joint velocity = position_gain * (q_target - q) / dt, clipped to the maximum joint velocity (2 rad/s
    for the arm, 1 m/s for the fingers), with a force limit (200 N·m for the arm; 200 N to close the gripper, 2 N
-   to open it). `motor_velocity()` is that law; the MJCF's velocity servos realise it.
+   to open it). `motor_velocity()` is that law; the MJCF's velocity servos realise it (arm servo gain = force
+   limit / velocity limit, so a blocked joint pushes with at most 200 N·m; the finger servo squeezes a held block
+   with ~20 N, see panda_longer_finger.xml for why not 200).
 
 Euler angles are extrinsic xyz (= scipy "xyz" = PyBullet getEulerFromQuaternion), quaternions are MuJoCo's wxyz.
 """
@@ -49,7 +51,8 @@ class ControlConfig:
         max_joint_force: arm motor force limit in N·m (calvin_env max_joint_force 200).
         gripper_open_width: per-finger target when open, metres (0.04; the reported width is the sum, 0.08).
         gripper_open_force: finger force when opening, N (calvin_env max_joint_force / 100 = 2).
-        gripper_close_force: finger force when closing, N (200).
+        gripper_close_force: finger force limit when closing, N (200). The finger servo (kv 50 in the MJCF) makes
+            the actual squeeze on a held block ~20 N: firm, without the finger sinking into the block.
         gripper_max_velocity: finger velocity limit in m/s (1).
         ik_iterations: at most this many damped-least-squares iterations per env step.
         ik_tolerance: stop iterating when the 6-D pose error (m, rad) is below this.
@@ -77,8 +80,9 @@ class ControlConfig:
     ik_null_space_gain: float = 0.05
 
     def __post_init__(self) -> None:
-        for name in ("ik_damping", "ik_max_step", "max_rel_pos", "max_rel_orn", "max_joint_velocity", "max_joint_force", "gripper_open_width",
-                     "gripper_open_force", "gripper_close_force", "gripper_max_velocity", "ik_tolerance"):
+        for name in ("max_rel_pos", "max_rel_orn", "max_joint_velocity", "max_joint_force", "gripper_open_width",
+                     "gripper_open_force", "gripper_close_force", "gripper_max_velocity", "ik_tolerance", "ik_damping",
+                     "ik_max_step"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"ControlConfig.{name} must be > 0, got {getattr(self, name)!r}")
         for name in ("position_gain", "gripper_position_gain"):
