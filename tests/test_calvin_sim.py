@@ -284,3 +284,17 @@ def test_two_sims_given_the_same_actions_agree():
         b.step(action)
     np.testing.assert_array_equal(a.robot_obs(), b.robot_obs())
     np.testing.assert_array_equal(a.scene_obs(), b.scene_obs())
+
+
+def test_block_in_the_open_drawer_touches_the_drawer_link(sim):
+    params = get_scene_params("D")
+    scene_obs = np.array(params.default_scene_obs)
+    scene_obs[1] = 0.22  # drawer open
+    scene_obs[6:12] = [params.drawer_x, -0.28, 0.36, 0, 0, 0]  # red block dropped into it
+    sim.reset(scene_obs=scene_obs)
+    for _ in range(15):
+        sim.step(np.array([0, 0, 0, 0, 0, 0, 1.0]))
+    red = sim.get_info()["scene_info"]["movable_objects"]["block_red"]
+    assert red["contacts"] == {("table", "drawer_link")}
+    assert red["current_pos"][2] == pytest.approx(0.325 + 0.02, abs=0.003)  # resting on the drawer bottom
+    assert sim.scene_obs()[1] == pytest.approx(0.22, abs=0.003)  # 4 N friction holds the drawer open
