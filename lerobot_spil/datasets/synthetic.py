@@ -84,7 +84,7 @@ def synthetic_episode(
     """World-frame rel actions (N,7), raw robot_obs (N,15) and absolute actions (N,7) for a segment plan."""
     if segment_len < 3:
         raise ValueError(f"segment_len must be >= 3 (a grasp closes and reopens the gripper), got {segment_len}")
-    gripper = 1.0
+    gripper = last_gripper = 1.0
     pos, euler, width = _START_POS.copy(), _START_EULER.copy(), _GRIPPER_OPEN_WIDTH
     actions, robot_obs, abs_actions = [], [], []
     for skill in skills:
@@ -108,8 +108,9 @@ def synthetic_episode(
             else:
                 gripper = -1.0 if close_at <= step < open_at else 1.0
             a[6] = gripper
-            robot_obs.append(np.concatenate([pos, euler, [width], _JOINTS, [a[6]]]))
+            robot_obs.append(np.concatenate([pos, euler, [width], _JOINTS, [last_gripper]]))
             actions.append(a)
+            last_gripper = a[6]
             pos = pos + 0.02 * a[0:3]
             euler = _wrap(euler + 0.05 * a[3:6])
             width = _GRIPPER_OPEN_WIDTH if a[6] > 0 else 0.0
@@ -146,9 +147,9 @@ def make_synthetic_play_dataset(
         static_size, gripper_size: camera sizes (H, W) or one int for square images (stored as PNG).
         language_fraction: share of the episodes that are language episodes (one skill, an instruction).
         segment_len: frames per pure-skill segment (the skill horizon N_h = 5 aligns windows with segments).
-        directions: "axes" (motions along ± world axes), "positive_axes" (+ only: each base skill then has its
-            own mean action, so even a short training run separates the three skills in latent space) or "any"
-            (uniformly random directions).
+        directions: "axes" (motions along ± world axes), "positive_axes" (+ only, except where the workspace
+            box reflects a motion: each base skill then has its own mean action, so even a short training run
+            separates the three skills in latent space) or "any" (uniformly random directions).
         seed: seed of the segment plan, directions and flip positions.
 
     Returns:

@@ -62,8 +62,10 @@ class SkillPriorConfig(PreTrainedConfig):
     # β1. Paper: 1e-4; the code's default is 1e-6 (its logged runs use 7e-5…2e-4). The paper's value keeps
     # q(z|x) close to N(0, I) without hurting reconstruction on CALVIN-scale actions.
     kl_beta: float = 1e-4
-    # β2, the base-skill regulariser weight. Paper and code: 1e-5. The locator is only trained by this term,
-    # which Adam's per-parameter scaling makes learn at full speed even with so small a weight.
+    # β2, the base-skill regulariser weight. Paper and code: 1e-5, for ~100 epochs of CALVIN. The locator is only
+    # trained by this term (Adam's per-parameter scaling lets it follow at full speed even so), but pulling the
+    # encodings into the three clusters takes long at 1e-5: short runs on small data want 1e-3…1e-2 (the
+    # authors' logged runs use 1e-2; the end-to-end test 3e-3).
     skill_beta: float = 1e-5
     # KL balancing (code: 0.8): α·KL(q‖sg(p)) + (1−α)·KL(sg(q)‖p) for both KL terms. None = plain KL (paper).
     kl_balance: float | None = None
