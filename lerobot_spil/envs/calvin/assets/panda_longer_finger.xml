@@ -38,6 +38,14 @@
     <material name="panda_white" rgba="0.92 0.92 0.92 1" specular="0.3" shininess="0.4"/>
     <material name="panda_grey" rgba="0.78 0.78 0.8 1" specular="0.3"/>
     <material name="panda_dark" rgba="0.15 0.15 0.16 1"/>
+    <!-- what the fingers look like: pads tapering from the full 0.021 x 0.023 section at the hand to a narrow tip
+         (collision stays the full box) -->
+    <mesh name="longer_finger_left" vertex="-0.0105 0.0039 0  0.0105 0.0039 0  -0.0105 0.027 0  0.0105 0.027 0
+                                            -0.005 0.0039 0.0964  0.005 0.0039 0.0964  -0.005 0.011 0.0964
+                                            0.005 0.011 0.0964"/>
+    <mesh name="longer_finger_right" vertex="-0.0105 -0.0039 0  0.0105 -0.0039 0  -0.0105 -0.027 0  0.0105 -0.027 0
+                                             -0.005 -0.0039 0.0964  0.005 -0.0039 0.0964  -0.005 -0.011 0.0964
+                                             0.005 -0.011 0.0964"/>
   </asset>
 
   <worldbody>
@@ -82,12 +90,16 @@
                         <joint name="panda_finger_joint1" class="panda_finger" axis="0 1 0"/>
                         <!-- longer_finger_v2 pad: x +-0.0105, y 0.0039..0.027, z 0..0.0964 -->
                         <geom name="leftfinger_c" class="panda_finger" size="0.0105 0.01155 0.0482"
-                              pos="0 0.01545 0.0482"/>
+                              pos="0 0.01545 0.0482" group="3"/>
+                        <geom name="leftfinger_v" class="panda_visual" type="mesh" mesh="longer_finger_left"
+                              material="panda_grey"/>
                       </body>
                       <body name="panda_rightfinger" pos="0 0 0.0584" gravcomp="1">
                         <joint name="panda_finger_joint2" class="panda_finger" axis="0 -1 0"/>
                         <geom name="rightfinger_c" class="panda_finger" size="0.0105 0.01155 0.0482"
-                              pos="0 -0.01545 0.0482"/>
+                              pos="0 -0.01545 0.0482" group="3"/>
+                        <geom name="rightfinger_v" class="panda_visual" type="mesh" mesh="longer_finger_right"
+                              material="panda_grey"/>
                       </body>
                     </body>
                   </body>
