@@ -14,7 +14,8 @@ from lerobot_spil.policies.skill_prior.configuration_skill_prior import SkillPri
 from lerobot_spil.policies.skill_prior.modeling_skill_prior import SkillPriorPolicy
 from lerobot_spil.policies.spil.configuration_spil import SPILConfig
 
-IMAGE = 36  # the smallest size HULC's NatureCNN convolutions accept
+IMAGE = 36  # gripper camera: the smallest size HULC's NatureCNN convolutions accept
+STATIC = 64  # static camera: large enough for a 4×4 spatial-softmax map (36 px would leave 1×1, no position)
 EMB = 16  # sentence-embedding size of the unit tests (real 384-d embeddings are used in test_language.py)
 WINDOW = 10
 STATE_FEATURE = {"observation.state": PolicyFeature(FeatureType.STATE, (15,))}
@@ -31,10 +32,10 @@ def one_thread():
     torch.set_num_threads(threads)
 
 
-def spil_input_features(image: int = IMAGE) -> dict:
+def spil_input_features(static: int = STATIC, gripper: int = IMAGE) -> dict:
     return {
-        "observation.images.static": PolicyFeature(FeatureType.VISUAL, (3, image, image)),
-        "observation.images.gripper": PolicyFeature(FeatureType.VISUAL, (3, image, image)),
+        "observation.images.static": PolicyFeature(FeatureType.VISUAL, (3, static, static)),
+        "observation.images.gripper": PolicyFeature(FeatureType.VISUAL, (3, gripper, gripper)),
         **STATE_FEATURE,
     }
 
@@ -107,25 +108,23 @@ def tiny_spil_config(prior_path: Path | str | None, **overrides) -> SPILConfig:
     return SPILConfig(**kwargs)
 
 
-def informative_images(action: np.ndarray, image: int = IMAGE) -> tuple[np.ndarray, np.ndarray]:
+def informative_images(action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Camera frames from which the action can be read by HULC's encoders: the static camera's spatial
     softmax sees positions (a bright blob placed by the translation), the gripper camera's MLP head sees
     colours (rotation and gripper) and a blob placed by the remaining two pose dims."""
-    grid = np.arange(image, dtype=np.float32)
-    c = (image - 1) / 2
-
-    def blob(u: float, v: float) -> np.ndarray:
+    def blob(u: float, v: float, image: int) -> np.ndarray:
+        grid, c = np.arange(image, dtype=np.float32), (image - 1) / 2
         y, x = c + 0.35 * image * v, c + 0.35 * image * u
-        return np.exp(-((grid[:, None] - y) ** 2 + (grid[None, :] - x) ** 2) / 8.0)
+        return np.exp(-((grid[:, None] - y) ** 2 + (grid[None, :] - x) ** 2) / (image / 4.0))
 
-    static = np.zeros((image, image, 3), dtype=np.float32)
-    static[..., 0] = blob(action[0], action[1])
-    static[..., 1] = blob(action[1], action[2])
-    static[..., 2] = blob(action[2], action[0])
-    gripper = np.empty((image, image, 3), dtype=np.float32)
+    static = np.zeros((STATIC, STATIC, 3), dtype=np.float32)
+    static[..., 0] = blob(action[0], action[1], STATIC)
+    static[..., 1] = blob(action[1], action[2], STATIC)
+    static[..., 2] = blob(action[2], action[0], STATIC)
+    gripper = np.empty((IMAGE, IMAGE, 3), dtype=np.float32)
     gripper[..., 0] = 0.5 + 0.4 * action[3]
     gripper[..., 1] = 0.5 + 0.4 * action[6]
-    gripper[..., 2] = blob(action[4], action[5])
+    gripper[..., 2] = blob(action[4], action[5], IMAGE)
     return (static * 255).astype(np.uint8), (gripper * 255).astype(np.uint8)
 
 
@@ -135,21 +134,26 @@ def sentence_vector(sentence: str) -> torch.Tensor:
     return torch.randn(EMB, generator=torch.Generator().manual_seed(seed))
 
 
-def window_batch(
-    n_play: int, n_lang: int, seed: int = 0, window: int = WINDOW, image: int = IMAGE, aligned: bool = False
-) -> dict:
-    """A training batch of synthetic windows: n_play play windows then n_lang language windows (``aligned``:
-    windows start at segment boundaries, so every skill of N_h = 5 frames is one pure base skill)."""
+def window_batch(n_play: int, n_lang: int, seed: int = 0, window: int = WINDOW, observable: bool = False) -> dict:
+    """A training batch of synthetic windows: n_play play windows then n_lang language windows.
+
+    ``observable``: windows start at segment boundaries and hold no gripper flip, so each N_h = 5 skill is one
+    constant action that its first frame shows (a flip's timing inside a grasp segment is random, which no
+    policy can read from the skill's first frame)."""
     gen = torch.Generator().manual_seed(seed)
-    actions, robot_obs = synthetic_arrays(seed=seed, episode_len=120)
+    actions, robot_obs = synthetic_arrays(seed=seed, episode_len=240 if observable else 120)
     b = n_play + n_lang
-    starts = torch.randint(0, len(actions) - window, (b,), generator=gen)
-    starts = (starts // 5 * 5 if aligned else starts).tolist()
+    candidates = torch.arange(0, len(actions) - window)
+    if observable:
+        flips = np.abs(np.diff(actions[:, 6])) > 0
+        keep = [s for s in candidates.tolist() if s % 5 == 0 and not flips[s : s + window - 1].any()]
+        candidates = torch.tensor(keep)
+    starts = candidates[torch.randint(0, len(candidates), (b,), generator=gen)].tolist()
     act = torch.from_numpy(np.stack([actions[s : s + window] for s in starts]))
     obs = torch.from_numpy(np.stack([robot_obs[s : s + window] for s in starts]))
     static, gripper = [], []
     for s in starts:
-        frames = [informative_images(actions[s + t], image) for t in range(window)]
+        frames = [informative_images(actions[s + t]) for t in range(window)]
         static.append(np.stack([f[0] for f in frames]))
         gripper.append(np.stack([f[1] for f in frames]))
     to_img = lambda x: torch.from_numpy(np.stack(x)).permute(0, 1, 4, 2, 3).float() / 255  # noqa: E731
@@ -172,7 +176,7 @@ def observation(task: str = "open the drawer", seed: int = 0, batch: int = 1) ->
     state[:, 0:3] = torch.tensor([0.02, -0.23, 0.56])
     state[:, 3:6] = torch.tensor([3.09, -0.03, 1.55])
     return {
-        "observation.images.static": torch.rand(batch, 3, IMAGE, IMAGE, generator=gen),
+        "observation.images.static": torch.rand(batch, 3, STATIC, STATIC, generator=gen),
         "observation.images.gripper": torch.rand(batch, 3, IMAGE, IMAGE, generator=gen),
         "observation.state": state,
         "task": [task] * batch,

@@ -407,6 +407,12 @@ def _plan_distribution(logits: Tensor, categoricals: int, classes: int) -> Indep
     return Independent(OneHotCategoricalStraightThrough(logits=logits.view(-1, categoricals, classes)), 1)
 
 
+def _mode(plan: Independent, classes: int) -> Tensor:
+    """The most likely discrete plan, one-hot (B, categoricals, classes)."""
+    logits = plan.base_dist.logits
+    return F.one_hot(logits.argmax(-1), classes).to(logits.dtype)
+
+
 def _balanced_kl(recognition: Independent, proposal: Independent, mix: float) -> Tensor:
     """HULC's KL balancing: mix·KL(sg(q_rec) ‖ p_prop) + (1 − mix)·KL(q_rec ‖ sg(p_prop)), mean over windows."""
 
@@ -572,7 +578,9 @@ class SPILPolicy(PreTrainedPolicy):
         rec_logits, seq_feat = model.plan_recognition(emb, valid)
         recognition = _plan_distribution(rec_logits, cfg.plan_categoricals, cfg.plan_classes)
         proposal = _plan_distribution(model.plan_proposal(emb[:, 0], goal), cfg.plan_categoricals, cfg.plan_classes)
-        plan = recognition.rsample().flatten(1)
+        # Training samples the plan (straight-through); evaluation losses use its mode, so they are deterministic.
+        plan = recognition.rsample() if self.training else _mode(recognition, cfg.plan_classes)
+        plan = plan.flatten(1)
         plan_kl = _balanced_kl(recognition, proposal, cfg.kl_balancing_mix)
 
         # f_λ: one skill embedding per N_h frames (n + 1 = ceil(T / N_h) skills), decoded by the frozen f_θ.
@@ -668,11 +676,8 @@ class SPILPolicy(PreTrainedPolicy):
             sentence = self._sentence_embeddings(batch).to(emb.dtype)
             self._goal = model.language_goal_encoder(sentence)
             proposal = _plan_distribution(model.plan_proposal(emb, self._goal), cfg.plan_categoricals, cfg.plan_classes)
-            if cfg.plan_sampling == "sample":
-                self._plan = proposal.sample().flatten(1)
-            else:
-                probs = proposal.base_dist.probs
-                self._plan = F.one_hot(probs.argmax(-1), cfg.plan_classes).to(emb.dtype).flatten(1)
+            plan = proposal.sample() if cfg.plan_sampling == "sample" else _mode(proposal, cfg.plan_classes)
+            self._plan = plan.flatten(1).to(emb.dtype)
             self._hidden = None
             self._steps_since_plan = 0
         z, _, self._hidden = model.skill_embedding_selector(

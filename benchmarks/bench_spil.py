@@ -1,0 +1,230 @@
+"""SPIL (stage 2) speed and memory on CPU, side by side with LeRobot's ACT (and Diffusion when installed).
+
+Measures, each in its own subprocess (so peak memory is per configuration):
+- training windows/s at 8+8 and 32+32 windows (play + language) of 32 frames, 200×200 static + 84×84 gripper
+  images (forward + backward + optimizer step of the policy's own preset, random weights);
+- select_action latency per action, averaged over whole replanning cycles (SPIL: a plan every 30 steps and
+  one network pass per 5-action skill);
+- peak resident memory of the training process.
+
+Baselines measured in the same run on the same inputs: ACT (``pretrained_backbone_weights=None``, both
+cameras, one observation frame + a 32-action chunk per window, ``n_action_steps=5`` at inference) and
+Diffusion (static camera only, as it rejects cameras of different shapes; needs ``lerobot[diffusers-dep]``).
+The original SPIL model's figures on a 2-core CPU (ARCHITECTURE.md "Timing": 1.55 s/step at 8+8, 5.8 s at
+32+32 with jemalloc, 2.9 ms/action, 5.3 GB at 32+32) are printed as the reference ratios; they were not
+measured on this machine, so compare them with care (machine load is printed).
+
+    LD_PRELOAD=/usr/lib/x86_64-linux-gnu/libjemalloc.so.2 python benchmarks/bench_spil.py --threads 2
+"""
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ORIGINAL = {"train_s_8": 1.55, "train_s_32": 5.8, "ms_per_action": 2.9, "peak_gb_32": 5.3}
+WINDOW = 32
+
+
+def _features(policy: str):
+    from lerobot.configs import FeatureType, PolicyFeature
+
+    feats = {
+        "observation.images.static": PolicyFeature(FeatureType.VISUAL, (3, 200, 200)),
+        "observation.images.gripper": PolicyFeature(FeatureType.VISUAL, (3, 84, 84)),
+        "observation.state": PolicyFeature(FeatureType.STATE, (15,)),
+    }
+    if policy == "diffusion":
+        del feats["observation.images.gripper"]
+    return feats, {"action": PolicyFeature(FeatureType.ACTION, (7,))}
+
+
+def _build(policy: str, workdir: Path):
+    import torch
+
+    inputs, outputs = _features(policy)
+    if policy == "spil":
+        from lerobot_spil.policies.skill_prior.configuration_skill_prior import SkillPriorConfig
+        from lerobot_spil.policies.skill_prior.modeling_skill_prior import SkillPriorPolicy
+        from lerobot_spil.policies.spil.configuration_spil import SPILConfig
+        from lerobot_spil.policies.spil.modeling_spil import SPILPolicy
+
+        prior_dir = workdir / "prior"
+        if not prior_dir.exists():
+            SkillPriorPolicy(SkillPriorConfig(input_features={"observation.state": inputs["observation.state"]},
+                                              output_features=outputs, device="cpu")).save_pretrained(prior_dir)  # fmt: skip
+        cfg = SPILConfig(input_features=inputs, output_features=outputs, device="cpu", skill_prior_path=str(prior_dir))
+        return SPILPolicy(cfg), cfg
+    if policy == "act":
+        from lerobot.policies.act.configuration_act import ACTConfig
+        from lerobot.policies.act.modeling_act import ACTPolicy
+
+        cfg = ACTConfig(input_features=inputs, output_features=outputs, device="cpu", pretrained_backbone_weights=None,
+                        chunk_size=WINDOW, n_action_steps=5)  # fmt: skip
+        return ACTPolicy(cfg), cfg
+    from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
+    from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
+
+    cfg = DiffusionConfig(input_features=inputs, output_features=outputs, device="cpu", horizon=WINDOW,
+                          n_action_steps=5, crop_shape=(184, 184))  # fmt: skip
+    torch.manual_seed(0)
+    return DiffusionPolicy(cfg), cfg
+
+
+def _train_batch(policy: str, n: int) -> dict:
+    """n play + n language windows in the layout lerobot-train hands each policy."""
+    import torch
+
+    from lerobot_spil.datasets.schema import NO_INSTRUCTION
+    from lerobot_spil.language import OBS_LANGUAGE_EMBEDDING
+
+    b = 2 * n
+    batch = {"action": torch.rand(b, WINDOW, 7) * 2 - 1, "action_is_pad": torch.zeros(b, WINDOW, dtype=torch.bool)}
+    state = torch.zeros(b, 15)
+    state[:, 3:6] = torch.tensor([3.09, -0.03, 1.55])
+    if policy == "spil":
+        batch["observation.images.static"] = torch.rand(b, WINDOW, 3, 200, 200)
+        batch["observation.images.gripper"] = torch.rand(b, WINDOW, 3, 84, 84)
+        batch["observation.state"] = state[:, None].repeat(1, WINDOW, 1)
+        batch["task"] = [NO_INSTRUCTION] * n + ["open the drawer"] * n
+        batch[OBS_LANGUAGE_EMBEDDING] = torch.cat([torch.zeros(n, 384), torch.randn(n, 384)])
+    elif policy == "act":
+        batch["observation.images.static"] = torch.rand(b, 3, 200, 200)
+        batch["observation.images.gripper"] = torch.rand(b, 3, 84, 84)
+        batch["observation.state"] = state
+    else:  # diffusion: n_obs_steps=2 frames of the static camera
+        batch["observation.images.static"] = torch.rand(b, 2, 3, 200, 200)
+        batch["observation.state"] = state[:, None].repeat(1, 2, 1)
+    return batch
+
+
+def _observation(policy: str) -> dict:
+    import torch
+
+    from lerobot_spil.language import OBS_LANGUAGE_EMBEDDING
+
+    obs = {"observation.images.static": torch.rand(1, 3, 200, 200), "observation.state": torch.zeros(1, 15)}
+    obs["observation.state"][:, 3:6] = torch.tensor([3.09, -0.03, 1.55])
+    if policy != "diffusion":
+        obs["observation.images.gripper"] = torch.rand(1, 3, 84, 84)
+    if policy == "spil":
+        obs["task"] = ["open the drawer"]
+        obs[OBS_LANGUAGE_EMBEDDING] = torch.randn(1, 384)
+    return obs
+
+
+def worker(policy: str, mode: str, n: int, steps: int, threads: int, workdir: Path) -> dict:
+    import torch
+
+    torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    model, cfg = _build(policy, workdir)
+    if mode == "train":
+        model.train()
+        optimizer = cfg.get_optimizer_preset().build(model.get_optim_params())
+        batch = _train_batch(policy, n)
+        times = []
+        for i in range(steps + 1):  # the first step warms up allocator and kernels
+            t0 = time.perf_counter()
+            loss, _ = model.forward(batch)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            if i:
+                times.append(time.perf_counter() - t0)
+        step_s = sorted(times)[len(times) // 2]
+        peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+        return {"step_s": step_s, "windows_per_s": 2 * n / step_s, "peak_gb": peak_gb}
+    model.eval()
+    obs = _observation(policy)
+    with torch.inference_mode():
+        for _ in range(30):
+            model.select_action(obs)
+        model.reset()
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            model.select_action(obs)
+        per_action = (time.perf_counter() - t0) / steps
+    return {"ms_per_action": per_action * 1e3}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--threads", type=int, default=2, help="torch intra-op threads per process")
+    parser.add_argument("--train-steps", type=int, default=3, help="timed training steps (median reported)")
+    parser.add_argument("--inference-steps", type=int, default=300, help="timed select_action calls (10 plans)")
+    parser.add_argument("--batches", default="8,32", help="windows per type (play = language) per step")
+    parser.add_argument("--policies", default="spil,act,diffusion")
+    parser.add_argument("--worker", nargs=3, metavar=("POLICY", "MODE", "N"), help=argparse.SUPPRESS)
+    parser.add_argument("--workdir", default=None, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.worker:
+        policy, mode, n = args.worker
+        steps = args.train_steps if mode == "train" else args.inference_steps
+        print(json.dumps(worker(policy, mode, int(n), steps, args.threads, Path(args.workdir))))
+        return
+
+    policies = args.policies.split(",")
+    if "diffusion" in policies:
+        try:
+            import diffusers  # noqa: F401
+        except ImportError:
+            print("Diffusion: skipped, diffusers is not installed (pip install 'lerobot[diffusers-dep]')")
+            policies.remove("diffusion")
+    batches = [int(b) for b in args.batches.split(",")]
+    allocator = "jemalloc" if "jemalloc" in os.environ.get("LD_PRELOAD", "") else "glibc malloc"
+    print(f"threads={args.threads} allocator={allocator} load average={os.getloadavg()} cpus={os.cpu_count()}")
+    results: dict = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        jobs = [(p, "train", n) for p in policies for n in batches] + [(p, "infer", 1) for p in policies]
+        for policy, mode, n in jobs:
+            cmd = [sys.executable, __file__, "--worker", policy, mode, str(n), "--workdir", tmp,
+                   "--threads", str(args.threads), "--train-steps", str(args.train_steps),
+                   "--inference-steps", str(args.inference_steps)]  # fmt: skip
+            out = subprocess.run(cmd, capture_output=True, text=True)
+            if out.returncode:
+                print(f"{policy} {mode} {n}: failed\n{out.stderr[-2000:]}")
+                continue
+            results[(policy, mode, n)] = json.loads(out.stdout.strip().splitlines()[-1])
+            print(f"{policy:9s} {mode:5s} {n:>2}+{n:<2} {results[(policy, mode, n)]}", flush=True)
+
+    print("\n| policy | windows | s/step | windows/s | peak GB |")
+    print("|---|---|---|---|---|")
+    for (policy, mode, n), r in results.items():
+        if mode == "train":
+            print(f"| {policy} | {n}+{n} | {r['step_s']:.2f} | {r['windows_per_s']:.1f} | {r['peak_gb']:.2f} |")
+    print("\n| policy | select_action ms/action |\n|---|---|")
+    for (policy, mode, _), r in results.items():
+        if mode == "infer":
+            print(f"| {policy} | {r['ms_per_action']:.3f} |")
+    print("\nRatios (SPIL vs baseline; > 1 means SPIL is faster / leaner):")
+    for n in batches:
+        spil = results.get(("spil", "train", n))
+        if not spil:
+            continue
+        for base in policies[1:]:
+            other = results.get((base, "train", n))
+            if other:
+                print(f"  train {n}+{n}: SPIL windows/s ÷ {base} = {spil['windows_per_s'] / other['windows_per_s']:.2f}")
+        ref = ORIGINAL.get(f"train_s_{n}")
+        if ref:
+            print(f"  train {n}+{n}: SPIL windows/s ÷ original SPIL (reference {ref} s/step) = {ref / spil['step_s']:.2f}"
+                  f"  (target >= 1.5)")  # fmt: skip
+    if ("spil", "train", 32) in results:
+        print(f"  peak memory 32+32: {results[('spil', 'train', 32)]['peak_gb']:.2f} GB vs original {ORIGINAL['peak_gb_32']} GB")
+    spil = results.get(("spil", "infer", 1))
+    if spil:
+        print(f"  inference: {spil['ms_per_action']:.3f} ms/action (target <= 1.0; original {ORIGINAL['ms_per_action']})")
+        for base in policies[1:]:
+            other = results.get((base, "infer", 1))
+            if other:
+                print(f"  inference: {base} ms/action ÷ SPIL = {other['ms_per_action'] / spil['ms_per_action']:.2f}")
+
+
+if __name__ == "__main__":
+    main()
