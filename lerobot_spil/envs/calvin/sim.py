@@ -75,7 +75,8 @@ class CalvinSim:
         static_size: static camera image size, int (square) or (height, width); CALVIN uses 200.
         gripper_size: gripper camera image size; CALVIN uses 84.
         render: build the offscreen renderers; False skips all rendering (render() then raises).
-        fast_render: no shadows, reflections, skybox or multisampling (≈0.5 ms a frame on CPU).
+        fast_render: no shadows, reflections, skybox or multisampling, coarse tessellation (≈1.5 ms a 200×200
+            frame on one CPU core with Mesa llvmpipe, instead of ≈30 ms). Needs MUJOCO_GL=egl (or osmesa) headless.
         control: calvin_env's control constants (ControlConfig defaults).
     """
 
@@ -128,7 +129,6 @@ class CalvinSim:
         m.actuator_gainprm[self._arm_act, 0] = kv
         m.actuator_biasprm[self._arm_act, 2] = -kv
         self._part_qpos = np.array([m.jnt_qposadr[jid(n)] for n in (*DOOR_JOINTS, BUTTON_JOINT, SWITCH_JOINT)])
-        self._part_dof = np.array([m.jnt_dofadr[jid(n)] for n in (*DOOR_JOINTS, BUTTON_JOINT, SWITCH_JOINT)])
         self._button_mid = 0.5 * m.jnt_range[jid(BUTTON_JOINT), 1]
         self._switch_mid = 0.5 * m.jnt_range[jid(SWITCH_JOINT), 1]
         self._block_body = [m.body(n).id for n in self.block_names]
@@ -153,7 +153,6 @@ class CalvinSim:
                 labels.append(("table", name))
             else:
                 labels.append((name, "base_link"))
-        self._body_label = labels
         self._geom_label = [labels[b] for b in m.geom_bodyid]
 
     # ------------------------------------------------------------------------------------------------ reset
