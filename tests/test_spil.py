@@ -262,7 +262,9 @@ def test_hub_folder_and_upload_call_offline(prior_dir, tmp_path):
     from lerobot.configs.train import TrainPipelineConfig
 
     eval_info = tmp_path / "eval_info.json"
-    eval_info.write_text(json.dumps({"per_task": [{"task_group": "calvin", "task_id": 0,
+    from lerobot_spil.envs.calvin.report import LH_MTLC
+
+    eval_info.write_text(json.dumps({"per_task": [{"task_group": LH_MTLC, "task_id": 0,
                                                    "metrics": {"sum_rewards": [5, 2, 0, 1]}}]}))  # fmt: skip
     policy = make_policy(prior_dir, repo_id="me/spil_test", eval_info_path=str(eval_info))
     cfg = TrainPipelineConfig(dataset=DatasetConfig(repo_id="local/calvin_d"), policy=policy.config)

@@ -1,32 +1,9 @@
 """What a SPIL model card says beyond LeRobot's template: training data, stage-1 source, CALVIN evaluation row."""
 
-import json
-from pathlib import Path
-
-import numpy as np
-
 from lerobot_spil.datasets.schema import NO_INSTRUCTION
+from lerobot_spil.envs.calvin.report import chain_lengths_from_eval_info, chain_results
 
 from .configuration_spil import SPILConfig
-
-
-def calvin_row_from_eval_info(path: str | Path) -> dict[str, float]:
-    """Table I row (success rate of 1…5 instructions in a row, in %, and Avg. Len.) from a lerobot-eval
-    ``eval_info.json`` of a CALVIN env, where an episode is one 5-instruction chain with reward +1 per
-    completed subtask (so an episode's sum_reward is the number of instructions done in a row)."""
-    path = Path(path)
-    try:
-        info = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as e:
-        raise ValueError(f"{path}: not a readable lerobot-eval eval_info.json ({e})") from e
-    lengths = [r for task in info.get("per_task", []) for r in task.get("metrics", {}).get("sum_rewards", [])]
-    if not lengths:
-        raise ValueError(f"{path}: no per_task[*].metrics.sum_rewards; expected the eval_info.json of lerobot-eval")
-    lengths = np.asarray(lengths, dtype=float)
-    row = {str(k): float((lengths >= k).mean() * 100) for k in range(1, 6)}
-    row["avg_len"] = float(lengths.mean())
-    row["chains"] = int(len(lengths))
-    return row
 
 
 def spil_card_section(config: SPILConfig, dataset_repo_id: str | None, dataset_meta=None) -> str:
@@ -56,11 +33,12 @@ def spil_card_section(config: SPILConfig, dataset_repo_id: str | None, dataset_m
     )
     lines += ["", "### Evaluation (CALVIN LH-MTLC, lerobot-eval)", ""]
     if config.eval_info_path:
-        row = calvin_row_from_eval_info(config.eval_info_path)
+        # The LH-MTLC row as lerobot-spil-report computes it: success of 1..5 instructions in a row, Avg. Len.
+        row = chain_results(chain_lengths_from_eval_info(config.eval_info_path), source=config.eval_info_path)
         lines += [
             "| 1 | 2 | 3 | 4 | 5 | Avg. Len. | chains |",
             "|---|---|---|---|---|---|---|",
-            "| " + " | ".join(f"{row[str(k)]:.1f}%" for k in range(1, 6)) + f" | {row['avg_len']:.2f} | {row['chains']} |",
+            "| " + " | ".join(f"{100 * r:.1f}%" for r in row.success_rates) + f" | {row.avg_len:.2f} | {row.n_chains} |",
         ]
     else:
         lines.append("Not evaluated yet (set `--policy.eval_info_path=<lerobot-eval output>/eval_info.json` to add the row).")
