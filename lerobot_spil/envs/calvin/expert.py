@@ -41,6 +41,7 @@ HAND_WALL_OVERLAP = 0.006  # m the hand's corners may press into the cabinet's s
 WRIST_RADIUS = 0.045  # link 7, right above the hand
 HAND_ABOVE_TCP_TOP = 0.14  # top of the hand box above the TCP (its bottom is 0.08 above it)
 BUTTON_PRESS_DEPTH = 0.016
+ROTATE_LIFT = 0.003  # m a block is raised before it is turned in the hand
 SWITCH_PITCH = 0.3  # rad the fingers lean forward while working the switch (it is at the edge of the reach)
 SWITCH_OVERSHOOT = 0.02  # m past the switch midpoint (where the bulb changes) the knob is moved  # m below the button's top: past the 0.01 toggle point of its 0.02 travel
 
@@ -436,8 +437,11 @@ class ScriptedExpert:
         # grasp at the yaw candidate that leaves room to turn the wrist by `turn`
         yield from self._grasp(block, yaw_near=self.geometry.neutral_yaw - 0.5 * turn)
         pos, eul = self.tcp()
-        # the block turns while still resting on the desk: lifted, its weight slips it out of the soft grasp
-        yield from self.turn(turn, gripper=GRIPPER_CLOSE)
+        # the block turns barely lifted (3 mm): clear of the desk's friction, yet too low for its weight to
+        # slip it out of the soft grasp; the slow, ramped turn keeps the torque of its 1 kg·m² inertia small
+        p0, _ = self.tcp()
+        yield from self.move(p0 + np.array([0.0, 0.0, ROTATE_LIFT]), speed=0.3, tol=0.002, max_steps=20, free=False)
+        yield from self.turn(turn, gripper=GRIPPER_CLOSE, max_speed=0.3, ramp=15)
         yield from self.move(pos + np.array([0.0, 0.0, 0.004]), gripper=GRIPPER_CLOSE, speed=0.4, tol=0.004,
                              max_steps=30, free=False)
         yield from self.set_gripper(GRIPPER_OPEN, steps=12)
