@@ -192,10 +192,12 @@ class SpatialSoftmax(nn.Module):
 
 
 def _nature_convs() -> nn.Sequential:
+    # In-place ReLUs: a conv's backward needs its input, not its output, so this saves one activation copy
+    # per layer (about 0.9 GB at 32+32 windows of 32 frames).
     return nn.Sequential(
-        nn.Conv2d(3, 32, 8, stride=4), nn.ReLU(),
-        nn.Conv2d(32, 64, 4, stride=2), nn.ReLU(),
-        nn.Conv2d(64, 64, 3, stride=1), nn.ReLU(),
+        nn.Conv2d(3, 32, 8, stride=4), nn.ReLU(inplace=True),
+        nn.Conv2d(32, 64, 4, stride=2), nn.ReLU(inplace=True),
+        nn.Conv2d(64, 64, 3, stride=1), nn.ReLU(inplace=True),
     )  # fmt: skip
 
 
