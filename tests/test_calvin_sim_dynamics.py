@@ -160,10 +160,13 @@ def test_robot_flips_the_switch_and_the_bulb_follows(sim):
     info = sim.get_info()["scene_info"]
     assert info["lights"]["lightbulb"]["logical_state"] == 1
     assert info["switches"]["base__switch"]["joint_state"] == pytest.approx(scene[3])
-    # pushing it back down from above its top edge turns the bulb off
-    top = np.array([sx, 0.045, 0.62])
-    move_to(sim, [sx, -0.045, 0.62])
-    move_to(sim, top)
-    for k in range(15):
-        move_to(sim, top - 0.01 * k * SLOPE_UP, max_steps=3)
+    # 4 N friction holds it there against gravity down the slope (2 N)
+    move_to(sim, [sx, -0.03, 0.66])
+    held = sim.scene_obs()[3]
+    for _ in range(30):
+        sim.step(np.array([0, 0, 0, 0, 0, 0, -1.0]))
+    assert abs(sim.scene_obs()[3] - held) < 1e-3 and sim.scene_obs()[4] == 1
+    # pressing down on its top face from above slides it back down: bulb off
+    for goal in ([sx, 0.08, 0.68], [sx, 0.08, 0.62], [sx, 0.07, 0.60], [sx, 0.06, 0.58]):
+        move_to(sim, goal)
     assert sim.scene_obs()[3] < 0.044 and sim.scene_obs()[4] == 0

@@ -9,8 +9,8 @@ calvin_env (`calvin_env/robot/robot.py`) turns a relative action into motion lik
    commanded joint velocity = position_gain * (q_target - q) / dt, clipped to the maximum joint velocity (2 rad/s
    for the arm, 1 m/s for the fingers), with a force limit (200 N·m for the arm; 200 N to close the gripper, 2 N
    to open it). `motor_velocity()` is that law; the MJCF's velocity servos realise it (arm servo gain = force
-   limit / velocity limit, so a blocked joint pushes with at most 200 N·m; the finger servo squeezes a held block
-   with ~20 N, see panda_longer_finger.xml for why not 200).
+   limit / velocity limit, so a blocked joint pushes with at most 200 N·m, 40 N·m at the wrist; the finger servo
+   squeezes a held block with ~20 N, see panda_longer_finger.xml for why not 200).
 
 Euler angles are extrinsic xyz (= scipy "xyz" = PyBullet getEulerFromQuaternion), quaternions are MuJoCo's wxyz.
 """
@@ -48,7 +48,10 @@ class ControlConfig:
         gripper_position_gain: finger motor gain; PyBullet's 0.1 reproduces the measured 0.080 -> 0.006 m close in
             3 steps and open in ~6.
         max_joint_velocity: arm joint velocity limit in rad/s (calvin_env maxVelocity 2).
-        max_joint_force: arm motor force limit in N·m (calvin_env max_joint_force 200).
+        max_joint_force: motor force limit of arm joints 1–4 in N·m (calvin_env max_joint_force 200).
+        max_wrist_force: motor force limit of the wrist joints 5–7 in N·m. calvin_env uses 200 for all joints;
+            40 keeps the light wrist and fingers from pressing 2–3 cm into whatever they are driven against (MuJoCo's
+            contacts are soft in proportion to the effective mass behind them), and changes no measured profile.
         gripper_open_width: per-finger target when open, metres (0.04; the reported width is the sum, 0.08).
         gripper_open_force: finger force when opening, N (calvin_env max_joint_force / 100 = 2).
         gripper_close_force: finger force limit when closing, N (200). The finger servo (kv 50 in the MJCF) makes
@@ -69,6 +72,7 @@ class ControlConfig:
     gripper_position_gain: float = 0.1
     max_joint_velocity: float = 2.0
     max_joint_force: float = 200.0
+    max_wrist_force: float = 40.0
     gripper_open_width: float = 0.04
     gripper_open_force: float = 2.0
     gripper_close_force: float = 200.0
@@ -80,7 +84,8 @@ class ControlConfig:
     ik_null_space_gain: float = 0.05
 
     def __post_init__(self) -> None:
-        for name in ("max_rel_pos", "max_rel_orn", "max_joint_velocity", "max_joint_force", "gripper_open_width",
+        for name in ("max_rel_pos", "max_rel_orn", "max_joint_velocity", "max_joint_force", "max_wrist_force",
+                     "gripper_open_width",
                      "gripper_open_force", "gripper_close_force", "gripper_max_velocity", "ik_tolerance", "ik_damping",
                      "ik_max_step"):
             if not getattr(self, name) > 0:

@@ -123,9 +123,9 @@ class CalvinSim:
         m.actuator_ctrlrange[self._arm_act] = (-c.max_joint_velocity, c.max_joint_velocity)
         m.actuator_ctrlrange[self._finger_act] = (-c.gripper_max_velocity, c.gripper_max_velocity)
         m.actuator_ctrllimited[self._motor_act] = 1
-        # servo gain kv = force limit / velocity limit: a blocked arm joint pushes with at most max_joint_force
+        # servo gain kv = force limit / velocity limit: a blocked arm joint pushes with at most its force limit
         # (PyBullet's motor force cap) and an unblocked one tracks its commanded velocity within ~1 substep.
-        kv = c.max_joint_force / c.max_joint_velocity
+        kv = np.array([c.max_joint_force] * 4 + [c.max_wrist_force] * 3) / c.max_joint_velocity
         m.actuator_gainprm[self._arm_act, 0] = kv
         m.actuator_biasprm[self._arm_act, 2] = -kv
         self._part_qpos = np.array([m.jnt_qposadr[jid(n)] for n in (*DOOR_JOINTS, BUTTON_JOINT, SWITCH_JOINT)])

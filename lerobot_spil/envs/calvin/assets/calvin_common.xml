@@ -26,9 +26,12 @@
       <default class="handle">
         <geom type="capsule" material="handle"/>
       </default>
-      <!-- calvin_env doors and switch: VELOCITY_CONTROL target 0 with force 4 = 4 N Coulomb friction -->
+      <!-- calvin_env doors and switch: VELOCITY_CONTROL target 0 with force 4 = 4 N Coulomb friction. The friction
+           constraint is made nearly hard (solimpfriction): with MuJoCo's default softness the switch creeps down
+           its slope under gravity (2 N < 4 N) by ~1 cm a second. -->
       <default class="door">
-        <joint type="slide" frictionloss="4" damping="1" armature="0.01" solreflimit="0.004 1"/>
+        <joint type="slide" frictionloss="4" damping="1" armature="0.01" solreflimit="0.004 1"
+               solreffriction="0.0084 1" solimpfriction="0.999 0.9999 0.001"/>
       </default>
       <!-- calvin_env button: POSITION_CONTROL target 0 with force 4 = a spring saturating at 4 N -->
       <default class="button">
