@@ -295,7 +295,7 @@ class ScriptedExpert:
         spot = self.geometry.free_spot("table", block, self.rng)
         if spot is None:
             raise TaskNotFeasible("put_down: no free spot on the table")
-        yield from self._place_at(spot + self._tcp_offset(block), self.geometry.block_half(block)[2])
+        yield from self._place_at(block, spot)
 
     def free_motion(self, steps: int | None = None) -> Iterator[np.ndarray]:
         """A random move through the free space above the desk (play between tasks)."""
@@ -454,17 +454,34 @@ class ScriptedExpert:
         distance = 0.125 + 0.015 * self.rng.random() * (self._var > 0)
         yield from self._push_along(block, np.array([float(sign), 0.0, 0.0]), distance)
 
-    def _place_at(self, spot: np.ndarray, half_z: float) -> Iterator[np.ndarray]:
-        """With a block in hand: carry it above ``spot`` (the block's resting centre), lower, release, leave."""
+    def _place_at(self, block: str, spot: np.ndarray, shelf: bool = False) -> Iterator[np.ndarray]:
+        """With ``block`` in hand: carry it above ``spot`` (its resting centre), lower, release, leave.
+
+        For the shelf the block comes in from above the sliding door's top, and the wrist first turns (slowly,
+        the block in hand) so the hand's long side runs along x, the way it fits the free part of the opening.
+        """
         yield from self._out_of_cabinet()
-        above = spot + np.array([0.0, 0.0, 0.08])
-        cur, _ = self.tcp()
+        g = self.geometry
+        offset = self._tcp_offset(block)
+        above = spot + offset + np.array([0.0, 0.0, 0.08])
+        cur, eul = self.tcp()
         above[2] = max(above[2], cur[2])
+        if shelf:
+            above[2] = max(above[2], g.roof_bottom_z() + 0.06)
         yield from self.move(self._via(above), gripper=GRIPPER_CLOSE, tol=0.03)
         yield from self.move(above, gripper=GRIPPER_CLOSE, tol=0.01)
-        yield from self.move(spot + np.array([0.0, 0.0, 0.008]), gripper=GRIPPER_CLOSE, speed=0.4, tol=0.005,
-                             max_steps=50, free=False)
+        if shelf:
+            _, eul = self.tcp()
+            yield from self.turn(float(wrap_angle(g.clamp_yaw(block_grasp_yaw(g.neutral_yaw, eul[2])) - eul[2])),
+                                 gripper=GRIPPER_CLOSE, max_speed=0.3, ramp=10)
+            offset = self._tcp_offset(block)
+            yield from self.move(spot + offset + np.array([0.0, 0.0, above[2] - spot[2] - offset[2]]),
+                                 gripper=GRIPPER_CLOSE, speed=0.4, tol=0.006, max_steps=30, free=False)
+        yield from self.move(spot + offset + np.array([0.0, 0.0, 0.008]), gripper=GRIPPER_CLOSE, speed=0.4,
+                             tol=0.005, max_steps=60, free=False)
         yield from self.set_gripper(GRIPPER_OPEN, steps=12)
+        if shelf:
+            yield from self._out_of_cabinet()
         yield from self.retreat(0.08, gripper=GRIPPER_OPEN)
 
     def _held_block(self) -> str:
@@ -479,8 +496,7 @@ class ScriptedExpert:
         spot = g.free_spot(where, block, self.rng)
         if spot is None:
             raise TaskNotFeasible(f"place_in_{where}: no free spot")
-        _, _, half = g.block_grasp(block)
-        yield from self._place_at(spot + self._tcp_offset(block), half[2])
+        yield from self._place_at(block, spot, shelf=where == "slider")
 
     def _tcp_offset(self, block: str) -> np.ndarray:
         """TCP minus block centre while it is held (so the block, not the TCP, lands on the spot)."""
@@ -506,7 +522,7 @@ class ScriptedExpert:
         bpos, _, bhalf = g.block_grasp(base)
         _, _, hhalf = g.block_grasp(held)
         spot = bpos + np.array([0.0, 0.0, bhalf[2] + hhalf[2]])
-        yield from self._place_at(spot + self._tcp_offset(held), hhalf[2])
+        yield from self._place_at(held, spot)
 
     def _unstack(self) -> Iterator[np.ndarray]:
         g = self.geometry
@@ -519,7 +535,7 @@ class ScriptedExpert:
         spot = g.free_spot("table", top, self.rng)
         if spot is None:
             raise TaskNotFeasible("unstack_block: no free spot on the table")
-        yield from self._place_at(spot + self._tcp_offset(top), g.block_grasp(top)[2][2])
+        yield from self._place_at(top, spot)
 
     def _push_into_drawer(self) -> Iterator[np.ndarray]:
         """Push a block on the desk over the front edge into the open drawer.
