@@ -571,7 +571,8 @@ class ScriptedExpert:
         z = g.table_height + FINGERTIP_BELOW_TCP + 0.012
         lateral = np.array([-direction[1], direction[0], 0.0]) * self._jitter(0.1)[0]
         start = np.array([pos[0], pos[1], z]) - direction * (r + 0.03) + lateral
-        end = start + direction * distance
+        # the finger pair's front face (FINGER_HALF_THICKNESS ahead of the TCP) moves the block by `distance`
+        end = start + direction * (distance + 0.03 - FINGER_HALF_THICKNESS)
         # the finger pair's broad side (5.4 cm, along the closing direction) faces the push
         yaw = g.clamp_yaw(float(np.arctan2(direction[0], -direction[1])) + np.pi / 2)
         yield from self.move(self._via(start + [0, 0, 0.08]), gripper=GRIPPER_CLOSE, tol=0.03)
