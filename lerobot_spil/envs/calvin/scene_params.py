@@ -278,8 +278,8 @@ def build_scene_xml(params: SceneParams) -> str:
         _box("top_back_right", (ox1, CABINET_FRONT_Y, 0.40), (hx, hy, top)),
         _box("top_back_mid", (ox0, 0.16, 0.40), (ox1, hy, top)),
         # cabinet: solid sloped sections either side of the opening, back wall and roof over it
-        f'<geom name="cabinet_left" class="desk" type="mesh" mesh="cabinet_left"/>',
-        f'<geom name="cabinet_right" class="desk" type="mesh" mesh="cabinet_right"/>',
+        '<geom name="cabinet_left" class="desk" type="mesh" mesh="cabinet_left"/>',
+        '<geom name="cabinet_right" class="desk" type="mesh" mesh="cabinet_right"/>',
         _box("cabinet_back", (ox0, 0.16, top), (ox1, hy, CABINET_TOP_Z)),
         _box("cabinet_roof", (ox0, 0.13, CABINET_TOP_Z - 0.02), (ox1, hy, CABINET_TOP_Z)),
         # button pedestal: cylinder r 0.04, z 0.44..0.46
