@@ -37,7 +37,7 @@ FINGER_HALF_THICKNESS = 0.0105
 FINGER_HALF_LENGTH = 0.027
 HAND_HALF_LENGTH = 0.1  # the hand box: half length along the finger axis, half width across it (m)
 HAND_HALF_WIDTH = 0.032
-HAND_WALL_OVERLAP = 0.006  # m the hand's corners may press into the cabinet's sloped sides on the shelf
+HAND_WALL_OVERLAP = -0.003  # m the hand may reach into the cabinet sides on the shelf (negative: keeps clear)
 WRIST_RADIUS = 0.045  # link 7, right above the hand
 HAND_ABOVE_TCP_TOP = 0.14  # top of the hand box above the TCP (its bottom is 0.08 above it)
 BUTTON_PRESS_DEPTH = 0.016
@@ -926,7 +926,7 @@ class SceneGeometry:
         """TCP x for a grasp on the shelf: shifted (along a closing direction close to x, at most 2 cm) so the
         0.2 m long hand stays inside the part of the cabinet opening the door leaves free."""
         lo, hi = self.shelf_free_x()
-        # the hand's far corners reach the cabinet's sloped sides only a few mm deep: allow that much
+        # the hand must stay clear of the cabinet sides: its corner would sit on their sloped tops
         ext = self.hand_half_extents(yaw)[0] - HAND_WALL_OVERLAP
         max_shift = 0.022 * abs(close_dir[0])
         target = float(np.clip(x, lo + ext, hi - ext)) if hi - lo > 2 * ext else 0.5 * (lo + hi)
