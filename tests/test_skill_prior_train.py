@@ -54,7 +54,8 @@ def trained_prior(tmp_path_factory):
         root, REPO_ID, num_episodes=NUM_EPISODES, episode_len=EPISODE_LEN, segment_len=SEGMENT_LEN,
         directions="positive_axes", seed=3,
     )  # fmt: skip
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", "OMP_NUM_THREADS": "2"}
+    # One thread: the networks are tiny and the run is data-loading bound; a second thread only spins.
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", "OMP_NUM_THREADS": "1"}
     env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
     start, cpu_start = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
     proc = subprocess.run(lerobot_train_command(root, output_dir), env=env, capture_output=True, text=True, timeout=900)
