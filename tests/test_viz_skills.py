@@ -34,7 +34,7 @@ def test_png_has_the_requested_size_and_all_three_skills(prior_and_dataset, meth
     out = tmp / f"space_{method}.png"
     written = main([
         f"--policy.path={prior}", f"--dataset.root={root}", "--dataset.repo_id=local/viz",
-        f"--output={out}", f"--method={method}", "--width=5", "--height=4", "--dpi=50",
+        f"--output={out}", f"--method={method}", "--width=5", "--height=4", "--dpi=50", "--tsne_iterations=250",
     ])  # fmt: skip
     assert written == out and out.is_file()
     image = Image.open(out)

@@ -43,6 +43,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--max_windows", type=int, default=3000, help="random subset of windows to draw")
     parser.add_argument("--stride", type=int, default=1, help="frames between window starts")
     parser.add_argument("--perplexity", type=float, default=60.0, help="t-SNE perplexity (original code: 60)")
+    parser.add_argument("--tsne_iterations", type=int, default=1000, help="t-SNE optimisation steps (>= 250)")
     parser.add_argument("--batch_size", type=int, default=1024)
     parser.add_argument("--width", type=float, default=6.4, help="figure width (inches)")
     parser.add_argument("--height", type=float, default=4.8, help="figure height (inches)")
@@ -83,12 +84,13 @@ def encode_dataset(
     return torch.cat(mus).numpy(), torch.cat(labels).numpy()
 
 
-def project(points: np.ndarray, method: str, perplexity: float, seed: int) -> np.ndarray:
+def project(points: np.ndarray, method: str, perplexity: float, seed: int, tsne_iterations: int = 1000) -> np.ndarray:
     """2-D embedding of ``points`` (N, D) with t-SNE or PCA."""
     if method == "pca":
         return PCA(n_components=2, random_state=seed).fit_transform(points)
     perplexity = min(perplexity, max(1.0, (len(points) - 1) / 3))  # t-SNE needs perplexity < N
-    return TSNE(n_components=2, perplexity=perplexity, init="pca", random_state=seed).fit_transform(points)
+    tsne = TSNE(n_components=2, perplexity=perplexity, init="pca", max_iter=tsne_iterations, random_state=seed)
+    return tsne.fit_transform(points)
 
 
 def draw(xy: np.ndarray, labels: np.ndarray, locator_xy: np.ndarray, title: str, output: Path, args) -> None:
@@ -110,6 +112,8 @@ def draw(xy: np.ndarray, labels: np.ndarray, locator_xy: np.ndarray, title: str,
 def main(argv: list[str] | None = None) -> Path:
     logging.basicConfig(level=logging.INFO)
     args = parse_args(argv)
+    if args.tsne_iterations < 250:
+        raise SystemExit(f"--tsne_iterations must be >= 250 (scikit-learn's minimum), got {args.tsne_iterations}")
     torch.manual_seed(args.seed)
     policy = SkillPriorPolicy.from_pretrained(args.policy_path)
     policy.to(args.device).eval()
@@ -122,7 +126,7 @@ def main(argv: list[str] | None = None) -> Path:
     )  # fmt: skip
     with torch.no_grad():
         locator_mu = policy.model.locator()[0].cpu().numpy()
-    xy = project(np.concatenate([mu, locator_mu]), args.method, args.perplexity, args.seed)
+    xy = project(np.concatenate([mu, locator_mu]), args.method, args.perplexity, args.seed, args.tsne_iterations)
     title = f"Skill latent space ({args.method.upper()}, {len(mu)} windows of {policy.config.skill_horizon} actions)"
     output = Path(args.output)
     draw(xy[: len(mu)], labels, xy[len(mu) :], title, output, args)
