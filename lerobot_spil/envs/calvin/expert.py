@@ -20,11 +20,10 @@ from __future__ import annotations
 from collections.abc import Iterator
 from dataclasses import dataclass
 
-import mujoco
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from lerobot_spil.envs.calvin.tasks import TASK_NAMES, check_task_names
+from lerobot_spil.envs.calvin.tasks import check_task_names
 
 MAX_REL_POS = 0.02  # m per step at |a| = 1 (calvin_env robot.py max_rel_pos)
 MAX_REL_ORN = 0.05  # rad per step at |a| = 1 (max_rel_orn)
@@ -108,29 +107,11 @@ def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
-def euler_of_yaw(yaw: float) -> np.ndarray:
-    """CALVIN TCP euler xyz (extrinsic) of the top-down grasp with the given yaw (fingers close along
-    the world direction (sin yaw, -cos yaw, 0))."""
-    return np.array([np.pi, 0.0, yaw])
-
-
 def block_grasp_yaw(block_yaw: float, near: float) -> float:
     """TCP yaw that closes the fingers across a block's short (local y) side, the candidate (mod π) nearest
     ``near`` (so the wrist turns little and joint 7 stays inside its range)."""
     k = np.round((near - block_yaw) / np.pi)
     return float(block_yaw + k * np.pi)
-
-
-@dataclass
-class _Waypoint:
-    """A TCP target: position (m, world), yaw (rad; None = keep the current yaw), gripper ±1."""
-
-    pos: np.ndarray
-    yaw: float | None
-    gripper: float
-    speed: float
-    tol: float
-    max_steps: int
 
 
 class ScriptedExpert:
@@ -779,11 +760,8 @@ class SceneGeometry:
         return self._capsule_centre("slide_handle")
 
     def slider_panel_x(self) -> tuple[float, float]:
-        lo, hi = self._geom_box_rotated("slide_panel")
+        lo, hi = self._geom_box("slide_panel")  # a rotation about x keeps its x extent
         return float(lo[0]), float(hi[0])
-
-    def _geom_box_rotated(self, name: str) -> tuple[np.ndarray, np.ndarray]:
-        return self._geom_box(name)
 
     def button_top(self) -> np.ndarray:
         """Centre of the button's top face, at its current press depth (world)."""
