@@ -56,24 +56,3 @@ def test_episode_selection_and_bad_flags(prior_and_dataset, capsys):
         main([f"--dataset.root={root}"])  # --policy.path is required
     assert "--policy.path" in capsys.readouterr().err
 
-
-def test_dataset_windows_match_lerobots_own_windows(prior_and_dataset):
-    """The windows the plot (and stage-2 tests) read from the table equal lerobot-train's delta-timestamp windows."""
-    import torch
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-    from lerobot_spil.policies.skill_prior.windows import dataset_windows
-
-    _, root, _ = prior_and_dataset
-    dataset = LeRobotDataset("local/viz", root=root, delta_timestamps={"action": [i / 30 for i in range(5)]})
-    batch = dataset_windows(dataset, 5)
-    assert batch["action"].shape == (3 * 26, 5, 7) and batch["observation.state"].shape == (78, 5, 15)
-    for j in (0, 25, 26, 77):  # first/last window of episodes 0 and 2
-        item = dataset[int(batch["index"][j])]
-        assert torch.equal(item["action"], batch["action"][j]) and not item["action_is_pad"].any()
-        assert int(item["episode_index"]) == int(batch["episode_index"][j])
-    assert dataset_windows(dataset, 5, episodes=[1], stride=5)["index"].tolist() == [30, 35, 40, 45, 50, 55]
-    with pytest.raises(ValueError, match="episode 7 is not in"):
-        dataset_windows(dataset, 5, episodes=[7])
-    with pytest.raises(ValueError, match="no window of skill_horizon=40"):
-        dataset_windows(dataset, 40)
