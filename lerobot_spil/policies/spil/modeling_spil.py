@@ -675,8 +675,8 @@ class SPILPolicy(PreTrainedPolicy):
         cfg, model = self.config, self.model
         emb, state = self._observation_step(batch)
         if self._plan is None or self._steps_since_plan >= cfg.replan_every:
-            sentence = self._sentence_embeddings(batch).to(emb.dtype)
-            self._goal = model.language_goal_encoder(sentence)
+            if self._goal is None:  # the latent goal depends on the instruction only: once per instruction
+                self._goal = model.language_goal_encoder(self._sentence_embeddings(batch).to(emb.dtype))
             proposal = _plan_distribution(model.plan_proposal(emb, self._goal), cfg.plan_categoricals, cfg.plan_classes)
             plan = proposal.sample() if cfg.plan_sampling == "sample" else _mode(proposal, cfg.plan_classes)
             self._plan = plan.flatten(1).to(emb.dtype)
