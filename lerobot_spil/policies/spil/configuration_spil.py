@@ -36,7 +36,8 @@ class SPILConfig(PreTrainedConfig):
     language windows, its contrastive vision–language loss.
 
     Defaults are the paper's D→D hyper-parameters where the paper gives them and the released code's values
-    otherwise; ``configs/policy/spil_d_d.json`` and ``spil_abc_d.json`` are the two paper presets.
+    otherwise; ``configs/policy/spil_d_d.yaml`` and ``spil_abc_d.yaml`` are the two paper presets (``lerobot-train
+    --config_path=configs/policy/spil_abc_d.yaml --policy.skill_prior_path=… --dataset.repo_id=…``).
 
     Args (grouped as the fields below):
         skill_prior_path: stage-1 checkpoint folder (``…/pretrained_model``) or Hub id. Required for a fresh
