@@ -147,6 +147,7 @@ class CollectConfig:
     push_to_hub: bool = False
     private: bool = False
     checkpoint_every: int = 20
+    image_writer_threads: int = 2  # LeRobot's asynchronous PNG writer threads (0 = write in the loop)
     play: PlayConfig = field(default_factory=PlayConfig)
 
     def __post_init__(self):
@@ -250,7 +251,8 @@ class Collector:
         try:
             with SpilDatasetWriter(cfg.repo_id, cfg.root, use_videos=cfg.use_videos, resume=cfg.resume,
                                    static_shape=shape(cfg.static_size), gripper_shape=shape(cfg.gripper_size),
-                                   checkpoint_every=cfg.checkpoint_every) as writer:
+                                   checkpoint_every=cfg.checkpoint_every,
+                                   image_writer_threads=cfg.image_writer_threads) as writer:
                 done = _restore_annotator(cfg.root, self.annotator) if cfg.resume else 0
                 if cfg.resume:
                     logger.info("resuming %s: %s", cfg.root, writer.resume_report)
@@ -317,6 +319,8 @@ def parse_args(argv: Sequence[str] | None = None) -> CollectConfig:
     p.add_argument("--private", action="store_true", help="with --push-to-hub: a private dataset repo")
     p.add_argument("--checkpoint-every", type=int, default=20,
                    help="finalize a loadable checkpoint every N saved episodes (bounds the loss on a hard kill)")
+    p.add_argument("--image-writer-threads", type=int, default=2,
+                   help="threads writing frames' images in the background (0: in the recording loop)")
     p.add_argument("--action-noise", type=float, default=0.15, help="expert action noise (action units)")
     args = p.parse_args(argv)
     try:
@@ -327,7 +331,7 @@ def parse_args(argv: Sequence[str] | None = None) -> CollectConfig:
             lang_fraction=args.lang_fraction, seed=args.seed, episode_frames=args.episode_frames,
             use_videos=not args.no_videos, static_size=args.static_size, gripper_size=args.gripper_size,
             resume=args.resume, push_to_hub=args.push_to_hub, private=args.private,
-            checkpoint_every=args.checkpoint_every, play=play,
+            checkpoint_every=args.checkpoint_every, image_writer_threads=args.image_writer_threads, play=play,
         )
     except ValueError as e:
         p.error(str(e))
