@@ -54,6 +54,24 @@ def test_play_is_a_stream_of_many_tasks():
     assert np.all(np.isfinite(sim.robot_obs()))
 
 
+def test_play_is_reproducible_from_its_seed():
+    def stream(seed: int) -> np.ndarray:
+        sim = CalvinSim("D", render=False)
+        rng = np.random.default_rng(seed)
+        random_start(sim, rng, PlayConfig().block_jitter)
+        actions = play_actions(ScriptedExpert(sim, PlayConfig().expert, seed=seed), rng, PlayConfig(), Counter())
+        out = []
+        for _ in range(150):
+            a = next(actions)
+            sim.step(a)
+            out.append(np.concatenate([a, sim.scene_obs()]))
+        return np.array(out)
+
+    a, b, c = stream(4), stream(4), stream(5)
+    np.testing.assert_array_equal(a, b)
+    assert not np.allclose(a, c)
+
+
 def test_cli_validation():
     with pytest.raises(SystemExit):
         parse_args(["--scene", "E", "--frames", "10", "--repo-id", REPO, "--root", "/tmp/x"])
