@@ -40,6 +40,7 @@ HAND_WALL_OVERLAP = -0.003  # m the hand may reach into the cabinet sides on the
 WRIST_RADIUS = 0.045  # link 7, right above the hand
 HAND_ABOVE_TCP_TOP = 0.14  # top of the hand box above the TCP (its bottom is 0.08 above it)
 BUTTON_PRESS_DEPTH = 0.016
+DRAWER_WALL_CLEARANCE = 0.085  # m from the drawer floor's edges to a block placed (or set up) in the drawer
 ROTATE_LIFT = 0.003  # m a block is raised before it is turned in the hand
 SWITCH_PITCH = 0.3  # rad the fingers lean forward while working the switch (it is at the edge of the reach)
 SWITCH_OVERSHOOT = 0.02  # m past the switch midpoint (where the bulb changes) the knob is moved  # m below the button's top: past the 0.01 toggle point of its 0.02 travel
@@ -934,8 +935,10 @@ class SceneGeometry:
             margin = 0.07
         elif where == "drawer":
             lo, hi = self.drawer_floor()
-            x0, x1 = lo[0] + 0.06, hi[0] - 0.06
-            y0, y1 = lo[1] + 0.05, min(hi[1] - 0.05, self.table_front_y - 0.06)
+            # the open fingers reach 6.7 cm from the TCP: keep them off the drawer's walls
+            m = DRAWER_WALL_CLEARANCE
+            x0, x1 = lo[0] + m, hi[0] - m
+            y0, y1 = lo[1] + m, min(hi[1] - m, self.table_front_y - 0.07)
             z = hi[2] + half[2]
             keep_out = []
             margin = 0.08
