@@ -13,6 +13,14 @@ stuck). A waypoint is reached when the TCP is within tolerance, or abandoned aft
 Variation, so that demonstrations are not all alike (``ExpertConfig``): a per-plan speed (fraction of the
 maximal step), temporally correlated action noise, and path variation (random approach heights, via points
 and grasp offsets drawn per plan).
+
+The expert steers the controller's *target* pose (calvin_env's ``use_target_pose``), mirroring the sim's
+``target += clip(a)·(0.02 m, 0.05 rad)`` exactly, so waypoints are reached without overshoot and a motion
+blocked by contact (a closed drawer, a pressed button) never winds up. What the plans respect, and why:
+the hand box (0.2 m along the finger axis) and wrist must stay clear of the cabinet roof, its sloped sides
+and the sliding door on the shelf; the switch sits at the edge of the reach of an upright hand (the fingers
+lean forward to work it); and the blocks' rotational inertia (calvin_env's unphysical 1 kg·m²) needs slow,
+ramped in-hand turns a few millimetres above the desk.
 """
 
 from __future__ import annotations
