@@ -4,26 +4,26 @@
 # Tiny settings so it finishes in well under 30 minutes on a 2-core CPU; see the README to scale it up.
 set -euo pipefail
 OUT=${DEMO_OUT:-outputs/demo}
-FRAMES=${DEMO_FRAMES:-3000}
-PRIOR_STEPS=${DEMO_PRIOR_STEPS:-1500}
-SPIL_STEPS=${DEMO_SPIL_STEPS:-300}
+FRAMES=${DEMO_FRAMES:-2000}
+PRIOR_STEPS=${DEMO_PRIOR_STEPS:-400}
+SPIL_STEPS=${DEMO_SPIL_STEPS:-150}
 CHAINS=${DEMO_CHAINS:-3}
 DATA=$OUT/data/calvin_d_play
-COMMON=(--policy.device=cpu --policy.push_to_hub=false --wandb.enable=false --num_workers=0 --save_freq=100000 --log_freq=50)
 
 rm -rf "$OUT"; mkdir -p "$OUT"
 echo "== 1/5 collect $FRAMES frames of scripted play in scene D"
-lerobot-spil-collect --scene D --frames "$FRAMES" --repo-id local/calvin_d_play --root "$DATA" --lang-fraction 0.05 --seed 0
+lerobot-spil-collect --scene D --frames "$FRAMES" --repo-id local/calvin_d_play --root "$DATA" --lang-fraction 0.02 --seed 0
 
 echo "== 2/5 stage 1: skill prior (eq. 2)"
-lerobot-train --policy.type=spil_skill_prior --dataset.repo_id=local/calvin_d_play --dataset.root="$DATA" \
-  --steps="$PRIOR_STEPS" --batch_size=256 --output_dir="$OUT/prior" --job_name=demo_prior "${COMMON[@]}"
+lerobot-train --config_path=configs/policy/skill_prior_demo_cpu.yaml --dataset.repo_id=local/calvin_d_play \
+  --dataset.root="$DATA" --steps="$PRIOR_STEPS" --save_freq="$PRIOR_STEPS" --output_dir="$OUT/prior" --job_name=demo_prior
 PRIOR=$OUT/prior/checkpoints/last/pretrained_model
 lerobot-spil-viz-skills --policy.path="$PRIOR" --dataset.repo_id=local/calvin_d_play --dataset.root="$DATA" --output="$OUT/latent_space.png"
 
 echo "== 3/5 stage 2: SPIL (eq. 5)"
-lerobot-train --policy.type=spil --policy.skill_prior_path="$PRIOR" --dataset.repo_id=local/calvin_d_play --dataset.root="$DATA" \
-  --steps="$SPIL_STEPS" --batch_size=8 --output_dir="$OUT/spil" --job_name=demo_spil "${COMMON[@]}"
+lerobot-train --config_path=configs/policy/spil_demo_cpu.yaml --policy.skill_prior_path="$PRIOR" \
+  --dataset.repo_id=local/calvin_d_play --dataset.root="$DATA" --steps="$SPIL_STEPS" --save_freq="$SPIL_STEPS" \
+  --output_dir="$OUT/spil" --job_name=demo_spil
 
 echo "== 4/5 lerobot-eval: LH-MTLC on calvin_d, $CHAINS chains"
 lerobot-eval --policy.path="$OUT/spil/checkpoints/last/pretrained_model" --env.type=calvin_d \

@@ -3,9 +3,17 @@
 Importing this package registers, in LeRobot's own registries:
 - policies ``spil_skill_prior`` (stage 1) and ``spil`` (stage 2),
 - envs ``calvin`` and ``calvin_a`` … ``calvin_d``,
-- robots ``calvin_sim`` and the end-effector arm of ``lerobot_spil.robots``.
+- robots ``calvin_sim`` and ``spil_franka_ee``.
 """
 
-from lerobot_spil import envs, policies, robots  # noqa: F401
+import os
+
+# MuJoCo picks its OpenGL backend when it is first imported; on a headless machine only EGL (Mesa) works.
+# Set MUJOCO_GL yourself (e.g. "glfw") before importing to choose another.
+os.environ.setdefault("MUJOCO_GL", "egl")
+if os.environ["MUJOCO_GL"] in ("egl", "osmesa"):
+    os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+
+from lerobot_spil import envs, policies, robots  # noqa: E402, F401
 
 __version__ = "0.1.0"

@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm, trange
 
+from lerobot_spil.envs.calvin.scene_params import get_scene_params
 from lerobot_spil.envs.calvin.tasks import (
     COLORS,
     SYMBOLIC_KEYS,
@@ -76,7 +77,6 @@ _D_LEFT, _D_RIGHT = (-0.240851662, 0.0924044687, 0.460990009), (0.070341633, 0.0
 def block_slots(scene: str) -> BlockSlots:
     """Scene D: CALVIN's slots. Other scenes: the same offsets from their own geometry — table slots relative
     to the centre of the scene's table block area, cabinet slots relative to its shelf plank's centre."""
-    from lerobot_spil.envs.calvin.scene_params import get_scene_params
 
     scene = check_scene(scene)
     if scene == "D":
@@ -287,7 +287,9 @@ def initial_condition_to_obs(
     table = [slots.table[0], slots.table[1]]
     rng.shuffle(table)
     scene_obs = np.zeros(24)
-    scene_obs[0] = SLIDER_LEFT if state["slider"] == "left" else 0.0
+    # CALVIN's "left" is 0.28 (A/D range); scene C's door only travels 0.24, so stay inside the scene's range.
+    slider_left = min(SLIDER_LEFT, float(get_scene_params(check_scene(scene)).slider_range))
+    scene_obs[0] = slider_left if state["slider"] == "left" else 0.0
     scene_obs[1] = DRAWER_OPEN if state["drawer"] == "open" else 0.0
     scene_obs[3] = SWITCH_ON if int(state["lightbulb"]) == 1 else 0.0
     scene_obs[4] = float(state["lightbulb"])
@@ -322,8 +324,6 @@ def symbolic_state_from_info(info: Mapping, scene: str = "D") -> SymbolicState:
     centre; in the drawer "drawer"; resting on blocks only "stacked_top" (and the block under it
     "stacked_bottom"); anything else touching the desk top (or the floor) counts as "table".
     """
-    from lerobot_spil.envs.calvin.scene_params import get_scene_params
-
     params = get_scene_params(check_scene(scene))
     si = info["scene_info"]
     state: SymbolicState = {

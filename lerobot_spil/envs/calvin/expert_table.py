@@ -101,11 +101,8 @@ def _prepare_once(sim, task: str, rng: np.random.Generator, expert_config: Exper
 
 
 def initial_obs(sim, state: dict) -> tuple[np.ndarray, np.ndarray]:
-    """``initial_condition_to_obs`` of a symbolic state, with the door's "left" (CALVIN's 0.28) clipped to the
-    scene's slider range (0.24 in scene C: 0.28 would start the door beyond its joint limit)."""
-    robot_obs, scene_obs = initial_condition_to_obs(state, sim.scene, sim.block_names)
-    scene_obs[0] = min(scene_obs[0], float(sim.scene_params.slider_range))
-    return robot_obs, scene_obs
+    """``initial_condition_to_obs`` of a symbolic state in ``sim``'s scene and block order."""
+    return initial_condition_to_obs(state, sim.scene, sim.block_names)
 
 
 def _put_block_in_drawer(sim, scene_obs: np.ndarray, block: str, rng: np.random.Generator) -> None:

@@ -1,0 +1,24 @@
+# Stage 1 at demo size for a 2-core CPU (used by `make demo`); scale up with skill_prior_d_d.yaml on a GPU.
+#   lerobot-train --config_path=configs/policy/skill_prior_demo_cpu.yaml --dataset.repo_id=... --dataset.root=... --output_dir=...
+policy:
+  type: spil_skill_prior
+  skill_horizon: 5
+  latent_dim: 20
+  action_frame: tcp
+  rnn_type: gru             # learns faster than the code's ReLU RNN in few steps
+  encoder_hidden_dim: 128
+  decoder_hidden_dim: 128
+  locator_hidden_dim: 32
+  optimizer_lr: 0.003
+  skill_beta: 0.003         # beta_2 large enough to shape the latent space in a few hundred steps (see README)
+  push_to_hub: false
+  device: cpu
+batch_size: 64
+steps: 400
+save_freq: 400
+log_freq: 100
+num_workers: 0
+env_eval_freq: 0
+seed: 0
+wandb:
+  enable: false
