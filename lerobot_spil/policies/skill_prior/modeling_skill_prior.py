@@ -15,6 +15,7 @@ from torch import Tensor, nn
 from torch.distributions import Independent, Normal, kl_divergence
 
 from lerobot_spil.action_frames import frame_to_world
+from lerobot_spil.policies.layers import make_mlp, make_rnn
 from lerobot_spil.skills import BASE_SKILLS, label_base_skills
 
 from .configuration_skill_prior import SkillPriorConfig
@@ -23,29 +24,12 @@ from .windows import pad_after, prepare_windows, robot_obs_reference
 logger = logging.getLogger(__name__)
 
 
-def _make_rnn(kind: str, input_size: int, hidden_size: int, num_layers: int) -> nn.Module:
-    if kind == "rnn":  # the original code's `rnn_decoder`: ReLU Elman RNN
-        return nn.RNN(input_size, hidden_size, num_layers, nonlinearity="relu", batch_first=True)
-    rnn_cls = {"gru": nn.GRU, "lstm": nn.LSTM}[kind]
-    return rnn_cls(input_size, hidden_size, num_layers, batch_first=True)
-
-
-def _mlp(in_dim: int, hidden_dim: int, hidden_layers: int, out_dim: int) -> nn.Sequential:
-    layers: list[nn.Module] = []
-    dim = in_dim
-    for _ in range(hidden_layers):
-        layers += [nn.Linear(dim, hidden_dim), nn.ReLU()]
-        dim = hidden_dim
-    layers.append(nn.Linear(dim, out_dim))
-    return nn.Sequential(*layers)
-
-
 class SkillEncoder(nn.Module):
     """q_φ(z|x): a unidirectional RNN over the window; its output at the last real step gives (mu, scale)."""
 
     def __init__(self, config: SkillPriorConfig):
         super().__init__()
-        self.rnn = _make_rnn(config.rnn_type, config.action_dim, config.encoder_hidden_dim, config.encoder_layers)
+        self.rnn = make_rnn(config.rnn_type, config.action_dim, config.encoder_hidden_dim, config.encoder_layers)
         self.mu = nn.Linear(config.encoder_hidden_dim, config.latent_dim)
         self.scale = nn.Sequential(nn.Linear(config.encoder_hidden_dim, config.latent_dim), nn.Softplus())
         self.min_scale = config.min_scale
@@ -63,7 +47,7 @@ class SkillGenerator(nn.Module):
     def __init__(self, config: SkillPriorConfig):
         super().__init__()
         self.skill_horizon = config.skill_horizon
-        self.rnn = _make_rnn(config.rnn_type, config.latent_dim, config.decoder_hidden_dim, config.decoder_layers)
+        self.rnn = make_rnn(config.rnn_type, config.latent_dim, config.decoder_hidden_dim, config.decoder_layers)
         self.head = nn.Linear(config.decoder_hidden_dim, config.action_dim)
 
     def forward(self, z: Tensor) -> Tensor:
@@ -79,9 +63,9 @@ class BaseSkillLocator(nn.Module):
         super().__init__()
         n = len(BASE_SKILLS)
         self.register_buffer("one_hot", torch.eye(n), persistent=False)
-        self.mu = _mlp(n, config.locator_hidden_dim, config.locator_layers, config.latent_dim)
+        self.mu = make_mlp(n, config.locator_hidden_dim, config.locator_layers, config.latent_dim)
         self.scale = nn.Sequential(
-            _mlp(n, config.locator_hidden_dim, config.locator_layers, config.latent_dim), nn.Softplus()
+            make_mlp(n, config.locator_hidden_dim, config.locator_layers, config.latent_dim), nn.Softplus()
         )
         self.min_scale = config.min_scale
         # He initialisation keeps the three one-hot codes apart through the ReLU stack. PyTorch's default

@@ -37,6 +37,7 @@ from torch.distributions import Independent, Normal, OneHotCategoricalStraightTh
 from lerobot_spil.action_frames import frame_to_world, world_to_frame
 from lerobot_spil.datasets.schema import NO_INSTRUCTION, STATE
 from lerobot_spil.language import OBS_LANGUAGE_EMBEDDING
+from lerobot_spil.policies.layers import make_mlp, make_rnn
 from lerobot_spil.policies.skill_prior.configuration_skill_prior import SkillPriorConfig
 from lerobot_spil.policies.skill_prior.modeling_skill_prior import BaseSkillLocator, SkillGenerator
 from lerobot_spil.skills import BASE_SKILLS
@@ -141,22 +142,6 @@ def load_skill_prior(config: SPILConfig) -> tuple[SkillPriorConfig, SkillGenerat
 # Building blocks.
 
 
-def _mlp(in_dim: int, hidden_dim: int, hidden_layers: int, out_dim: int) -> nn.Sequential:
-    layers: list[nn.Module] = []
-    dim = in_dim
-    for _ in range(hidden_layers):
-        layers += [nn.Linear(dim, hidden_dim), nn.ReLU()]
-        dim = hidden_dim
-    layers.append(nn.Linear(dim, out_dim))
-    return nn.Sequential(*layers)
-
-
-def _make_rnn(kind: str, input_size: int, hidden_size: int, num_layers: int) -> nn.Module:
-    if kind == "rnn":  # the original code's `rnn_decoder`: ReLU Elman RNN
-        return nn.RNN(input_size, hidden_size, num_layers, nonlinearity="relu", batch_first=True)
-    return {"gru": nn.GRU, "lstm": nn.LSTM}[kind](input_size, hidden_size, num_layers, batch_first=True)
-
-
 def gather_frames(images: Tensor, index: Tensor, shift_pad: int = 0) -> Tensor:
     """``images[index]`` mapped from [0, 1] to [-1, 1] (the code's Normalize(0.5, 0.5)), with an optional
     DrQ-style random shift: replicate-pad by ``shift_pad`` pixels and crop back at a random integer offset,
@@ -237,7 +222,7 @@ class GoalEncoder(nn.Module):
 
     def __init__(self, in_features: int, hidden_dim: int, out_features: int):
         super().__init__()
-        self.net = nn.Sequential(_mlp(in_features, hidden_dim, 2, out_features), nn.LayerNorm(out_features))
+        self.net = nn.Sequential(make_mlp(in_features, hidden_dim, 2, out_features), nn.LayerNorm(out_features))
 
     def forward(self, x: Tensor) -> Tensor:
         return self.net(x)
@@ -276,7 +261,7 @@ class PlanProposalNetwork(nn.Module):
         super().__init__()
         in_dim = 2 * config.visual_features + config.latent_goal_dim
         out_dim = config.plan_categoricals * config.plan_classes
-        self.net = _mlp(in_dim, config.plan_proposal_hidden_dim, config.plan_proposal_layers, out_dim)
+        self.net = make_mlp(in_dim, config.plan_proposal_hidden_dim, config.plan_proposal_layers, out_dim)
 
     def forward(self, first_emb: Tensor, goal: Tensor) -> Tensor:
         return self.net(torch.cat([first_emb, goal], dim=-1))
@@ -287,8 +272,8 @@ class VisionLanguageProjection(nn.Module):
 
     def __init__(self, config: SPILConfig):
         super().__init__()
-        self.vision = _mlp(config.plan_sequence_features, 128, 1, config.clip_projection_dim)
-        self.language = _mlp(config.latent_goal_dim, 128, 1, config.clip_projection_dim)
+        self.vision = make_mlp(config.plan_sequence_features, 128, 1, config.clip_projection_dim)
+        self.language = make_mlp(config.latent_goal_dim, 128, 1, config.clip_projection_dim)
         self.logit_scale = nn.Parameter(torch.tensor(math.log(1 / 0.07)))
 
     def forward(self, seq_feat: Tensor, lang_goal: Tensor) -> Tensor:
@@ -310,7 +295,7 @@ class SkillEmbeddingSelector(nn.Module):
     def __init__(self, config: SPILConfig, latent_dim: int):
         super().__init__()
         in_dim = 2 * config.visual_features + config.latent_goal_dim + config.plan_categoricals * config.plan_classes
-        self.rnn = _make_rnn(config.selector_rnn_type, in_dim, config.skill_selector_hidden_dim, config.skill_selector_layers)
+        self.rnn = make_rnn(config.selector_rnn_type, in_dim, config.skill_selector_hidden_dim, config.skill_selector_layers)
         self.gaussian = config.skill_regularizer == "kl"
         self.head = nn.Linear(config.skill_selector_hidden_dim, latent_dim * (2 if self.gaussian else 1))
 
@@ -330,11 +315,11 @@ class BaseSkillSelector(nn.Module):
 
     def __init__(self, config: SPILConfig):
         super().__init__()
-        self.language_encoder = _mlp(
+        self.language_encoder = make_mlp(
             config.language_embedding_dim, config.language_encoder_hidden_dim, 2, config.language_encoder_dim
         )
         in_dim = 2 * config.visual_features + config.language_encoder_dim
-        self.rnn = _make_rnn(
+        self.rnn = make_rnn(
             config.selector_rnn_type, in_dim, config.base_skill_selector_hidden_dim, config.base_skill_selector_layers
         )
         self.head = nn.Linear(config.base_skill_selector_hidden_dim, len(BASE_SKILLS))
