@@ -8,7 +8,7 @@ from PIL import Image
 from lerobot_spil.datasets.synthetic import make_synthetic_play_dataset
 from lerobot_spil.policies.skill_prior.configuration_skill_prior import SkillPriorConfig
 from lerobot_spil.policies.skill_prior.modeling_skill_prior import SkillPriorPolicy
-from lerobot_spil.policies.skill_prior.viz_skills import SKILL_COLORS, main
+from lerobot_spil.policies.skill_prior.viz_skills import SKILL_COLORS, main, visualize_skills
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +32,7 @@ def _has_colour(pixels: np.ndarray, hex_colour: str, tol: int = 40) -> bool:
 def test_png_has_the_requested_size_and_all_three_skills(prior_and_dataset, method):
     prior, root, tmp = prior_and_dataset
     out = tmp / f"space_{method}.png"
-    written = main([
+    written = visualize_skills([
         f"--policy.path={prior}", f"--dataset.root={root}", "--dataset.repo_id=local/viz",
         f"--output={out}", f"--method={method}", "--width=5", "--height=4", "--dpi=50", "--tsne_iterations=250",
     ])  # fmt: skip
@@ -47,8 +47,9 @@ def test_png_has_the_requested_size_and_all_three_skills(prior_and_dataset, meth
 def test_episode_selection_and_bad_flags(prior_and_dataset, capsys):
     prior, root, tmp = prior_and_dataset
     out = tmp / "ep0.png"
-    main([f"--policy.path={prior}", f"--dataset.root={root}", f"--output={out}", "--method=pca",
-          "--dataset.repo_id=local/viz", "--dataset.episodes=[0]"])  # fmt: skip
+    status = main([f"--policy.path={prior}", f"--dataset.root={root}", f"--output={out}", "--method=pca",
+                   "--dataset.repo_id=local/viz", "--dataset.episodes=[0]"])  # fmt: skip
+    assert status == 0  # the console script exits with this status
     assert out.is_file()
     with pytest.raises(SystemExit):
         main([f"--policy.path={prior}", f"--dataset.root={root}", "--dataset.episodes=zero"])

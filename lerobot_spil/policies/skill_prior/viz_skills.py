@@ -109,8 +109,8 @@ def draw(xy: np.ndarray, labels: np.ndarray, locator_xy: np.ndarray, title: str,
     plt.close(fig)
 
 
-def main(argv: list[str] | None = None) -> Path:
-    logging.basicConfig(level=logging.INFO)
+def visualize_skills(argv: list[str] | None = None) -> Path:
+    """Encode dataset windows with a stage-1 checkpoint and save the latent-space PNG; returns its path."""
     args = parse_args(argv)
     if args.tsne_iterations < 250:
         raise SystemExit(f"--tsne_iterations must be >= 250 (scikit-learn's minimum), got {args.tsne_iterations}")
@@ -135,5 +135,12 @@ def main(argv: list[str] | None = None) -> Path:
     return output
 
 
+def main(argv: list[str] | None = None) -> int:
+    """Console entry point ``lerobot-spil-viz-skills`` (exit status 0 on success)."""
+    logging.basicConfig(level=logging.INFO)
+    visualize_skills(argv)
+    return 0
+
+
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())
