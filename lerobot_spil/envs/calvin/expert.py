@@ -42,6 +42,9 @@ FINGERTIP_BELOW_TCP = 0.015
 # The closed finger pair is a 2.1 cm × 5.4 cm column: half thickness across the fingers, half length along them.
 FINGER_HALF_THICKNESS = 0.0105
 FINGER_HALF_LENGTH = 0.027
+# Open fingers (0.04 m each): their inner pad faces are this far from the TCP along the closing direction.
+OPEN_FINGER_INNER = 0.0439
+GRASP_PAD_CLEARANCE = 0.003  # m an open finger must keep from the block's face as it comes down beside it
 HAND_HALF_LENGTH = 0.1  # the hand box: half length along the finger axis, half width across it (m)
 HAND_HALF_WIDTH = 0.032
 HAND_WALL_OVERLAP = -0.003  # m the hand may reach into the cabinet sides on the shelf (negative: keeps clear)
@@ -49,6 +52,9 @@ WRIST_RADIUS = 0.045  # link 7, right above the hand
 HAND_ABOVE_TCP_TOP = 0.14  # top of the hand box above the TCP (its bottom is 0.08 above it)
 BUTTON_PRESS_DEPTH = 0.016
 DRAWER_WALL_CLEARANCE = 0.085  # m from the drawer floor's edges to a block placed (or set up) in the drawer
+SHELF_STAGING_DY = 0.08  # m in front of the shelf grasp's approach point where the hand stops before going in
+SHELF_APPROACH_SPEED = 0.4  # fraction of the maximal step from there to above a shelf block
+SHELF_MAX_GRASP_TILT = 0.3  # rad the hand's yaw may differ from the x-aligned one for a grasp on the shelf
 ROTATE_LIFT = 0.003  # m a block is raised before it is turned in the hand
 SWITCH_PITCH = 0.3  # rad the fingers lean forward while working the switch (it is at the edge of the reach)
 SWITCH_OVERSHOOT = 0.02  # m past the switch midpoint (where the bulb changes) the knob is moved  # m below the button's top: past the 0.01 toggle point of its 0.02 travel
@@ -373,25 +379,54 @@ class ScriptedExpert:
         yaws = [g.clamp_yaw(block_grasp_yaw(float(np.arctan2(d[0], -d[1])), yaw_near)) for d in candidates]
         best = int(np.argmin([abs(wrap_angle(y - yaw_near)) for y in yaws]))
         yaw, close_dir = yaws[best], candidates[best]
+        if on_shelf and abs(wrap_angle(yaw - g.neutral_yaw)) > SHELF_MAX_GRASP_TILT:
+            # a hand turned far from x needs the TCP so far forward (roof) and left (wall) that an open finger
+            # would come down on the block: grasp a little skewed, the closing pads turn the block square
+            yaw = g.neutral_yaw + np.sign(wrap_angle(yaw - g.neutral_yaw)) * SHELF_MAX_GRASP_TILT
         grasp = pos + np.array([0.0, 0.0, 0.004])  # fingertips 1 cm above the support
         descend = grasp.copy()
         if on_shelf:
             grasp[0] = g.shelf_tcp_x(grasp[0], yaw, close_dir)
             # grasp off-centre along the pads (towards the robot) when the wrist would touch the roof
-            grasp[1] = max(min(grasp[1], g.under_roof_y(yaw, low=True)), grasp[1] - (half[1] - 0.007) * abs(close_dir[0]))
+            y_roof = min(grasp[1], g.under_roof_y(yaw, low=True))
+            grasp[1] = max(y_roof, grasp[1] - (half[1] - 0.007) * abs(close_dir[0]))
+            # both shifts move the TCP along the closing direction too (the pads need not run along y): keep that
+            # offset small enough that the open finger on the far side comes down beside the block, not on it
+            grasp[1] = self._pad_clear_y(grasp, pos, close_dir, half, y_lo=pos[1] - (half[1] - 0.007), y_hi=y_roof)
             descend = grasp.copy()
             descend[1] = min(grasp[1], g.under_roof_y(yaw))  # the hand box passes the roof on the way down
         above = descend + np.array([0.0, 0.0, 0.09]) + self._jitter() * np.array([1, 1, 0.5])
         above[2] = max(above[2], grasp[2] + 0.05)
         if on_shelf:
             above[:2] = descend[:2]
-        yield from self.move(self._via(above), gripper=GRIPPER_OPEN, tol=0.03)
-        yield from self.move(above, yaw=yaw, gripper=GRIPPER_OPEN, tol=0.01)
+            # stop in front of the shelf first, then go in slowly: a fast reach into the far shelf corner lets the
+            # arm lag the target by >10 cm along a path that dips to grasp height and sweeps the block off
+            staging = above + np.array([0.0, -SHELF_STAGING_DY, 0.0])
+            yield from self.move(self._via(staging), gripper=GRIPPER_OPEN, tol=0.03)
+            yield from self.move(staging, yaw=yaw, gripper=GRIPPER_OPEN, tol=0.01)
+            yield from self.move(above, yaw=yaw, gripper=GRIPPER_OPEN, speed=min(self._speed, SHELF_APPROACH_SPEED),
+                                 tol=0.01)
+        else:
+            yield from self.move(self._via(above), gripper=GRIPPER_OPEN, tol=0.03)
+            yield from self.move(above, yaw=yaw, gripper=GRIPPER_OPEN, tol=0.01)
         slow = min(self._speed, 0.6)
         yield from self.move(descend, yaw=yaw, gripper=GRIPPER_OPEN, speed=slow, tol=0.005, max_steps=50)
         if np.linalg.norm(descend - grasp) > 1e-6:
             yield from self.move(grasp, yaw=yaw, gripper=GRIPPER_OPEN, speed=0.4, tol=0.004, max_steps=30, free=False)
         yield from self.set_gripper(GRIPPER_CLOSE, steps=15)
+
+    @staticmethod
+    def _pad_clear_y(grasp: np.ndarray, centre: np.ndarray, close_dir: np.ndarray, half: np.ndarray,
+                     y_lo: float, y_hi: float) -> float:
+        """TCP y (within [y_lo, y_hi]) nearest ``grasp[1]`` whose offset from the block ``centre`` along the
+        closing direction leaves the open fingers ``GRASP_PAD_CLEARANCE`` clear of the block's faces."""
+        limit = OPEN_FINGER_INNER - half[0] - GRASP_PAD_CLEARANCE
+        dx, dy = grasp[0] - centre[0], grasp[1] - centre[1]
+        offset = dx * close_dir[0] + dy * close_dir[1]
+        if abs(offset) <= limit or abs(close_dir[1]) < 1e-3:
+            return float(grasp[1])
+        y = centre[1] + (np.sign(offset) * limit - dx * close_dir[0]) / close_dir[1]
+        return float(np.clip(y, y_lo, max(y_lo, y_hi)))
 
     def _out_of_cabinet(self) -> Iterator[np.ndarray]:
         """With the hand under the cabinet roof: slide out in front of the roof before going up."""
