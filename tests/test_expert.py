@@ -126,3 +126,27 @@ def test_table_command_prints_markdown(capsys, tmp_path):
     assert format_table({"open_drawer": {"D": 0.95}}, ["D"], 20).splitlines()[2] == "| open_drawer | 95 |"
     with pytest.raises(SystemExit):
         main(["--scenes", "E"])
+
+
+@pytest.mark.parametrize("block_yaw", [1.56, 1.88, 1.95])
+def test_lift_from_the_shelf_slot_next_to_the_cabinet_wall(block_yaw):
+    """Scene B's right shelf slot is ~6 cm from the cabinet side: the 0.2 m hand must grasp the block there
+    (square or skewed) without sweeping it off or landing a finger on it."""
+    sim = CalvinSim("B", render=False)
+    try:
+        rng = np.random.default_rng(0)
+        for _ in range(50):  # a start state with the pink block in the right slot, next to the wall
+            prepare_episode(sim, "lift_pink_block_slider", rng)
+            if sim.data.xpos[sim.model.body("block_pink").id][0] > 0.2:
+                break
+        else:
+            pytest.fail("no start state with the pink block in scene B's right shelf slot")
+        scene_obs = sim.scene_obs().copy()
+        i = sim.block_names.index("block_pink")
+        scene_obs[6 + 6 * i + 5] = block_yaw
+        sim.reset(sim.robot_obs().copy(), scene_obs)
+        for _ in range(5):
+            sim.step(np.array([0, 0, 0, 0, 0, 0, 1.0]))
+        assert ScriptedExpert(sim, seed=0).run("lift_pink_block_slider"), f"block yaw {block_yaw}"
+    finally:
+        sim.close()
