@@ -30,6 +30,6 @@ lerobot-eval --policy.path="$OUT/spil/checkpoints/last/pretrained_model" --env.t
   --eval.n_episodes="$CHAINS" --eval.batch_size=1 --eval.use_async_envs=false --policy.device=cpu --output_dir="$OUT/eval"
 
 echo "== 5/5 Table I row"
-lerobot-spil-report "$OUT/eval"
+lerobot-spil-report "$OUT/eval" --method "SPIL (demo)" --split "D -> D"
 echo "videos:       $OUT/eval/videos"
 echo "latent space: $OUT/latent_space.png"
