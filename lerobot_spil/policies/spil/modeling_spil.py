@@ -308,6 +308,40 @@ class SkillEmbeddingSelector(nn.Module):
         mu, scale = y.chunk(2, dim=-1)
         return mu, F.softplus(scale) + 1e-4, hidden
 
+    @property
+    def fast_step(self) -> bool:
+        """Whether :meth:`step` may split the first layer's input projection (the ReLU Elman RNN)."""
+        return isinstance(self.rnn, nn.RNN) and self.rnn.nonlinearity == "relu" and self.rnn.bias
+
+    def plan_constant(self, goal_plan: Tensor) -> Tensor:
+        """The first layer's pre-activation from the (latent goal, plan) part of the input plus both biases,
+        (B, H): constant between replans, so inference computes it once per plan instead of once per skill.
+        The first layer's input-to-hidden matmul splits exactly: W_ih·[e; g; p] = W_ih[:, :E]·e + W_ih[:, E:]·[g; p]."""
+        w = self.rnn.weight_ih_l0
+        e = w.shape[1] - goal_plan.shape[-1]
+        return torch.addmm(self.rnn.bias_ih_l0 + self.rnn.bias_hh_l0, goal_plan, w[:, e:].T)
+
+    def step(self, emb: Tensor, constant: Tensor, hidden: Tensor | None) -> tuple[Tensor, Tensor]:
+        """One inference step of the ReLU RNN, the same function as :meth:`forward` on ``[emb; goal; plan]``
+        (up to float rounding): emb (B, E), ``constant`` from :meth:`plan_constant`, hidden (layers, B, H) or
+        None (zeros: the hidden-to-hidden matmuls are skipped) → (mean z (B, N_z), new hidden)."""
+        rnn = self.rnn
+        w0 = rnn.weight_ih_l0
+        x = torch.addmm(constant, emb, w0[:, : emb.shape[-1]].T)
+        out = []
+        for layer in range(rnn.num_layers):
+            if layer:
+                x = torch.addmm(
+                    getattr(rnn, f"bias_ih_l{layer}") + getattr(rnn, f"bias_hh_l{layer}"),
+                    x, getattr(rnn, f"weight_ih_l{layer}").T,
+                )  # fmt: skip
+            if hidden is not None:
+                x = x.addmm_(hidden[layer], getattr(rnn, f"weight_hh_l{layer}").T)
+            x = x.relu_()
+            out.append(x)
+        y = self.head(x)
+        return (y.chunk(2, dim=-1)[0] if self.gaussian else y), torch.stack(out)
+
 
 class BaseSkillSelector(nn.Module):
     """f_ω = q_ω(y|c): its own language embedding (MLP on the sentence embedding) and the perceptual embedding
@@ -476,6 +510,7 @@ class SPILPolicy(PreTrainedPolicy):
         self._action_queue: deque[Tensor] = deque()
         self._plan: Tensor | None = None
         self._goal: Tensor | None = None
+        self._plan_constant: Tensor | None = None
         self._hidden = None
         self._steps_since_plan = 0
         self._tasks: tuple[str, ...] | None = None
@@ -667,10 +702,16 @@ class SPILPolicy(PreTrainedPolicy):
             self._plan = plan.flatten(1).to(emb.dtype)
             self._hidden = None
             self._steps_since_plan = 0
-        z, _, self._hidden = model.skill_embedding_selector(
-            torch.cat([emb, self._goal, self._plan], dim=-1)[:, None], self._hidden
-        )
-        skill = model.decode_skills(z[:, 0])  # (B, N_h, 7) in the prior's frame, relative to the current pose
+            selector = model.skill_embedding_selector
+            goal_plan = torch.cat([self._goal, self._plan], dim=-1)
+            self._plan_constant = selector.plan_constant(goal_plan) if selector.fast_step else goal_plan
+        selector = model.skill_embedding_selector
+        if selector.fast_step:  # goal and plan enter through a per-plan constant (same function, less work)
+            z, self._hidden = selector.step(emb, self._plan_constant, self._hidden)
+        else:
+            z, _, self._hidden = selector(torch.cat([emb, self._plan_constant], dim=-1)[:, None], self._hidden)
+            z = z[:, 0]
+        skill = model.decode_skills(z)  # (B, N_h, 7) in the prior's frame, relative to the current pose
         actions = frame_to_world(skill, state[:, None], cfg.action_frame, self.euler_convention).to(skill.dtype)
         gripper = torch.where(actions[..., 6:] > 0, 1.0, -1.0).to(actions.dtype)  # the code's wrapper: ±1
         return torch.cat([actions[..., :6], gripper], dim=-1)
