@@ -15,6 +15,7 @@ The original SPIL model's figures on a 2-core CPU (ARCHITECTURE.md "Timing": 1.5
 measured on this machine, so compare them with care (machine load is printed).
 
     LD_PRELOAD=/usr/lib/x86_64-linux-gnu/libjemalloc.so.2 python benchmarks/bench_spil.py --threads 2
+    python benchmarks/bench_spil.py --policies spil --batches "" --threads 1   # select_action latency only
 """
 
 import argparse
@@ -158,7 +159,8 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2, help="torch intra-op threads per process")
     parser.add_argument("--train-steps", type=int, default=3, help="timed training steps (median reported)")
     parser.add_argument("--inference-steps", type=int, default=300, help="timed select_action calls (10 plans)")
-    parser.add_argument("--batches", default="8,32", help="windows per type (play = language) per step")
+    parser.add_argument("--batches", default="8,32",
+                        help="windows per type (play = language) per step; '' times inference only")
     parser.add_argument("--policies", default="spil,act,diffusion")
     parser.add_argument("--worker", nargs=3, metavar=("POLICY", "MODE", "N"), help=argparse.SUPPRESS)
     parser.add_argument("--workdir", default=None, help=argparse.SUPPRESS)
@@ -176,7 +178,7 @@ def main() -> None:
         except ImportError:
             print("Diffusion: skipped, diffusers is not installed (pip install 'lerobot[diffusers-dep]')")
             policies.remove("diffusion")
-    batches = [int(b) for b in args.batches.split(",")]
+    batches = [int(b) for b in args.batches.split(",") if b.strip()]
     allocator = "jemalloc" if "jemalloc" in os.environ.get("LD_PRELOAD", "") else "glibc malloc"
     print(f"threads={args.threads} allocator={allocator} load average={os.getloadavg()} cpus={os.cpu_count()}")
     results: dict = {}
