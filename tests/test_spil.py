@@ -288,3 +288,23 @@ def test_hub_folder_and_upload_call_offline(prior_dir, tmp_path):
     assert "| 75.0% | 50.0% | 25.0% | 25.0% | 25.0% | 2.00 | 4 |" in card
     saved = json.loads(uploaded["config.json"])
     assert saved["type"] == "spil" and saved["skill_prior_config"]["type"] == "spil_skill_prior"
+
+
+def test_inference_step_of_the_skill_embedding_selector_equals_its_training_forward():
+    """select_action's per-skill ``step`` (goal/plan projection once per plan) is the same function as ``forward``."""
+    from lerobot_spil.policies.spil.modeling_spil import SkillEmbeddingSelector
+
+    torch.manual_seed(0)
+    config = SPILConfig(visual_features=8, latent_goal_dim=4, plan_categoricals=3, plan_classes=4,
+                        skill_selector_hidden_dim=16, skill_selector_layers=2)  # fmt: skip
+    selector = SkillEmbeddingSelector(config, latent_dim=5)
+    assert selector.fast_step
+    batch, skills, emb_dim = 2, 4, 2 * config.visual_features
+    emb = torch.randn(batch, skills, emb_dim)
+    goal_plan = torch.randn(batch, config.latent_goal_dim + config.plan_categoricals * config.plan_classes)
+    expected, _, _ = selector(torch.cat([emb, goal_plan[:, None].expand(-1, skills, -1)], dim=-1))
+    constant, hidden, steps = selector.plan_constant(goal_plan), None, []
+    for k in range(skills):
+        z, hidden = selector.step(emb[:, k], constant, hidden)
+        steps.append(z)
+    torch.testing.assert_close(torch.stack(steps, dim=1), expected, rtol=1e-5, atol=1e-5)
