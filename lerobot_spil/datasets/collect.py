@@ -35,9 +35,8 @@ from tqdm import tqdm
 from lerobot_spil.datasets import schema
 from lerobot_spil.datasets.annotate import AnnotationConfig, StreamAnnotator, num_window_starts
 from lerobot_spil.datasets.writer import DatasetCardFacts, DatasetWriteInterrupted, SpilDatasetWriter, push_dataset_to_hub
-from lerobot_spil.envs.calvin.chains import check_scene, initial_scene_states
+from lerobot_spil.envs.calvin.chains import check_scene, initial_condition_to_obs, initial_scene_states
 from lerobot_spil.envs.calvin.expert import ExpertConfig, ScriptedExpert, TaskNotFeasible
-from lerobot_spil.envs.calvin.expert_table import initial_obs
 from lerobot_spil.envs.calvin.instructions import InstructionTable
 from lerobot_spil.envs.calvin.tasks import TASK_NAMES, TaskOracle
 
@@ -83,7 +82,7 @@ def random_start(sim, rng: np.random.Generator, block_jitter: float) -> None:
     """Reset to one of CALVIN's initial symbolic states, with the blocks on the desk shifted a little."""
     states = initial_scene_states()
     state = states[int(rng.integers(len(states)))]
-    robot_obs, scene_obs = initial_obs(sim, state)
+    robot_obs, scene_obs = initial_condition_to_obs(state, sim.scene, sim.block_names)
     for i, name in enumerate(sim.block_names):
         if state[name.replace("block_", "") + "_block"] == "table" and block_jitter > 0:
             scene_obs[6 + 6 * i: 8 + 6 * i] += rng.normal(0.0, block_jitter, 2)

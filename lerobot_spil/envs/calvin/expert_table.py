@@ -80,7 +80,7 @@ def _prepare_once(sim, task: str, rng: np.random.Generator, expert_config: Exper
     if not states:
         raise TaskNotFeasible(f"no CALVIN initial state fits task {task!r}")
     state = states[int(rng.integers(len(states)))]
-    robot_obs, scene_obs = initial_obs(sim, state)
+    robot_obs, scene_obs = initial_condition_to_obs(state, sim.scene, sim.block_names)
     if "into_drawer" in needs:
         _put_block_in_drawer(sim, scene_obs, needs["into_drawer"], rng)
     if needs.get("stack"):
@@ -98,11 +98,6 @@ def _prepare_once(sim, task: str, rng: np.random.Generator, expert_config: Exper
             sim.step(action)
         if expert.geometry.held_block() is None:
             raise TaskNotFeasible(f"preparing {task!r}: the preliminary lift of {block} failed")
-
-
-def initial_obs(sim, state: dict) -> tuple[np.ndarray, np.ndarray]:
-    """``initial_condition_to_obs`` of a symbolic state in ``sim``'s scene and block order."""
-    return initial_condition_to_obs(state, sim.scene, sim.block_names)
 
 
 def _put_block_in_drawer(sim, scene_obs: np.ndarray, block: str, rng: np.random.Generator) -> None:
