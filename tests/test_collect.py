@@ -2,7 +2,6 @@
 
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -12,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+from _lerobot_cli import train_tiny_skill_prior
 
 from lerobot_spil.datasets import schema
 from lerobot_spil.datasets.annotate import num_window_starts
@@ -135,16 +136,7 @@ def test_collected_dataset_labels_its_windows_and_trains(tmp_path):
                   == index_of[schema.NO_INSTRUCTION])
 
     # the dataset trains under the real lerobot-train (stage 1)
-    out = tmp_path / "train"
-    exe = shutil.which("lerobot-train") or str(Path(sys.executable).parent / "lerobot-train")
-    cmd = [exe, "--policy.type=spil_skill_prior", f"--dataset.repo_id={REPO}", f"--dataset.root={root}",
-           f"--output_dir={out}", "--policy.device=cpu", "--wandb.enable=false", "--steps=3", "--batch_size=4",
-           "--num_workers=0", "--save_freq=3", "--log_freq=1", "--policy.encoder_hidden_dim=32",
-           "--policy.decoder_hidden_dim=32", "--policy.locator_hidden_dim=16"]  # fmt: skip
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", "OMP_NUM_THREADS": "2"}
-    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-4000:]
-    assert (out / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file()
+    train_tiny_skill_prior(REPO, root, tmp_path / "train", steps=3)
 
 
 def _collector_cmd(root: Path, frames: int, resume: bool = False) -> list[str]:

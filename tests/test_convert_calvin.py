@@ -1,7 +1,6 @@
 """lerobot-spil-convert-calvin on a small raw CALVIN split built on disk (tests/_calvin_raw_factory.py)."""
 
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -11,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from _calvin_raw_factory import ANNOTATIONS, SEGMENTS, expected_frame, make_calvin_split, write_frame
+from _lerobot_cli import train_tiny_skill_prior
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_spil.datasets import schema
@@ -283,15 +283,7 @@ def test_sigterm_then_resume_from_the_command_line(tmp_path):
 def test_converted_dataset_trains_spil_skill_prior(raw, tmp_path):
     root, out = tmp_path / "ds", tmp_path / "train"
     convert_calvin(raw.path, REPO, root, use_videos=True, workers=2, progress=False)
-    exe = shutil.which("lerobot-train") or str(Path(sys.executable).parent / "lerobot-train")
-    cmd = [exe, "--policy.type=spil_skill_prior", f"--dataset.repo_id={REPO}", f"--dataset.root={root}",
-           f"--output_dir={out}", "--policy.device=cpu", "--wandb.enable=false", "--steps=4", "--batch_size=4",
-           "--num_workers=0", "--save_freq=4", "--log_freq=1", "--policy.encoder_hidden_dim=32",
-           "--policy.decoder_hidden_dim=32", "--policy.locator_hidden_dim=16"]  # fmt: skip
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", "OMP_NUM_THREADS": "2"}
-    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-4000:]
-    assert (out / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file()
+    proc = train_tiny_skill_prior(REPO, root, out, steps=4)
     logs = proc.stdout + proc.stderr
     assert "reconstruction_loss:" in logs and "step:4" in logs.replace(" ", "")
 
