@@ -148,13 +148,14 @@ def gather_frames(images: Tensor, index: Tensor, shift_pad: int = 0) -> Tensor:
     independently per frame (the original RandomShiftsAug, which grid_samples at integer offsets).
 
     The shift runs frame by frame: each padded frame stays in cache, which on CPU is several times faster
-    than padding the whole batch and gathering crops with advanced indexing.
+    than padding the whole batch and gathering crops with advanced indexing. The result is channels-last
+    (NHWC), the layout oneDNN's convolutions run fastest in on CPU (about 2× for forward and backward here).
     """
     if shift_pad == 0:
-        return images[index].mul_(2.0).sub_(1.0)
+        return images[index].contiguous(memory_format=torch.channels_last).mul_(2.0).sub_(1.0)
     n = index.numel()
     _, c, h, w = images.shape
-    out = images.new_empty(n, c, h, w)
+    out = torch.empty(n, c, h, w, dtype=images.dtype, device=images.device, memory_format=torch.channels_last)
     offsets = torch.randint(0, 2 * shift_pad + 1, (n, 2)).tolist()
     pads = (shift_pad,) * 4
     for k, (i, (dy, dx)) in enumerate(zip(index.tolist(), offsets, strict=True)):
@@ -168,11 +169,13 @@ class SpatialSoftmax(nn.Module):
 
     def forward(self, features: Tensor) -> Tensor:
         n, c, h, w = features.shape
-        attention = features.flatten(2).softmax(-1).view(n, c, h, w)
+        # Softmax over the pixels in (n, h, w, c) order: a view of channels-last features, so the gradient
+        # reaching the convolutions is channels-last too (a mixed-layout conv backward is ~2× slower on CPU).
+        attention = features.permute(0, 2, 3, 1).reshape(n, h * w, c).softmax(1).view(n, h, w, c)
         ys = torch.linspace(-1, 1, h, device=features.device, dtype=features.dtype)
         xs = torch.linspace(-1, 1, w, device=features.device, dtype=features.dtype)
-        x = (attention.sum(2) * xs).sum(-1)
-        y = (attention.sum(3) * ys).sum(-1)
+        x = (attention.sum(1) * xs[:, None]).sum(1)
+        y = (attention.sum(2) * ys[:, None]).sum(1)
         return torch.cat([x, y], dim=1)  # (n, 2c)
 
 
@@ -425,7 +428,8 @@ class SPIL(nn.Module):
 
 
 def _plan_distribution(logits: Tensor, categoricals: int, classes: int) -> Independent:
-    return Independent(OneHotCategoricalStraightThrough(logits=logits.view(-1, categoricals, classes)), 1)
+    # float32 even under autocast: bf16 probabilities fail the distribution's simplex check.
+    return Independent(OneHotCategoricalStraightThrough(logits=logits.float().view(-1, categoricals, classes)), 1)
 
 
 def _mode(plan: Independent, classes: int) -> Tensor:
