@@ -5,7 +5,9 @@ Measures, each in its own subprocess (so peak memory is per configuration):
   images (forward + backward + optimizer step of the policy's own preset, random weights);
 - select_action latency per action, averaged over whole replanning cycles (SPIL: a plan every 30 steps and
   one network pass per 5-action skill);
-- peak resident memory of the training process.
+- peak resident memory of the training process;
+- each in float32 and in bf16 autocast (what ``--policy.use_amp=true`` makes lerobot-train and lerobot-eval do on
+  CPU; on CPUs with AMX or AVX512-BF16 oneDNN runs the convolutions and matmuls in bf16).
 
 Baselines measured in the same run on the same inputs: ACT (``pretrained_backbone_weights=None``, both
 cameras, one observation frame + a 32-action chunk per window, ``n_action_steps=5`` at inference) and
@@ -15,10 +17,12 @@ The original SPIL model's figures on a 2-core CPU (ARCHITECTURE.md "Timing": 1.5
 measured on this machine, so compare them with care (machine load is printed).
 
     LD_PRELOAD=/usr/lib/x86_64-linux-gnu/libjemalloc.so.2 python benchmarks/bench_spil.py --threads 2
+    python benchmarks/bench_spil.py --precisions fp32 --policies spil --batches 8   # one quick configuration
     python benchmarks/bench_spil.py --policies spil --batches "" --threads 1   # select_action latency only
 """
 
 import argparse
+import contextlib
 import json
 import os
 import resource
@@ -119,12 +123,16 @@ def _observation(policy: str) -> dict:
     return obs
 
 
-def worker(policy: str, mode: str, n: int, steps: int, threads: int, workdir: Path) -> dict:
+def worker(policy: str, mode: str, n: int, steps: int, threads: int, workdir: Path, precision: str) -> dict:
     import torch
 
     torch.set_num_threads(threads)
     torch.manual_seed(0)
     model, cfg = _build(policy, workdir)
+
+    def autocast():  # lerobot-train (Accelerator mixed_precision="bf16") and lerobot-eval with use_amp on CPU
+        return torch.autocast("cpu", dtype=torch.bfloat16) if precision == "bf16" else contextlib.nullcontext()
+
     if mode == "train":
         model.train()
         optimizer = cfg.get_optimizer_preset().build(model.get_optim_params())
@@ -132,7 +140,8 @@ def worker(policy: str, mode: str, n: int, steps: int, threads: int, workdir: Pa
         times = []
         for i in range(steps + 1):  # the first step warms up allocator and kernels
             t0 = time.perf_counter()
-            loss, _ = model.forward(batch)
+            with autocast():
+                loss, _ = model.forward(batch)
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
@@ -143,7 +152,7 @@ def worker(policy: str, mode: str, n: int, steps: int, threads: int, workdir: Pa
         return {"step_s": step_s, "windows_per_s": 2 * n / step_s, "peak_gb": peak_gb}
     model.eval()
     obs = _observation(policy)
-    with torch.inference_mode():
+    with torch.inference_mode(), autocast():
         for _ in range(30):
             model.select_action(obs)
         model.reset()
@@ -162,13 +171,14 @@ def main() -> None:
     parser.add_argument("--batches", default="8,32",
                         help="windows per type (play = language) per step; '' times inference only")
     parser.add_argument("--policies", default="spil,act,diffusion")
-    parser.add_argument("--worker", nargs=3, metavar=("POLICY", "MODE", "N"), help=argparse.SUPPRESS)
+    parser.add_argument("--precisions", default="fp32,bf16", help="fp32 and/or bf16 (autocast, as use_amp)")
+    parser.add_argument("--worker", nargs=4, metavar=("POLICY", "MODE", "N", "PRECISION"), help=argparse.SUPPRESS)
     parser.add_argument("--workdir", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
-        policy, mode, n = args.worker
+        policy, mode, n, precision = args.worker
         steps = args.train_steps if mode == "train" else args.inference_steps
-        print(json.dumps(worker(policy, mode, int(n), steps, args.threads, Path(args.workdir))))
+        print(json.dumps(worker(policy, mode, int(n), steps, args.threads, Path(args.workdir), precision)))
         return
 
     policies = args.policies.split(",")
@@ -181,51 +191,56 @@ def main() -> None:
     batches = [int(b) for b in args.batches.split(",") if b.strip()]
     allocator = "jemalloc" if "jemalloc" in os.environ.get("LD_PRELOAD", "") else "glibc malloc"
     print(f"threads={args.threads} allocator={allocator} load average={os.getloadavg()} cpus={os.cpu_count()}")
+    precisions = [x for x in args.precisions.split(",") if x]
+    if bad := set(precisions) - {"fp32", "bf16"}:
+        parser.error(f"--precisions: unknown {sorted(bad)}, expected fp32 and/or bf16")
     results: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
         jobs = [(p, "train", n) for p in policies for n in batches] + [(p, "infer", 1) for p in policies]
-        for policy, mode, n in jobs:
-            cmd = [sys.executable, __file__, "--worker", policy, mode, str(n), "--workdir", tmp,
-                   "--threads", str(args.threads), "--train-steps", str(args.train_steps),
-                   "--inference-steps", str(args.inference_steps)]  # fmt: skip
-            out = subprocess.run(cmd, capture_output=True, text=True)
-            if out.returncode:
-                print(f"{policy} {mode} {n}: failed\n{out.stderr[-2000:]}")
-                continue
-            results[(policy, mode, n)] = json.loads(out.stdout.strip().splitlines()[-1])
-            print(f"{policy:9s} {mode:5s} {n:>2}+{n:<2} {results[(policy, mode, n)]}", flush=True)
+        for prec in precisions:
+            for policy, mode, n in jobs:
+                cmd = [sys.executable, __file__, "--worker", policy, mode, str(n), prec, "--workdir", tmp,
+                       "--threads", str(args.threads), "--train-steps", str(args.train_steps),
+                       "--inference-steps", str(args.inference_steps)]  # fmt: skip
+                out = subprocess.run(cmd, capture_output=True, text=True)
+                if out.returncode:
+                    print(f"{policy} {mode} {n} {prec}: failed\n{out.stderr[-2000:]}")
+                    continue
+                r = results[(policy, mode, n, prec)] = json.loads(out.stdout.strip().splitlines()[-1])
+                print(f"{policy:9s} {prec} {mode:5s} {n:>2}+{n:<2} {r}", flush=True)
 
-    print("\n| policy | windows | s/step | windows/s | peak GB |")
-    print("|---|---|---|---|---|")
-    for (policy, mode, n), r in results.items():
+    print("\n| policy | precision | windows | s/step | windows/s | peak GB |")
+    print("|---|---|---|---|---|---|")
+    for (policy, mode, n, prec), r in results.items():
         if mode == "train":
-            print(f"| {policy} | {n}+{n} | {r['step_s']:.2f} | {r['windows_per_s']:.1f} | {r['peak_gb']:.2f} |")
-    print("\n| policy | select_action ms/action |\n|---|---|")
-    for (policy, mode, _), r in results.items():
+            print(f"| {policy} | {prec} | {n}+{n} | {r['step_s']:.2f} | {r['windows_per_s']:.1f} | {r['peak_gb']:.2f} |")
+    print("\n| policy | precision | select_action ms/action |\n|---|---|---|")
+    for (policy, mode, _, prec), r in results.items():
         if mode == "infer":
-            print(f"| {policy} | {r['ms_per_action']:.3f} |")
-    print("\nRatios (SPIL vs baseline; > 1 means SPIL is faster / leaner):")
-    for n in batches:
-        spil = results.get(("spil", "train", n))
-        if not spil:
-            continue
-        for base in policies[1:]:
-            other = results.get((base, "train", n))
-            if other:
-                print(f"  train {n}+{n}: SPIL windows/s ÷ {base} = {spil['windows_per_s'] / other['windows_per_s']:.2f}")
-        ref = ORIGINAL.get(f"train_s_{n}")
-        if ref:
-            print(f"  train {n}+{n}: SPIL windows/s ÷ original SPIL (reference {ref} s/step) = {ref / spil['step_s']:.2f}"
-                  f"  (target >= 1.5)")  # fmt: skip
-    if ("spil", "train", 32) in results:
-        print(f"  peak memory 32+32: {results[('spil', 'train', 32)]['peak_gb']:.2f} GB vs original {ORIGINAL['peak_gb_32']} GB")
-    spil = results.get(("spil", "infer", 1))
-    if spil:
-        print(f"  inference: {spil['ms_per_action']:.3f} ms/action (target <= 1.0; original {ORIGINAL['ms_per_action']})")
-        for base in policies[1:]:
-            other = results.get((base, "infer", 1))
-            if other:
-                print(f"  inference: {base} ms/action ÷ SPIL = {other['ms_per_action'] / spil['ms_per_action']:.2f}")
+            print(f"| {policy} | {prec} | {r['ms_per_action']:.3f} |")
+    print("\nRatios (SPIL vs baseline; > 1 means SPIL is faster / leaner; the original ran in float32):")
+    for prec in precisions:
+        for n in batches:
+            spil = results.get(("spil", "train", n, prec))
+            if not spil:
+                continue
+            for base in policies[1:]:
+                other = results.get((base, "train", n, prec))
+                if other:
+                    ratio = spil["windows_per_s"] / other["windows_per_s"]
+                    print(f"  {prec} train {n}+{n}: SPIL windows/s ÷ {base} = {ratio:.2f}")
+            ref = ORIGINAL.get(f"train_s_{n}")
+            if ref:
+                print(f"  {prec} train {n}+{n}: SPIL windows/s ÷ original SPIL (reference {ref} s/step) = "
+                      f"{ref / spil['step_s']:.2f}  (target >= 1.5)")  # fmt: skip
+        if spil := results.get(("spil", "train", 32, prec)):
+            print(f"  {prec} peak memory 32+32: {spil['peak_gb']:.2f} GB vs original {ORIGINAL['peak_gb_32']} GB")
+        if spil := results.get(("spil", "infer", 1, prec)):
+            print(f"  {prec} inference: {spil['ms_per_action']:.3f} ms/action (target <= 1.0; original "
+                  f"{ORIGINAL['ms_per_action']})")  # fmt: skip
+            for base in policies[1:]:
+                if other := results.get((base, "infer", 1, prec)):
+                    print(f"  {prec} inference: {base} ms/action ÷ SPIL = {other['ms_per_action'] / spil['ms_per_action']:.2f}")
 
 
 if __name__ == "__main__":

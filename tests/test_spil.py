@@ -341,3 +341,20 @@ def test_random_shift_is_a_replicate_padded_crop():
         assert sum(torch.allclose(shifted[k], c) for c in crops) >= 1
     many = gather_frames(images, torch.arange(4).repeat(8), shift_pad=2)
     assert not torch.allclose(many, gather_frames(images, torch.arange(4).repeat(8)))  # frames really move
+
+
+def test_bf16_autocast_trains_and_acts_in_float32(prior_dir):
+    """--policy.use_amp=true on CPU: lerobot-train and lerobot-eval wrap the policy in bf16 autocast."""
+    policy = make_policy(prior_dir)
+    batch = window_batch(2, 2)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        loss, logs = policy.forward(batch)
+    loss.backward()
+    assert torch.isfinite(loss) and loss.dtype == torch.float32
+    grads = [p.grad for p in policy.get_optim_params()]
+    assert all(g is not None and torch.isfinite(g).all() for g in grads)
+    assert any(g.abs().sum() > 0 for g in grads)
+    policy.eval()
+    with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
+        actions = torch.stack([policy.select_action(observation()) for _ in range(3 * policy.skill_horizon)])
+    assert actions.dtype == torch.float32 and set(actions[..., 6].flatten().tolist()) <= {-1.0, 1.0}

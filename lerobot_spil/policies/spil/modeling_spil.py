@@ -338,8 +338,8 @@ class SkillEmbeddingSelector(nn.Module):
                     getattr(rnn, f"bias_ih_l{layer}") + getattr(rnn, f"bias_hh_l{layer}"),
                     x, getattr(rnn, f"weight_ih_l{layer}").T,
                 )  # fmt: skip
-            if hidden is not None:
-                x = x.addmm_(hidden[layer], getattr(rnn, f"weight_hh_l{layer}").T)
+            if hidden is not None:  # out of place, so that autocast (use_amp) sees it
+                x = torch.addmm(x, hidden[layer], getattr(rnn, f"weight_hh_l{layer}").T)
             x = x.relu_()
             out.append(x)
         y = self.head(x)
@@ -715,8 +715,9 @@ class SPILPolicy(PreTrainedPolicy):
         else:
             z, _, self._hidden = selector(torch.cat([emb, self._plan_constant], dim=-1)[:, None], self._hidden)
             z = z[:, 0]
-        skill = model.decode_skills(z)  # (B, N_h, 7) in the prior's frame, relative to the current pose
-        actions = frame_to_world(skill, state[:, None], cfg.action_frame, self.euler_convention).to(skill.dtype)
+        skill = model.decode_skills(z).float()  # (B, N_h, 7) in the prior's frame, relative to the current pose
+        # float32 actions even under autocast (--policy.use_amp): envs and robots take float32 arrays.
+        actions = frame_to_world(skill, state[:, None], cfg.action_frame, self.euler_convention).float()
         gripper = torch.where(actions[..., 6:] > 0, 1.0, -1.0).to(actions.dtype)  # the code's wrapper: ±1
         return torch.cat([actions[..., :6], gripper], dim=-1)
 
