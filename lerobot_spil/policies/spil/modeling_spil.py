@@ -142,26 +142,29 @@ def load_skill_prior(config: SPILConfig) -> tuple[SkillPriorConfig, SkillGenerat
 # Building blocks.
 
 
-def gather_frames(images: Tensor, index: Tensor, shift_pad: int = 0) -> Tensor:
-    """``images[index]`` mapped from [0, 1] to [-1, 1] (the code's Normalize(0.5, 0.5)), with an optional
-    DrQ-style random shift: replicate-pad by ``shift_pad`` pixels and crop back at a random integer offset,
-    independently per frame (the original RandomShiftsAug, which grid_samples at integer offsets).
+def gather_frames(images: Tensor, index: Tensor | None = None, shift_pad: int = 0, dtype: torch.dtype | None = None) -> Tensor:
+    """``images[index]`` (all frames when ``index`` is None) mapped from [0, 1] to [-1, 1] (the code's
+    Normalize(0.5, 0.5)), with an optional DrQ-style random shift: replicate-pad by ``shift_pad`` pixels and crop
+    back at a random integer offset, independently per frame (the original RandomShiftsAug, which grid_samples at
+    integer offsets). ``dtype``: of the result (bf16 under autocast, so the convolutions need no cast of their own).
 
-    The shift runs frame by frame: each padded frame stays in cache, which on CPU is several times faster
-    than padding the whole batch and gathering crops with advanced indexing. The result is channels-last
-    (NHWC), the layout oneDNN's convolutions run fastest in on CPU (about 2× for forward and backward here).
+    The result is channels-last (NHWC), the layout oneDNN's convolutions run fastest in on CPU (about 2× for
+    forward and backward here). The shift runs frame by frame and normalises each padded frame while it is in
+    cache: several times faster on CPU than padding the whole batch and gathering crops with advanced indexing.
     """
-    if shift_pad == 0:
-        return images[index].contiguous(memory_format=torch.channels_last).mul_(2.0).sub_(1.0)
-    n = index.numel()
+    rows = range(images.shape[0]) if index is None else index.tolist()
     _, c, h, w = images.shape
-    out = torch.empty(n, c, h, w, dtype=images.dtype, device=images.device, memory_format=torch.channels_last)
+    out = torch.empty(len(rows), c, h, w, dtype=dtype or images.dtype, device=images.device,
+                      memory_format=torch.channels_last)  # fmt: skip
+    if shift_pad == 0:
+        return torch.sub((images if index is None else images[index]) * 2.0, 1.0, out=out)
+    n = len(rows)
     offsets = torch.randint(0, 2 * shift_pad + 1, (n, 2)).tolist()
     pads = (shift_pad,) * 4
-    for k, (i, (dy, dx)) in enumerate(zip(index.tolist(), offsets, strict=True)):
-        padded = F.pad(images[i : i + 1], pads, mode="replicate")
+    for k, (i, (dy, dx)) in enumerate(zip(rows, offsets, strict=True)):
+        padded = F.pad(images[i : i + 1], pads, mode="replicate").mul_(2.0).sub_(1.0)
         out[k] = padded[0, :, dy : dy + h, dx : dx + w]
-    return out.mul_(2.0).sub_(1.0)
+    return out
 
 
 class SpatialSoftmax(nn.Module):
@@ -411,11 +414,12 @@ class SPIL(nn.Module):
     def encode_observations(self, static: Tensor, gripper: Tensor, index: Tensor | None = None, augment: bool = False) -> Tensor:
         """Perceptual embeddings (N, 128) of the frames ``index`` of (M, C, H, W) images in [0, 1] (all frames
         when ``index`` is None); with ``augment`` each frame is randomly shifted (training)."""
-        if index is None:
-            index = torch.arange(static.shape[0], device=static.device)
         cfg = self.config
-        static = gather_frames(static, index, cfg.static_shift_pad if augment else 0)
-        gripper = gather_frames(gripper, index, cfg.gripper_shift_pad if augment else 0)
+        device_type = static.device.type
+        # Under autocast (--policy.use_amp) the frames are written in its dtype directly (one pass less).
+        dtype = torch.get_autocast_dtype(device_type) if torch.is_autocast_enabled(device_type) else None
+        static = gather_frames(static, index, cfg.static_shift_pad if augment else 0, dtype)
+        gripper = gather_frames(gripper, index, cfg.gripper_shift_pad if augment else 0, dtype)
         return torch.cat([self.static_encoder(static), self.gripper_encoder(gripper)], dim=-1)
 
     def decode_skills(self, z: Tensor) -> Tensor:
