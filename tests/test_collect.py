@@ -20,7 +20,7 @@ from lerobot_spil.datasets.collect import PlayConfig, main, parse_args, play_act
 from lerobot_spil.envs.calvin.expert import ScriptedExpert
 from lerobot_spil.envs.calvin.instructions import InstructionTable
 from lerobot_spil.envs.calvin.sim import CalvinSim
-from lerobot_spil.envs.calvin.tasks import TaskOracle
+from lerobot_spil.envs.calvin.tasks import TASK_NAMES, TaskOracle
 
 REPO = "local/collect_test"
 
@@ -80,6 +80,49 @@ def test_cli_validation():
         parse_args(["--frames", "10", "--repo-id", REPO, "--root", "/tmp/x", "--lang-fraction", "2"])
     cfg = parse_args(["--scene", "a,B", "--frames", "10", "--repo-id", REPO, "--root", "/tmp/x", "--no-videos"])
     assert cfg.scenes == ("A", "B") and not cfg.use_videos and cfg.lang_fraction == 0.01
+
+
+def test_tasks_option_restricts_play_and_is_validated(capsys):
+    """``--tasks``: play carries out only the named tasks (physics only), and a bad name is a clear error."""
+    cfg = parse_args(["--frames", "10", "--repo-id", REPO, "--root", "/tmp/x", "--tasks", "open_drawer, close_drawer"])
+    assert cfg.tasks == ("open_drawer", "close_drawer")
+    assert parse_args(["--frames", "10", "--repo-id", REPO, "--root", "/tmp/x"]).tasks == TASK_NAMES
+    with pytest.raises(SystemExit):
+        parse_args(["--frames", "10", "--repo-id", REPO, "--root", "/tmp/x", "--tasks", "open_drawer,open_door"])
+    err = capsys.readouterr().err
+    assert "open_door" in err and "close_drawer" in err and "turn_on_led" in err  # names the bad one, lists the valid
+
+    sim = CalvinSim("D", render=False)
+    rng = np.random.default_rng(2)
+    config = PlayConfig()
+    random_start(sim, rng, config.block_jitter)
+    counts = Counter()
+    actions = play_actions(ScriptedExpert(sim, config.expert, seed=2), rng, config, counts, cfg.tasks)
+    oracle, infos, scene = TaskOracle(), [sim.get_info()], [sim.scene_obs()]
+    for _ in range(600):
+        sim.step(next(actions))
+        infos.append(sim.get_info())
+        scene.append(sim.scene_obs())
+    done = set()
+    for a, b in zip(infos[:-60:30], infos[60::30], strict=False):
+        done |= oracle.completed(a, b)
+    scene = np.array(scene)
+    assert set(counts) == {"open_drawer", "close_drawer"} and min(counts.values()) >= 2, counts  # they alternate
+    assert done == {"open_drawer", "close_drawer"}, done
+    # nothing else in the scene moved: slider, button, switch, lights and blocks stay where they were
+    still = np.delete(scene, 1, axis=1)  # scene_obs[1] is the drawer
+    assert np.abs(still - still[0]).max() < 0.01, np.abs(still - still[0]).max(0)
+
+
+@pytest.mark.slow
+def test_collector_labels_only_the_requested_tasks(tmp_path):
+    """The collector with ``--tasks``: every language episode is one of them; the card says so."""
+    root = tmp_path / "play"
+    assert main(["--scene", "D", "--frames", "600", "--episode-frames", "300", "--tasks", "open_drawer,close_drawer",
+                 "--repo-id", REPO, "--root", str(root), "--lang-fraction", "0.1", "--no-videos",
+                 "--static-size", "16", "--gripper-size", "16", "--seed", "1"]) == 0  # fmt: skip
+    language = schema.load_language_records(root)
+    assert len(language) >= 10 and {r.task_id for r in language} == {"open_drawer", "close_drawer"}
 
 
 def _replayed_oracle(sim: CalvinSim, oracle: TaskOracle, states: np.ndarray, env_states: np.ndarray) -> set[str]:

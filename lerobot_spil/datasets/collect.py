@@ -14,6 +14,9 @@ interrupted run with the episodes an uninterrupted run would have written. Stopp
 leaves a dataset that loads and holds every finished episode; a hard kill loses at most the episodes after the
 writer's last checkpoint (``--checkpoint-every``), and ``--resume`` rolls back to it.
 
+``--tasks`` restricts play and labels to some tasks (a single-task sanity check plays e.g.
+``open_drawer,close_drawer``, so that each task's precondition comes back after the other).
+
 Example::
 
     lerobot-spil-collect --scene D --frames 50000 --repo-id local/calvin_d --root data/calvin_d
@@ -38,7 +41,7 @@ from lerobot_spil.datasets.writer import DatasetCardFacts, DatasetWriteInterrupt
 from lerobot_spil.envs.calvin.chains import check_scene, initial_condition_to_obs, initial_scene_states
 from lerobot_spil.envs.calvin.expert import ExpertConfig, ScriptedExpert, TaskNotFeasible
 from lerobot_spil.envs.calvin.instructions import InstructionTable
-from lerobot_spil.envs.calvin.tasks import TASK_NAMES, TaskOracle
+from lerobot_spil.envs.calvin.tasks import TASK_NAMES, TaskOracle, check_task_names
 
 logger = logging.getLogger(__name__)
 
@@ -93,13 +96,13 @@ def random_start(sim, rng: np.random.Generator, block_jitter: float) -> None:
 
 
 def play_actions(expert: ScriptedExpert, rng: np.random.Generator, config: PlayConfig,
-                 task_counts: Counter) -> Iterator[np.ndarray]:
+                 task_counts: Counter, tasks: Sequence[str] = TASK_NAMES) -> Iterator[np.ndarray]:
     """An endless stream of play actions: random feasible tasks with pauses and free motions in between.
 
-    Tasks are drawn without replacement with weights 1 / (1 + times tried), so rare tasks come up as often as
-    the scene allows; ``task_counts`` is updated with every task started.
+    Tasks (of ``tasks``, default all 34) are drawn without replacement with weights 1 / (1 + times tried), so
+    rare tasks come up as often as the scene allows; ``task_counts`` is updated with every task started.
     """
-    names = list(TASK_NAMES)
+    names = check_task_names(tasks)
     while True:
         if rng.random() < config.pause_prob:
             yield from expert.wait(int(rng.integers(*config.pause_steps)))
@@ -137,6 +140,7 @@ class CollectConfig:
     repo_id: str
     root: Path
     lang_fraction: float = 0.01
+    tasks: tuple[str, ...] = TASK_NAMES  # tasks played and labelled (e.g. one easy task for a sanity check)
     seed: int = 0
     episode_frames: int = 1800
     use_videos: bool = True
@@ -151,6 +155,9 @@ class CollectConfig:
 
     def __post_init__(self):
         self.scenes = tuple(check_scene(s) for s in self.scenes)
+        if not self.tasks:
+            raise ValueError("--tasks must name at least one task")
+        self.tasks = tuple(check_task_names(self.tasks, what="--tasks"))
         if self.frames < 1:
             raise ValueError(f"--frames must be >= 1, got {self.frames}")
         if self.episode_frames < 2:
@@ -205,7 +212,7 @@ class Collector:
         rng = np.random.default_rng([cfg.seed, episode])
         random_start(sim, rng, cfg.play.block_jitter)
         expert = ScriptedExpert(sim, cfg.play.expert, seed=int(rng.integers(2**63)))
-        actions = play_actions(expert, rng, cfg.play, self.task_counts)
+        actions = play_actions(expert, rng, cfg.play, self.task_counts, cfg.tasks)
         writer.start_play_episode(source=f"mujoco:{scene}:seed={cfg.seed}:episode={episode}", source_start=0,
                                   scene=scene)
         frames, infos = [], []
@@ -229,7 +236,7 @@ class Collector:
                                 frames: list[dict], infos: list[dict], scene: str) -> int:
         """Annotate a finished play episode and write each chosen window as a language episode."""
         rng = np.random.default_rng([self.config.seed, episode, 1])
-        chosen = self.annotator.annotate_episode(infos, self.oracle.completed, rng)
+        chosen = self.annotator.annotate_episode(infos, self.oracle.completed, rng, self.config.tasks)
         for cand in chosen:
             instruction = self.instructions.sample(cand.task, rng)
             writer.write_language_episode(
@@ -289,6 +296,7 @@ class Collector:
                 f"{cfg.episode_frames} frames. Language fraction {cfg.lang_fraction} of 64-frame window starts "
                 f"(CALVIN's automatic annotation), measured {self.annotator.fraction:.4f} "
                 f"({self.annotator.labelled} language episodes)."
+                + ("" if cfg.tasks == TASK_NAMES else f" Play and labels restricted to {', '.join(cfg.tasks)}.")
             ),
             tags=["calvin", "mujoco", "play", *[f"scene-{s}" for s in cfg.scenes]],
         )
@@ -308,6 +316,8 @@ def parse_args(argv: Sequence[str] | None = None) -> CollectConfig:
     p.add_argument("--repo-id", required=True, help="dataset id, e.g. local/calvin_d")
     p.add_argument("--root", type=Path, required=True, help="dataset folder")
     p.add_argument("--lang-fraction", type=float, default=0.01, help="share of 64-frame window starts labelled")
+    p.add_argument("--tasks", default="all",
+                   help="comma-separated task names to play and label (e.g. open_drawer,close_drawer), or 'all'")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--episode-frames", type=int, default=1800, help="frames per play episode (60 s at 30 fps)")
     p.add_argument("--no-videos", action="store_true", help="store the cameras as PNG instead of MP4")
@@ -327,7 +337,9 @@ def parse_args(argv: Sequence[str] | None = None) -> CollectConfig:
                                               path_variation=0.01))
         return CollectConfig(
             scenes=tuple(args.scene.split(",")), frames=args.frames, repo_id=args.repo_id, root=args.root,
-            lang_fraction=args.lang_fraction, seed=args.seed, episode_frames=args.episode_frames,
+            lang_fraction=args.lang_fraction, seed=args.seed,
+            tasks=TASK_NAMES if args.tasks == "all" else tuple(t.strip() for t in args.tasks.split(",") if t.strip()),
+            episode_frames=args.episode_frames,
             use_videos=not args.no_videos, static_size=args.static_size, gripper_size=args.gripper_size,
             resume=args.resume, push_to_hub=args.push_to_hub, private=args.private,
             checkpoint_every=args.checkpoint_every, image_writer_threads=args.image_writer_threads, play=play,
