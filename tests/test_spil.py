@@ -236,6 +236,7 @@ def test_bad_priors_give_clear_errors(prior_dir, tmp_path):
         ({"skill_regularizer": "l2"}, "skill_regularizer"),
         ({"gamma_1": -1.0}, "gamma_1"),
         ({"plan_transformer_heads": 7}, "divisible by plan_transformer_heads=7"),
+        ({"clip_last_windows": -1}, "clip_last_windows must be >= 0"),
     ],
 )
 def test_config_validation(overrides, message):
@@ -358,3 +359,23 @@ def test_bf16_autocast_trains_and_acts_in_float32(prior_dir):
     with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
         actions = torch.stack([policy.select_action(observation()) for _ in range(3 * policy.skill_horizon)])
     assert actions.dtype == torch.float32 and set(actions[..., 6].flatten().tolist()) <= {-1.0, 1.0}
+
+
+def test_contrastive_loss_uses_the_last_windows_of_each_language_episode(prior_dir):
+    """clip_last_windows = N: only language windows among their episode's last N starts (≤ min + N − 1 real
+    frames before the padding) join the contrastive loss, as the code's aux_lang_loss_window; 0 takes all."""
+    batch = window_batch(1, 4)
+    real = torch.tensor([WINDOW, WINDOW, 7, 6, 8])  # play window, then four language windows
+    batch["action_is_pad"] = torch.arange(WINDOW)[None] >= real[:, None]
+    counts = {}
+    for n in (0, 2):
+        policy = make_policy(prior_dir, min_window_size=6, clip_last_windows=n)
+        _, logs = policy.forward(batch)
+        counts[n] = logs["clip_windows"]
+    assert counts == {0: 4, 2: 2}  # 7 and 6 real frames are within min + 2 − 1 = 7; 10 and 8 are not
+    batch["action_is_pad"][1:] = False  # no language window near its episode's end: loss 0, still trains
+    policy = make_policy(prior_dir, min_window_size=6, clip_last_windows=2)
+    loss, logs = policy.forward(batch)
+    loss.backward()
+    assert logs["clip_windows"] == 0 and logs["clip_loss"] == 0.0
+    assert all(p.grad is not None for p in policy.model.vision_language.parameters())

@@ -126,6 +126,10 @@ class SPILConfig(PreTrainedConfig):
     kl_beta: float = 5e-4  # plan KL weight β (paper: 5e-4 D→D, 1e-4 ABC→D)
     kl_balancing_mix: float = 0.8  # α in α·KL(sg(q)‖p) + (1−α)·KL(q‖sg(p)) (code: 0.8)
     clip_beta: float = 0.01  # contrastive vision–language loss weight (code run scripts: 0.01)
+    # The contrastive loss uses only language windows among the last N window starts of their language episode
+    # (HULC/SPIL's aux_lang_loss_window = 8: those windows hold the task's completion). 0 uses every language
+    # window. Read from action_is_pad: such a window has at most min_window_size + N − 1 real frames.
+    clip_last_windows: int = 8
     pose_loss_weight: float = 0.85  # Huber loss on the 6 pose dims (code: 0.85)
     gripper_loss_weight: float = 0.15  # hinge loss on the gripper dim (code: 0.15)
     huber_delta: float = 1.0
@@ -173,6 +177,8 @@ class SPILConfig(PreTrainedConfig):
         for name in ("static_shift_pad", "gripper_shift_pad"):
             if getattr(self, name) < 0:
                 raise ValueError(f"`{name}` must be >= 0 pixels, got {getattr(self, name)}")
+        if self.clip_last_windows < 0:
+            raise ValueError(f"clip_last_windows must be >= 0 (0: every language window), got {self.clip_last_windows}")
         for name in ("gamma_1", "gamma_2", "kl_beta", "clip_beta", "pose_loss_weight", "gripper_loss_weight"):
             if getattr(self, name) < 0:
                 raise ValueError(f"`{name}` must be >= 0, got {getattr(self, name)}")

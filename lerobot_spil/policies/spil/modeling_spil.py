@@ -283,7 +283,10 @@ class VisionLanguageProjection(nn.Module):
         self.logit_scale = nn.Parameter(torch.tensor(math.log(1 / 0.07)))
 
     def forward(self, seq_feat: Tensor, lang_goal: Tensor) -> Tensor:
-        """Symmetric InfoNCE over the language windows of the batch (matching pairs on the diagonal)."""
+        """Symmetric InfoNCE over the given language windows (matching pairs on the diagonal); 0 for none, with
+        every parameter still in the graph (DDP)."""
+        if len(seq_feat) == 0:
+            return 0.0 * sum(p.sum() for p in self.parameters())
         v = F.normalize(self.vision(seq_feat), dim=-1)
         t = F.normalize(self.language(lang_goal), dim=-1)
         logits = self.logit_scale.exp() * v @ t.T
@@ -637,10 +640,12 @@ class SPILPolicy(PreTrainedPolicy):
                 "plan_kl": plan_kl.item(), "language_windows": int(is_lang.sum())}  # fmt: skip
 
         if lang_goal is not None:
-            # HULC's contrastive vision–language loss on the language windows.
-            clip_loss = model.vision_language(seq_feat[is_lang], lang_goal)
+            # HULC's contrastive vision–language loss on the language windows (by default the last ones of each
+            # language episode only, as the code's aux_lang_loss_window).
+            for_clip = self._clip_windows(batch, is_lang, b, t)
+            clip_loss = model.vision_language(seq_feat[is_lang][for_clip], lang_goal[for_clip])
             loss = loss + cfg.clip_beta * clip_loss
-            logs["clip_loss"] = clip_loss.item()
+            logs["clip_loss"], logs["clip_windows"] = clip_loss.item(), int(for_clip.sum())
             if model.base_skill_selector is not None:
                 lang = is_lang.nonzero().squeeze(1)
                 skill_loss, cat_loss = self._base_skill_terms(
@@ -660,6 +665,17 @@ class SPILPolicy(PreTrainedPolicy):
             loss = loss + 0.0 * sum(p.sum() for m in unused for p in m.parameters())
         logs["loss"] = loss.item()
         return loss, logs
+
+    def _clip_windows(self, batch: dict, is_lang: Tensor, batch_size: int, window: int) -> Tensor:
+        """Which language windows (a mask over them) join the contrastive loss: with ``clip_last_windows`` = N,
+        those starting among the last N starts of their episode, i.e. holding ≤ min_window_size + N − 1 real
+        frames (the rest of the window is padding past the episode end)."""
+        n = self.config.clip_last_windows
+        if n == 0:
+            return torch.ones(int(is_lang.sum()), dtype=torch.bool, device=is_lang.device)
+        pad = batch.get(f"{ACTION}_is_pad")
+        real = torch.full((batch_size,), window, device=is_lang.device) if pad is None else (~pad.bool()).sum(1)
+        return (real <= self.config.min_window_size + n - 1)[is_lang]
 
     def _base_skill_terms(
         self, skill_emb: Tensor, sentence: Tensor, z_mu: Tensor, z_scale: Tensor | None, z: Tensor, skill_valid: Tensor
