@@ -133,3 +133,15 @@ def test_overfitting_a_few_windows_cuts_the_action_loss_by_90_percent(tmp_path):
         optimizer.step()
     end = action_loss()
     assert end <= 0.1 * start, f"action loss {start:.4f} -> {end:.4f}"
+
+
+@pytest.mark.slow
+def test_lerobot_train_with_bf16_autocast(workdir):
+    """--policy.use_amp=true on CPU: lerobot-train's Accelerator runs the forward in bf16 autocast; the weights
+    stay float32 and keep learning."""
+    result = _run([str(BIN / "lerobot-train"), *_train_args(workdir, "amp", 4), "--policy.use_amp=true"], workdir)
+    assert "use_amp': True" in result.stdout + result.stderr
+    ckpt = workdir / "amp" / "checkpoints"
+    early, late = (load_file(ckpt / s / "pretrained_model" / "model.safetensors") for s in ("000002", "000004"))
+    assert {t.dtype for t in late.values() if t.is_floating_point()} == {torch.float32}
+    assert any(not torch.equal(early[k], late[k]) for k in late)
