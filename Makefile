@@ -43,6 +43,7 @@ test-fast: $(STAMP)
 	PATH=$(CURDIR)/$(BIN):$$PATH $(BIN)/python -m pytest -q -m "not slow" tests
 
 bench: $(STAMP)
+	$(BIN)/pip install -q -e '.[test,bench]'
 	PATH=$(CURDIR)/$(BIN):$$PATH bash benchmarks/run_all.sh
 
 clean:
