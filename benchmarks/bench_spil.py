@@ -11,7 +11,8 @@ Measures, each in its own subprocess (so peak memory is per configuration):
 
 Baselines measured in the same run on the same inputs: ACT (``pretrained_backbone_weights=None``, both
 cameras, one observation frame + a 32-action chunk per window, ``n_action_steps=5`` at inference) and
-Diffusion (static camera only, as it rejects cameras of different shapes; needs ``lerobot[diffusers-dep]``).
+Diffusion (static camera only, as it rejects cameras of different shapes; random ResNet-18 weights with group
+norm; needs the ``bench`` extra, ``pip install -e '.[bench]'``).
 The original SPIL model's figures on a 2-core CPU (ARCHITECTURE.md "Timing": 1.55 s/step at 8+8, 5.8 s at
 32+32 with jemalloc, 2.9 ms/action, 5.3 GB at 32+32) are printed as the reference ratios; they were not
 measured on this machine, so compare them with care (machine load is printed).
@@ -76,7 +77,8 @@ def _build(policy: str, workdir: Path):
     from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
 
     cfg = DiffusionConfig(input_features=inputs, output_features=outputs, device="cpu", horizon=WINDOW,
-                          n_action_steps=5, crop_shape=(184, 184))  # fmt: skip
+                          n_action_steps=5, crop_shape=(184, 184), pretrained_backbone_weights=None,
+                          use_group_norm=True)  # fmt: skip  (random weights, no download; group norm as without them)
     torch.manual_seed(0)
     return DiffusionPolicy(cfg), cfg
 
@@ -152,8 +154,10 @@ def worker(policy: str, mode: str, n: int, steps: int, threads: int, workdir: Pa
         return {"step_s": step_s, "windows_per_s": 2 * n / step_s, "peak_gb": peak_gb}
     model.eval()
     obs = _observation(policy)
+    if policy == "diffusion":  # 100 denoising steps per 5-action chunk (LeRobot's default): seconds per chunk
+        steps = min(steps, 10)
     with torch.inference_mode(), autocast():
-        for _ in range(30):
+        for _ in range(30 if policy != "diffusion" else 5):  # warm-up: one replanning cycle (one chunk)
             model.select_action(obs)
         model.reset()
         t0 = time.perf_counter()
