@@ -1,0 +1,32 @@
+# SPIL for the single-task sanity check on a 2-core CPU (examples/sanity_single_task.sh): the demo-size
+# network (spil_demo_cpu.yaml) on 64x64 static and 48x48 gripper images, with the random-shift augmentation
+# scaled to those sizes (the paper's 10 px of 200 and 4 px of 84).
+#   lerobot-train --config_path=configs/policy/spil_sanity_cpu.yaml --policy.skill_prior_path=... --dataset.repo_id=... --dataset.root=...
+policy:
+  type: spil
+  max_window_size: 16
+  min_window_size: 10
+  static_shift_pad: 3
+  gripper_shift_pad: 2
+  visual_features: 32
+  goal_hidden_dim: 128
+  plan_transformer_feedforward: 128
+  plan_sequence_features: 256
+  plan_proposal_hidden_dim: 128
+  skill_selector_hidden_dim: 128
+  base_skill_selector_hidden_dim: 64
+  language_encoder_hidden_dim: 128
+  language_encoder_dim: 64
+  optimizer_lr: 0.001
+  replan_every: 15        # 3 skills: the selector RNN is trained on windows of 2-4 skills (16 frames)
+  push_to_hub: false
+  device: cpu
+batch_size: 16
+steps: 2000
+save_freq: 2000
+log_freq: 50
+num_workers: 1          # decodes the next batch's PNG frames while this one trains
+env_eval_freq: 0
+seed: 0
+wandb:
+  enable: false
