@@ -13,8 +13,8 @@ PLAY_TASKS=${SANITY_PLAY_TASKS:-$TASK}
 FRAMES=${SANITY_FRAMES:-6000}
 EPISODE_FRAMES=${SANITY_EPISODE_FRAMES:-100}
 NOISE=${SANITY_ACTION_NOISE:-0.05}  # expert action noise (the collector's default 0.15 is play-like but slow to fit)
-PRIOR_STEPS=${SANITY_PRIOR_STEPS:-400}
-SPIL_STEPS=${SANITY_SPIL_STEPS:-2000}
+PRIOR_STEPS=${SANITY_PRIOR_STEPS:-600}
+SPIL_STEPS=${SANITY_SPIL_STEPS:-1600}
 EPISODES=${SANITY_EPISODES:-20}
 STATIC=64   # static camera, px (the encoder's spatial softmax needs >= 64 for a 4x4 map)
 GRIPPER=48  # gripper camera, px (NatureCNN needs >= 36)
@@ -30,7 +30,7 @@ lerobot-spil-collect --scene D --frames "$FRAMES" --episode-frames "$EPISODE_FRA
 echo "   collect: ${SECONDS}s"
 
 echo "== 2/5 stage 1: skill prior"
-lerobot-train --config_path=configs/policy/skill_prior_demo_cpu.yaml --dataset.repo_id="local/calvin_d_$TASK" \
+lerobot-train --config_path=configs/policy/skill_prior_sanity_cpu.yaml --dataset.repo_id="local/calvin_d_$TASK" \
   --dataset.root="$DATA" --steps="$PRIOR_STEPS" --save_freq="$PRIOR_STEPS" --output_dir="$OUT/prior" \
   --job_name=sanity_prior
 PRIOR=$OUT/prior/checkpoints/last/pretrained_model

@@ -22,8 +22,8 @@ policy:
   push_to_hub: false
   device: cpu
 batch_size: 16
-steps: 2000
-save_freq: 2000
+steps: 1600
+save_freq: 1600
 log_freq: 50
 num_workers: 1          # decodes the next batch's PNG frames while this one trains
 env_eval_freq: 0
