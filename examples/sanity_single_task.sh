@@ -5,7 +5,9 @@
 # Play episodes are short (100 frames) and start from CALVIN's initial states, as the evaluation does: half of
 # them start with the drawer closed and open it; in the others the expert can only move freely.
 # The "untrained" policy is the same SPIL config after 1 optimiser step on the same data and prior.
-# On a 2-core CPU with the defaults: about 30 minutes (see the README for the measured numbers).
+# Measured on the 2-core CPU with these defaults (2026-12-14): 23 min 37 s in all; success 1/20 (5%) trained vs
+# 0/20 untrained, and 1/20 after resuming the SPIL run to 3000 steps. Not yet the clear margin the check asks for:
+# the policy reaches the drawer front but rarely hooks the handle (SANITY_SPIL_STEPS and a GPU are the next knobs).
 set -euo pipefail
 OUT=${SANITY_OUT:-outputs/sanity_open_drawer}
 TASK=${SANITY_TASK:-open_drawer}
