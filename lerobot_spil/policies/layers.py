@@ -64,14 +64,14 @@ class _ReLURecurrence(torch.autograd.Function):
 class ReLURNN(nn.RNN):
     """The batch-first ReLU Elman RNN (``nn.RNN(nonlinearity="relu")``, same parameters and state dict) with a
     faster CPU training path: each layer's input projection runs as one matmul over all steps and the recurrence
-    as :class:`_ReLURecurrence`. Other devices (cuDNN) use ``nn.RNN`` itself."""
+    as :class:`_ReLURecurrence`. Other devices (cuDNN) and inference use ``nn.RNN`` itself."""
 
     def __init__(self, input_size: int, hidden_size: int, num_layers: int):
         super().__init__(input_size, hidden_size, num_layers, nonlinearity="relu", batch_first=True)
 
     def forward(self, x: Tensor, hx: Tensor | None = None) -> tuple[Tensor, Tensor]:
-        if x.device.type != "cpu" or x.ndim != 3 or self.dropout:
-            return super().forward(x, hx)
+        if x.device.type != "cpu" or x.ndim != 3 or self.dropout or not torch.is_grad_enabled():
+            return super().forward(x, hx)  # cuDNN, or no backward to speed up (torch's fused loop is faster then)
         batch = x.shape[0]
         if hx is None:
             hx = x.new_zeros(self.num_layers, batch, self.hidden_size)
