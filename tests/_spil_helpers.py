@@ -182,3 +182,23 @@ def observation(task: str = "open the drawer", seed: int = 0, batch: int = 1) ->
         "task": [task] * batch,
         OBS_LANGUAGE_EMBEDDING: sentence_vector(task).expand(batch, EMB).clone(),
     }
+
+
+def eval_action_loss(policy, batch: dict) -> float:
+    """The action loss in eval mode (no truncation, no shifts, the plan's mode)."""
+    policy.eval()
+    with torch.no_grad():
+        return policy.forward(batch)[1]["action_loss"]
+
+
+def overfit(policy, batch: dict, steps: int, lr: float = 3e-3) -> tuple[float, float]:
+    """Adam on one fixed batch for ``steps`` steps; the eval-mode action loss before and after."""
+    optimizer = torch.optim.Adam(policy.get_optim_params(), lr)
+    start = eval_action_loss(policy, batch)
+    policy.train()
+    for _ in range(steps):
+        loss, _ = policy.forward(batch)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    return start, eval_action_loss(policy, batch)

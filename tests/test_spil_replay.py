@@ -23,7 +23,7 @@ from lerobot_spil.envs.calvin.sim import CalvinSim
 from lerobot_spil.language import OBS_LANGUAGE_EMBEDDING
 
 from _spil_helpers import (  # noqa: F401
-    IMAGE, STATIC, one_thread, save_prior, sentence_vector, skill_windows, tiny_spil_config,
+    IMAGE, STATIC, one_thread, overfit, save_prior, sentence_vector, skill_windows, tiny_spil_config,
 )  # fmt: skip
 
 REPO = "local/spil_replay"
@@ -104,13 +104,6 @@ def _policy_replays(policy, sim: CalvinSim, episodes: list[dict]) -> list[tuple[
     return out
 
 
-def _eval_action_loss(policy, batch: dict) -> float:
-    """The action loss in eval mode (no truncation, no shifts, the plan's mode)."""
-    policy.eval()
-    with torch.no_grad():
-        return policy.forward(batch)[1]["action_loss"]
-
-
 def test_overfit_policy_replayed_from_recorded_states_reproduces_the_first_skills(language_windows, tmp_path):
     """Two references per episode: the recorded TCP path, and the path the recorded actions themselves take
     when replayed open loop from the same reset (a reset from robot_obs/scene_obs zeroes the velocities and
@@ -131,15 +124,7 @@ def test_overfit_policy_replayed_from_recorded_states_reproduces_the_first_skill
     try:
         reference = [_replay(sim, ep, lambda t, obs, a=ep["actions"]: a[t])[0] for ep in episodes]
         untrained = _policy_replays(policy, sim, episodes)
-        loss_start = _eval_action_loss(policy, batch)
-        optimizer = torch.optim.Adam(policy.get_optim_params(), 3e-3)
-        policy.train()
-        for _ in range(400):
-            loss, _ = policy.forward(batch)
-            optimizer.zero_grad()
-            loss.backward()
-            optimizer.step()
-        loss_end = _eval_action_loss(policy, batch)
+        loss_start, loss_end = overfit(policy, batch, steps=400)
         trained = _policy_replays(policy, sim, episodes)
     finally:
         sim.close()

@@ -14,7 +14,7 @@ from safetensors.torch import load_file
 
 from lerobot_spil.datasets.synthetic import make_synthetic_play_dataset
 
-from _spil_helpers import one_thread, save_prior, skill_windows, tiny_spil_config, window_batch  # noqa: F401
+from _spil_helpers import one_thread, overfit, save_prior, skill_windows, tiny_spil_config, window_batch  # noqa: F401
 
 BIN = Path(sys.executable).parent
 TINY_POLICY = {  # the test-sized network of _spil_helpers.tiny_spil_config, as a preset file
@@ -117,21 +117,7 @@ def test_overfitting_a_few_windows_cuts_the_action_loss_by_90_percent(tmp_path):
     prior = save_prior(tmp_path / "prior", train_steps=300, windows=skill_windows(batch))
     torch.manual_seed(0)
     policy = SPILPolicy(tiny_spil_config(prior, min_window_size=10, plan_transformer_dropout=0.0))
-    optimizer = torch.optim.Adam(policy.get_optim_params(), 3e-3)
-
-    def action_loss() -> float:
-        policy.eval()
-        with torch.no_grad():
-            return policy.forward(batch)[1]["action_loss"]
-
-    start = action_loss()
-    policy.train()
-    for _ in range(150):
-        loss, _ = policy.forward(batch)
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
-    end = action_loss()
+    start, end = overfit(policy, batch, steps=150)
     assert end <= 0.1 * start, f"action loss {start:.4f} -> {end:.4f}"
 
 
