@@ -152,13 +152,12 @@ def gather_frames(images: Tensor, index: Tensor | None = None, shift_pad: int = 
     forward and backward here). The shift runs frame by frame and normalises each padded frame while it is in
     cache: several times faster on CPU than padding the whole batch and gathering crops with advanced indexing.
     """
-    rows = range(images.shape[0]) if index is None else index.tolist()
-    _, c, h, w = images.shape
-    out = torch.empty(len(rows), c, h, w, dtype=dtype or images.dtype, device=images.device,
-                      memory_format=torch.channels_last)  # fmt: skip
+    m, c, h, w = images.shape
+    n = m if index is None else index.numel()
+    out = torch.empty(n, c, h, w, dtype=dtype or images.dtype, device=images.device, memory_format=torch.channels_last)
     if shift_pad == 0:
         return torch.sub((images if index is None else images[index]) * 2.0, 1.0, out=out)
-    n = len(rows)
+    rows = range(m) if index is None else index.tolist()
     offsets = torch.randint(0, 2 * shift_pad + 1, (n, 2)).tolist()
     pads = (shift_pad,) * 4
     for k, (i, (dy, dx)) in enumerate(zip(rows, offsets, strict=True)):
