@@ -6,7 +6,7 @@ from unittest import mock
 
 import pytest
 import torch
-from lerobot.configs import PreTrainedConfig
+from lerobot.configs import FeatureType, PolicyFeature, PreTrainedConfig
 from lerobot.policies.factory import get_policy_class
 
 from lerobot_spil.action_frames import tcp_to_world
@@ -237,6 +237,8 @@ def test_bad_priors_give_clear_errors(prior_dir, tmp_path):
         ({"gamma_1": -1.0}, "gamma_1"),
         ({"plan_transformer_heads": 7}, "divisible by plan_transformer_heads=7"),
         ({"clip_last_windows": -1}, "clip_last_windows must be >= 0"),
+        ({"state_features": -2}, "state_features"),
+        ({"state_features": 4}, r"132-d perceptual embedding \(2 × visual_features \+ state_features\)"),
     ],
 )
 def test_config_validation(overrides, message):
@@ -379,3 +381,45 @@ def test_contrastive_loss_uses_the_last_windows_of_each_language_episode(prior_d
     loss.backward()
     assert logs["clip_windows"] == 0 and logs["clip_loss"] == 0.0
     assert all(p.grad is not None for p in policy.model.vision_language.parameters())
+
+
+def test_state_input_is_normalised_with_the_dataset_stats_and_steers_the_actions(prior_dir, tmp_path):
+    mean, std = torch.arange(15.0) / 10, torch.full((15,), 0.5)
+    torch.manual_seed(0)
+    policy = SPILPolicy(tiny_spil_config(prior_dir, state_features=8), dataset_stats={"observation.state": {"mean": mean, "std": std}})
+    assert policy.config.perceptual_dim == 24
+    encoder = policy.model.state_encoder
+    assert torch.equal(encoder.mean, mean[[0, 1, 2, 6]]) and torch.equal(encoder.std, std[[0, 1, 2, 6]])
+    # Training: the state reaches the encoder (gradients) and the loss depends on it.
+    batch = window_batch(2, 2)
+    policy.train()
+    loss, _ = policy.forward(batch)
+    loss.backward()
+    assert encoder.head[0].weight.grad.abs().sum() > 0
+    policy.eval()
+    moved = dict(batch, **{"observation.state": batch["observation.state"] + 0.3})
+    assert policy.forward(batch)[0] != policy.forward(moved)[0]
+    # Inference: same images, another TCP pose → only the state part of the embedding moves; a checkpoint keeps
+    # the normalisation and acts identically.
+    obs = observation()
+    far = dict(obs, **{"observation.state": obs["observation.state"] + torch.tensor([0.2, -0.2, 0.1, 0, 0, 0, 0.04] + [0] * 8)})
+    with torch.no_grad():
+        (near_emb, _), (far_emb, _) = policy._observation_step(obs), policy._observation_step(far)
+    assert torch.equal(near_emb[:, :16], far_emb[:, :16])
+    assert (near_emb[:, 16:] - far_emb[:, 16:]).abs().max() > 0.05
+    policy.save_pretrained(tmp_path / "spil")
+    loaded = SPILPolicy.from_pretrained(tmp_path / "spil")
+    assert torch.equal(loaded.model.state_encoder.mean, encoder.mean)
+    actions = []
+    for p in (policy, loaded):
+        p.reset()
+        torch.manual_seed(1)
+        actions.append(p.select_action(far))
+    assert torch.equal(actions[0], actions[1])
+
+
+def test_state_input_needs_the_gripper_width(prior_dir):
+    features = tiny_spil_config(None)
+    short = {**features.input_features, "observation.state": PolicyFeature(FeatureType.STATE, (6,))}
+    with pytest.raises(ValueError, match=r"state_features=8 reads the gripper width at observation.state\[6\]"):
+        SPILPolicy(tiny_spil_config(prior_dir, state_features=8, input_features=short))

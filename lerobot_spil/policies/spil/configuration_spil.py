@@ -83,6 +83,12 @@ class SPILConfig(PreTrainedConfig):
 
     # Encoder f_Φ (HULC).
     visual_features: int = 64  # per camera; perceptual embedding = 2 × 64 = 128
+    # Proprioceptive input (HULC's optional proprio encoder; off in the paper and in the original SPIL runs,
+    # whose encoder sees images only): > 0 adds this many features computed from the robot state (TCP position
+    # and gripper width normalised with the dataset's mean/std, sin/cos of the TCP Euler angles) to the
+    # perceptual embedding. 0 = images only (paper). The single-task sanity check uses it (issue: "state or
+    # small-image inputs").
+    state_features: int = 0
     language_embedding_dim: int = 384  # sentence embedding size (all-MiniLM-L6-v2 / paraphrase-MiniLM: 384)
     # sentence-transformers model id or local folder; "default" = the bundled offline all-MiniLM-L6-v2.
     # (The original uses precomputed paraphrase-MiniLM-L3-v2 vectors, which are not available offline.)
@@ -169,10 +175,12 @@ class SPILConfig(PreTrainedConfig):
         for name in positive:
             if getattr(self, name) < 1:
                 raise ValueError(f"`{name}` must be >= 1, got {getattr(self, name)}")
-        if (2 * self.visual_features) % self.plan_transformer_heads:
+        if self.state_features < 0:
+            raise ValueError(f"`state_features` must be >= 0 (0: no state input), got {self.state_features}")
+        if self.perceptual_dim % self.plan_transformer_heads:
             raise ValueError(
-                f"plan recognition runs on the {2 * self.visual_features}-d perceptual embedding, which must be "
-                f"divisible by plan_transformer_heads={self.plan_transformer_heads}"
+                f"plan recognition runs on the {self.perceptual_dim}-d perceptual embedding (2 × visual_features + "
+                f"state_features), which must be divisible by plan_transformer_heads={self.plan_transformer_heads}"
             )
         for name in ("static_shift_pad", "gripper_shift_pad"):
             if getattr(self, name) < 0:
@@ -228,12 +236,21 @@ class SPILConfig(PreTrainedConfig):
                 f"spil needs {STATE!r} holding the raw CALVIN robot_obs (TCP position and Euler angles in [0:6], "
                 f"15 values) to convert actions to the TCP frame; got {None if state is None else tuple(state.shape)}"
             )
+        if self.state_features and state.shape[-1] < 7:
+            raise ValueError(
+                f"state_features={self.state_features} reads the gripper width at {STATE}[6]; got {tuple(state.shape)}"
+            )
         action = self.output_features.get("action")
         if action is None or tuple(action.shape) != (7,):
             raise ValueError(
                 "spil needs a 7-D 'action' (CALVIN rel_actions: translation 3, rotation 3, gripper 1); got "
                 f"{None if action is None else tuple(action.shape)}"
             )
+
+    @property
+    def perceptual_dim(self) -> int:
+        """Size of f_Φ's per-frame embedding: both cameras' features plus the optional state features."""
+        return 2 * self.visual_features + self.state_features
 
     @property
     def drop_n_last_frames(self) -> int:

@@ -221,6 +221,30 @@ class GripperImageEncoder(nn.Module):
         return self.head(self.convs(images))
 
 
+class StateEncoder(nn.Module):
+    """Optional proprioceptive features from the raw robot_obs (…, ≥7): TCP position and gripper width normalised
+    with the dataset's mean/std (buffers, saved with the weights), sin/cos of the TCP Euler angles (no wrap at ±π)
+    → Linear → LayerNorm, like the image encoders' heads."""
+
+    def __init__(self, out_features: int):
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(4))  # x, y, z (m), gripper width (m)
+        self.register_buffer("std", torch.ones(4))
+        self.head = nn.Sequential(nn.Linear(10, out_features), nn.LayerNorm(out_features))
+
+    @torch.no_grad()
+    def set_stats(self, mean: Tensor, std: Tensor) -> None:
+        """Normalisation from the dataset's robot_obs statistics (15 values: [0:3] position, [6] width)."""
+        keep = [0, 1, 2, 6]
+        self.mean.copy_(torch.as_tensor(mean, dtype=torch.float32).flatten()[keep])
+        self.std.copy_(torch.as_tensor(std, dtype=torch.float32).flatten()[keep].clamp_min(1e-6))
+
+    def forward(self, state: Tensor) -> Tensor:
+        scalars = (state[..., [0, 1, 2, 6]] - self.mean) / self.std
+        euler = state[..., 3:6]
+        return self.head(torch.cat([scalars, euler.sin(), euler.cos()], dim=-1))
+
+
 class GoalEncoder(nn.Module):
     """HULC's goal encoders: MLP in → 2048 → 2048 → latent goal, LayerNorm (language: sentence embedding in;
     visual: the perceptual embedding of the goal frame in)."""
@@ -241,7 +265,7 @@ class PlanRecognitionNetwork(nn.Module):
 
     def __init__(self, config: SPILConfig):
         super().__init__()
-        d = 2 * config.visual_features
+        d = config.perceptual_dim
         self.position = nn.Parameter(torch.zeros(1, config.max_window_size, d))
         layer = nn.TransformerEncoderLayer(
             d, config.plan_transformer_heads, config.plan_transformer_feedforward,
@@ -264,7 +288,7 @@ class PlanProposalNetwork(nn.Module):
 
     def __init__(self, config: SPILConfig):
         super().__init__()
-        in_dim = 2 * config.visual_features + config.latent_goal_dim
+        in_dim = config.perceptual_dim + config.latent_goal_dim
         out_dim = config.plan_categoricals * config.plan_classes
         self.net = make_mlp(in_dim, config.plan_proposal_hidden_dim, config.plan_proposal_layers, out_dim)
 
@@ -302,7 +326,7 @@ class SkillEmbeddingSelector(nn.Module):
 
     def __init__(self, config: SPILConfig, latent_dim: int):
         super().__init__()
-        in_dim = 2 * config.visual_features + config.latent_goal_dim + config.plan_categoricals * config.plan_classes
+        in_dim = config.perceptual_dim + config.latent_goal_dim + config.plan_categoricals * config.plan_classes
         self.rnn = make_rnn(config.selector_rnn_type, in_dim, config.skill_selector_hidden_dim, config.skill_selector_layers)
         self.gaussian = config.skill_regularizer == "kl"
         self.head = nn.Linear(config.skill_selector_hidden_dim, latent_dim * (2 if self.gaussian else 1))
@@ -360,7 +384,7 @@ class BaseSkillSelector(nn.Module):
         self.language_encoder = make_mlp(
             config.language_embedding_dim, config.language_encoder_hidden_dim, 2, config.language_encoder_dim
         )
-        in_dim = 2 * config.visual_features + config.language_encoder_dim
+        in_dim = config.perceptual_dim + config.language_encoder_dim
         self.rnn = make_rnn(
             config.selector_rnn_type, in_dim, config.base_skill_selector_hidden_dim, config.base_skill_selector_layers
         )
@@ -387,7 +411,8 @@ class SPIL(nn.Module):
         self.config = config
         self.static_encoder = StaticImageEncoder(config.visual_features)
         self.gripper_encoder = GripperImageEncoder(config.visual_features, gripper_shape)
-        perceptual = 2 * config.visual_features
+        self.state_encoder = StateEncoder(config.state_features) if config.state_features else None
+        perceptual = config.perceptual_dim
         self.language_goal_encoder = GoalEncoder(config.language_embedding_dim, config.goal_hidden_dim, config.latent_goal_dim)
         self.visual_goal_encoder = GoalEncoder(perceptual, config.goal_hidden_dim, config.latent_goal_dim)
         self.plan_recognition = PlanRecognitionNetwork(config)
@@ -413,16 +438,22 @@ class SPIL(nn.Module):
         mods = [self.language_goal_encoder, self.vision_language]
         return mods + ([self.base_skill_selector] if self.base_skill_selector is not None else [])
 
-    def encode_observations(self, static: Tensor, gripper: Tensor, index: Tensor | None = None, augment: bool = False) -> Tensor:
-        """Perceptual embeddings (N, 128) of the frames ``index`` of (M, C, H, W) images in [0, 1] (all frames
-        when ``index`` is None); with ``augment`` each frame is randomly shifted (training)."""
+    def encode_observations(
+        self, static: Tensor, gripper: Tensor, state: Tensor, index: Tensor | None = None, augment: bool = False
+    ) -> Tensor:
+        """Perceptual embeddings (N, perceptual_dim) of the frames ``index`` of (M, C, H, W) images in [0, 1] and
+        (M, 15) raw robot states (all frames when ``index`` is None); with ``augment`` each frame is randomly
+        shifted (training). The state is used only with ``state_features`` > 0."""
         cfg = self.config
         device_type = static.device.type
         # Under autocast (--policy.use_amp) the frames are written in its dtype directly (one pass less).
         dtype = torch.get_autocast_dtype(device_type) if torch.is_autocast_enabled(device_type) else None
         static = gather_frames(static, index, cfg.static_shift_pad if augment else 0, dtype)
         gripper = gather_frames(gripper, index, cfg.gripper_shift_pad if augment else 0, dtype)
-        return torch.cat([self.static_encoder(static), self.gripper_encoder(gripper)], dim=-1)
+        parts = [self.static_encoder(static), self.gripper_encoder(gripper)]
+        if self.state_encoder is not None:
+            parts.append(self.state_encoder((state if index is None else state[index]).to(parts[0].dtype)))
+        return torch.cat(parts, dim=-1)
 
     def decode_skills(self, z: Tensor) -> Tensor:
         """Frozen f_θ: z (…, N_z) → actions (…, N_h, 7) in the prior's frame (gradients flow to z only)."""
@@ -491,6 +522,12 @@ class SPILPolicy(PreTrainedPolicy):
         self.frame_reference = getattr(prior_cfg, "frame_reference", "first")
         gripper_shape = tuple(config.image_features[config.gripper_image_key].shape)
         self.model = SPIL(config, prior_cfg, generator, locator, gripper_shape)
+        if self.model.state_encoder is not None:
+            stats = (kwargs.get("dataset_stats") or {}).get(STATE)
+            if stats is not None:  # lerobot-train passes the dataset's; a checkpoint brings its own buffers
+                self.model.state_encoder.set_stats(stats["mean"], stats["std"])
+            elif not _BUILDING_FROM_CHECKPOINT.get():
+                logging.warning("spil: state_features > 0 but no dataset_stats for %r; the state is not normalised", STATE)
         self.reset()
 
     @classmethod
@@ -591,7 +628,9 @@ class SPILPolicy(PreTrainedPolicy):
 
         # f_Φ: perceptual embeddings of the real frames only (padding and truncated tails are never encoded).
         flat = valid.flatten().nonzero().squeeze(1)
-        emb_real = model.encode_observations(static.flatten(0, 1), gripper.flatten(0, 1), flat, augment=self.training)
+        emb_real = model.encode_observations(
+            static.flatten(0, 1), gripper.flatten(0, 1), batch[STATE].flatten(0, 1), flat, augment=self.training
+        )
         emb = emb_real.new_zeros(b * t, emb_real.shape[-1]).index_copy(0, flat, emb_real).view(b, t, -1)
 
         # Goals: the instruction (language windows) or the window's last real frame (play windows).
@@ -706,7 +745,7 @@ class SPILPolicy(PreTrainedPolicy):
             static, gripper = static[:, -1], gripper[:, -1]
         state = batch[STATE]
         state = state[:, -1] if state.ndim == 3 else state
-        return self.model.encode_observations(static, gripper), state
+        return self.model.encode_observations(static, gripper, state), state
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
