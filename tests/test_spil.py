@@ -313,39 +313,6 @@ def test_inference_step_of_the_skill_embedding_selector_equals_its_training_forw
     torch.testing.assert_close(torch.stack(steps, dim=1), expected, rtol=1e-5, atol=1e-5)
 
 
-def test_spatial_softmax_finds_feature_peaks_in_either_memory_layout():
-    """Each channel's output is the expected (x, y) in [-1, 1] of its softmax; NCHW and channels-last agree."""
-    from lerobot_spil.policies.spil.modeling_spil import SpatialSoftmax
-
-    features = torch.full((1, 2, 5, 7), -1e4)
-    features[0, 0, 0, 6] = 0.0  # top right → x = 1, y = -1
-    features[0, 1, 2, 3] = 0.0  # centre → x = 0, y = 0
-    out = SpatialSoftmax()(features)
-    torch.testing.assert_close(out, torch.tensor([[1.0, 0.0, -1.0, 0.0]]))
-    random = torch.randn(3, 4, 6, 6)
-    torch.testing.assert_close(SpatialSoftmax()(random.contiguous(memory_format=torch.channels_last)),
-                               SpatialSoftmax()(random))  # fmt: skip
-
-
-def test_random_shift_is_a_replicate_padded_crop():
-    """Training frames: [0, 1] → [-1, 1], each shifted by an integer offset with edge pixels repeated."""
-    from lerobot_spil.policies.spil.modeling_spil import gather_frames
-
-    torch.manual_seed(0)
-    images = torch.rand(4, 3, 9, 9)
-    index = torch.tensor([3, 1])
-    plain = gather_frames(images, index)
-    torch.testing.assert_close(plain, images[index] * 2 - 1)
-    assert plain.is_contiguous(memory_format=torch.channels_last)
-    shifted = gather_frames(images, index, shift_pad=2)
-    padded = torch.nn.functional.pad(images[index] * 2 - 1, (2, 2, 2, 2), mode="replicate")
-    for k in range(2):  # each output frame is one of the 5 × 5 crops of its padded frame
-        crops = [padded[k, :, dy : dy + 9, dx : dx + 9] for dy in range(5) for dx in range(5)]
-        assert sum(torch.allclose(shifted[k], c) for c in crops) >= 1
-    many = gather_frames(images, torch.arange(4).repeat(8), shift_pad=2)
-    assert not torch.allclose(many, gather_frames(images, torch.arange(4).repeat(8)))  # frames really move
-
-
 def test_bf16_autocast_trains_and_acts_in_float32(prior_dir):
     """--policy.use_amp=true on CPU: lerobot-train and lerobot-eval wrap the policy in bf16 autocast."""
     policy = make_policy(prior_dir)

@@ -43,6 +43,7 @@ from lerobot_spil.policies.skill_prior.modeling_skill_prior import BaseSkillLoca
 from lerobot_spil.skills import BASE_SKILLS
 
 from .configuration_spil import SPILConfig
+from .encoders import FIRST_CONV_STRIDE, GripperImageEncoder, StateEncoder, StaticImageEncoder, gather_frames
 
 logger = logging.getLogger(__name__)
 
@@ -140,109 +141,6 @@ def load_skill_prior(config: SPILConfig) -> tuple[SkillPriorConfig, SkillGenerat
 
 # --------------------------------------------------------------------------------------------------------
 # Building blocks.
-
-
-def gather_frames(images: Tensor, index: Tensor | None = None, shift_pad: int = 0, dtype: torch.dtype | None = None) -> Tensor:
-    """``images[index]`` (all frames when ``index`` is None) mapped from [0, 1] to [-1, 1] (the code's
-    Normalize(0.5, 0.5)), with an optional DrQ-style random shift: replicate-pad by ``shift_pad`` pixels and crop
-    back at a random integer offset, independently per frame (the original RandomShiftsAug, which grid_samples at
-    integer offsets). ``dtype``: of the result (bf16 under autocast, so the convolutions need no cast of their own).
-
-    The result is channels-last (NHWC), the layout oneDNN's convolutions run fastest in on CPU (about 2× for
-    forward and backward here). The shift runs frame by frame and normalises each padded frame while it is in
-    cache: several times faster on CPU than padding the whole batch and gathering crops with advanced indexing.
-    """
-    m, c, h, w = images.shape
-    n = m if index is None else index.numel()
-    out = torch.empty(n, c, h, w, dtype=dtype or images.dtype, device=images.device, memory_format=torch.channels_last)
-    if shift_pad == 0:
-        return torch.sub((images if index is None else images[index]) * 2.0, 1.0, out=out)
-    rows = range(m) if index is None else index.tolist()
-    offsets = torch.randint(0, 2 * shift_pad + 1, (n, 2)).tolist()
-    pads = (shift_pad,) * 4
-    for k, (i, (dy, dx)) in enumerate(zip(rows, offsets, strict=True)):
-        padded = F.pad(images[i : i + 1], pads, mode="replicate").mul_(2.0).sub_(1.0)
-        out[k] = padded[0, :, dy : dy + h, dx : dx + w]
-    return out
-
-
-class SpatialSoftmax(nn.Module):
-    """Expected (x, y) image coordinates of each feature map's softmax (HULC, temperature 1)."""
-
-    def forward(self, features: Tensor) -> Tensor:
-        n, c, h, w = features.shape
-        # Softmax over the pixels in (n, h, w, c) order: a view of channels-last features, so the gradient
-        # reaching the convolutions is channels-last too (a mixed-layout conv backward is ~2× slower on CPU).
-        attention = features.permute(0, 2, 3, 1).reshape(n, h * w, c).softmax(1).view(n, h, w, c)
-        ys = torch.linspace(-1, 1, h, device=features.device, dtype=features.dtype)
-        xs = torch.linspace(-1, 1, w, device=features.device, dtype=features.dtype)
-        x = (attention.sum(1) * xs[:, None]).sum(1)
-        y = (attention.sum(2) * ys[:, None]).sum(1)
-        return torch.cat([x, y], dim=1)  # (n, 2c)
-
-
-def _nature_convs() -> nn.Sequential:
-    # In-place ReLUs: a conv's backward needs its input, not its output, so this saves one activation copy
-    # per layer (about 0.9 GB at 32+32 windows of 32 frames).
-    return nn.Sequential(
-        nn.Conv2d(3, 32, 8, stride=4), nn.ReLU(inplace=True),
-        nn.Conv2d(32, 64, 4, stride=2), nn.ReLU(inplace=True),
-        nn.Conv2d(64, 64, 3, stride=1), nn.ReLU(inplace=True),
-    )  # fmt: skip
-
-
-class StaticImageEncoder(nn.Module):
-    """HULC's static camera network: NatureCNN convs → spatial softmax → FC 512 → FC → LayerNorm."""
-
-    def __init__(self, out_features: int):
-        super().__init__()
-        self.convs = _nature_convs()
-        self.spatial_softmax = SpatialSoftmax()
-        self.head = nn.Sequential(nn.Linear(128, 512), nn.ReLU(), nn.Linear(512, out_features), nn.LayerNorm(out_features))
-
-    def forward(self, images: Tensor) -> Tensor:
-        return self.head(self.spatial_softmax(self.convs(images)))
-
-
-class GripperImageEncoder(nn.Module):
-    """HULC's gripper camera network: NatureCNN → flatten → 128 → 512 → out → LayerNorm."""
-
-    def __init__(self, out_features: int, image_shape: tuple[int, int, int]):
-        super().__init__()
-        self.convs = _nature_convs()
-        with torch.no_grad():
-            flat = self.convs(torch.zeros(1, *image_shape)).numel()
-        self.head = nn.Sequential(
-            nn.Flatten(), nn.Linear(flat, 128), nn.ReLU(), nn.Linear(128, 512), nn.ReLU(),
-            nn.Linear(512, out_features), nn.LayerNorm(out_features),
-        )  # fmt: skip
-
-    def forward(self, images: Tensor) -> Tensor:
-        return self.head(self.convs(images))
-
-
-class StateEncoder(nn.Module):
-    """Optional proprioceptive features from the raw robot_obs (…, ≥7): TCP position and gripper width normalised
-    with the dataset's mean/std (buffers, saved with the weights), sin/cos of the TCP Euler angles (no wrap at ±π)
-    → Linear → LayerNorm, like the image encoders' heads."""
-
-    def __init__(self, out_features: int):
-        super().__init__()
-        self.register_buffer("mean", torch.zeros(4))  # x, y, z (m), gripper width (m)
-        self.register_buffer("std", torch.ones(4))
-        self.head = nn.Sequential(nn.Linear(10, out_features), nn.LayerNorm(out_features))
-
-    @torch.no_grad()
-    def set_stats(self, mean: Tensor, std: Tensor) -> None:
-        """Normalisation from the dataset's robot_obs statistics (15 values: [0:3] position, [6] width)."""
-        keep = [0, 1, 2, 6]
-        self.mean.copy_(torch.as_tensor(mean, dtype=torch.float32).flatten()[keep])
-        self.std.copy_(torch.as_tensor(std, dtype=torch.float32).flatten()[keep].clamp_min(1e-6))
-
-    def forward(self, state: Tensor) -> Tensor:
-        scalars = (state[..., [0, 1, 2, 6]] - self.mean) / self.std
-        euler = state[..., 3:6]
-        return self.head(torch.cat([scalars, euler.sin(), euler.cos()], dim=-1))
 
 
 class GoalEncoder(nn.Module):
@@ -448,8 +346,8 @@ class SPIL(nn.Module):
         device_type = static.device.type
         # Under autocast (--policy.use_amp) the frames are written in its dtype directly (one pass less).
         dtype = torch.get_autocast_dtype(device_type) if torch.is_autocast_enabled(device_type) else None
-        static = gather_frames(static, index, cfg.static_shift_pad if augment else 0, dtype)
-        gripper = gather_frames(gripper, index, cfg.gripper_shift_pad if augment else 0, dtype)
+        static = gather_frames(static, index, cfg.static_shift_pad if augment else 0, dtype, FIRST_CONV_STRIDE)
+        gripper = gather_frames(gripper, index, cfg.gripper_shift_pad if augment else 0, dtype, FIRST_CONV_STRIDE)
         parts = [self.static_encoder(static), self.gripper_encoder(gripper)]
         if self.state_encoder is not None:
             parts.append(self.state_encoder((state if index is None else state[index]).to(parts[0].dtype)))

@@ -1,0 +1,231 @@
+"""SPIL's per-frame encoders (part of f_Φ, HULC design): static and gripper camera networks, the optional state
+encoder, and the frame gathering (normalisation, random shifts) that feeds them.
+
+The layouts are chosen for CPU training speed, with the parameters (and so the checkpoints) of the plain
+networks: frames are gathered straight into channels-last, space-to-depth form (``gather_frames``), NatureCNN's
+8×8 stride-4 first convolution runs as the equivalent 2×2 stride-1 convolution on that form
+(``SpaceToDepthConv2d``), the spatial softmax has a fused backward, and the gripper head reads the feature maps
+in their memory order.
+"""
+
+import torch
+import torch.nn.functional as F  # noqa: N812
+from torch import Tensor, nn
+
+FIRST_CONV_STRIDE = 4  # NatureCNN's first layer: 8×8 kernel, stride 4; frames are packed by this factor
+
+
+def gather_frames(
+    images: Tensor,
+    index: Tensor | None = None,
+    shift_pad: int = 0,
+    dtype: torch.dtype | None = None,
+    space_to_depth: int = 1,
+) -> Tensor:
+    """``images[index]`` (all frames when ``index`` is None) mapped from [0, 1] to [-1, 1] (the code's
+    Normalize(0.5, 0.5)), with an optional DrQ-style random shift: replicate-pad by ``shift_pad`` pixels and crop
+    back at a random integer offset, independently per frame (the original RandomShiftsAug, which grid_samples at
+    integer offsets). ``dtype``: of the result (bf16 under autocast, so the convolutions need no cast of their own).
+
+    The result is channels-last (NHWC), the layout oneDNN's convolutions run fastest in on CPU (about 2× for
+    forward and backward here). With ``space_to_depth`` = s > 1 it is ``F.pixel_unshuffle(frames, s)`` (rows and
+    columns past a multiple of s dropped), written directly in that form: (N, C·s², H/s, W/s).
+    The shift runs frame by frame and normalises each padded frame while it is in cache: several times faster on
+    CPU than padding the whole batch and gathering crops with advanced indexing.
+    """
+    m, c, h, w = images.shape
+    s = space_to_depth
+    h, w = h - h % s, w - w % s
+    n = m if index is None else index.numel()
+    out = torch.empty(n, c * s * s, h // s, w // s, dtype=dtype or images.dtype, device=images.device,
+                      memory_format=torch.channels_last)  # fmt: skip
+    # The same memory seen as (n, c, h/s, s, w/s, s): a frame's pixels go where pixel_unshuffle puts them.
+    frames = out.permute(0, 2, 3, 1).view(n, h // s, w // s, c, s, s).permute(0, 3, 1, 4, 2, 5)
+    if shift_pad == 0:
+        picked = (images if index is None else images[index])[..., :h, :w]
+        if s == 1:
+            return torch.sub(picked * 2.0, 1.0, out=out)
+        frames.copy_(picked.view(n, c, h // s, s, w // s, s).mul(2.0).sub_(1.0))
+        return out
+    rows = range(m) if index is None else index.tolist()
+    offsets = torch.randint(0, 2 * shift_pad + 1, (n, 2)).tolist()
+    pads = (shift_pad,) * 4
+    for k, (i, (dy, dx)) in enumerate(zip(rows, offsets, strict=True)):
+        padded = F.pad(images[i : i + 1], pads, mode="replicate").mul_(2.0).sub_(1.0)
+        frames[k] = padded[0, :, dy : dy + h, dx : dx + w].view(c, h // s, s, w // s, s)
+    return out
+
+
+class SpaceToDepthConv2d(nn.Conv2d):
+    """A convolution whose kernel is a multiple of its stride (NatureCNN's first layer: 8×8, stride 4), applied
+    to space-to-depth frames (``gather_frames(..., space_to_depth=stride)``) as the equivalent stride-1
+    convolution with a (kernel/stride)² kernel over C·stride² channels. Same parameters and state dict as
+    ``nn.Conv2d``; on CPU about 2× faster forward + backward, since oneDNN handles 3-channel, 8×8-kernel weight
+    gradients poorly."""
+
+    def __init__(self, in_channels: int, out_channels: int, kernel_size: int, stride: int):
+        if kernel_size % stride:
+            raise ValueError(f"kernel_size={kernel_size} must be a multiple of stride={stride}")
+        super().__init__(in_channels, out_channels, kernel_size, stride=stride)
+
+    def packed_weight(self) -> Tensor:
+        """weight[o, c, a·s + i, b·s + j] → [o, c·s² + i·s + j, a, b] (pixel_unshuffle's channel order)."""
+        o, c, k, _ = self.weight.shape
+        s = self.stride[0]
+        return self.weight.view(o, c, k // s, s, k // s, s).permute(0, 1, 3, 5, 2, 4).reshape(o, c * s * s, k // s, k // s)
+
+    def forward(self, packed: Tensor) -> Tensor:
+        s = self.stride[0]
+        if packed.shape[1] != self.in_channels * s * s:
+            raise ValueError(
+                f"expected space-to-depth frames with {self.in_channels * s * s} channels (gather_frames(..., "
+                f"space_to_depth={s})), got shape {tuple(packed.shape)}"
+            )
+        return F.conv2d(packed, self.packed_weight(), self.bias)
+
+
+class _SpatialSoftmaxFunction(torch.autograd.Function):
+    """Expected coordinates of a softmax over positions, with the backward in closed form:
+    ∂k/∂logit_p = softmax_p · (coord_p − k), so one pass over the softmax instead of autograd's four."""
+
+    @staticmethod
+    def forward(ctx, logits: Tensor, coords: Tensor) -> Tensor:  # (n, P, c), (P, 2) → (n, c, 2)
+        attention = logits.softmax(1)
+        keypoints = attention.transpose(1, 2) @ coords.to(attention.dtype)
+        ctx.save_for_backward(attention, coords, keypoints)
+        ctx.logits_dtype = logits.dtype
+        return keypoints
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> tuple[Tensor, None]:
+        attention, coords, keypoints = ctx.saved_tensors
+        grad = grad.to(attention.dtype)
+        coords = coords.to(attention.dtype)[:, :, None]  # (P, 2, 1)
+        # (coord_p − k) · g for every (n, P, c), in pointwise passes (a batched matmul with an inner size of 2 is
+        # several times slower on CPU).
+        grad_logits = torch.mul(coords[:, 0], grad[:, None, :, 0])
+        grad_logits.addcmul_(coords[:, 1], grad[:, None, :, 1]).sub_((keypoints * grad).sum(-1)[:, None])
+        return grad_logits.mul_(attention).to(ctx.logits_dtype), None
+
+
+class SpatialSoftmax(nn.Module):
+    """Expected (x, y) image coordinates of each feature map's softmax (HULC, temperature 1) → (n, 2c) as
+    [x of every channel, y of every channel]."""
+
+    def forward(self, features: Tensor) -> Tensor:
+        n, c, h, w = features.shape
+        # Positions in (h, w) order over a (n, h·w, c) view of channels-last features, so the gradient reaching
+        # the convolutions is channels-last too (a mixed-layout conv backward is ~2× slower on CPU).
+        logits = features.permute(0, 2, 3, 1).reshape(n, h * w, c)
+        ys = torch.linspace(-1, 1, h, device=features.device)
+        xs = torch.linspace(-1, 1, w, device=features.device)
+        coords = torch.stack([xs.repeat(h), ys.repeat_interleave(w)], dim=1)  # (h·w, 2): (x, y) of each position
+        keypoints = _SpatialSoftmaxFunction.apply(logits, coords)
+        return keypoints.transpose(1, 2).reshape(n, 2 * c)
+
+
+class _ReLUInPlace(torch.autograd.Function):
+    """ReLU in place forward and backward. Forward: a conv's backward needs its input, not its output, so no
+    activation copy is kept. Backward: the gradient is masked where it arrives instead of into a new tensor,
+    which on CPU saves a fresh (page-faulting) allocation the size of each activation (~1 GB a step at 32+32
+    windows). Only for gradients that reach it from a single consumer's own backward (a conv, the spatial
+    softmax, a linear layer), never from a node that hands one tensor to several inputs."""
+
+    @staticmethod
+    def forward(ctx, x: Tensor) -> Tensor:
+        x.relu_()
+        ctx.mark_dirty(x)
+        ctx.save_for_backward(x)
+        return x
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> Tensor:
+        (out,) = ctx.saved_tensors
+        dense = grad.is_contiguous() or grad.is_contiguous(memory_format=torch.channels_last)
+        if not dense or grad.shape != out.shape:  # e.g. an expanded gradient: not writable element by element
+            return torch.threshold_backward(grad, out, 0)
+        return torch.ops.aten.threshold_backward.grad_input(grad, out, 0, grad_input=grad)
+
+
+class ConvReLU(nn.ReLU):
+    """``nn.ReLU(inplace=True)`` for NatureCNN's conv stack, with the in-place backward of ``_ReLUInPlace``."""
+
+    def __init__(self):
+        super().__init__(inplace=True)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return _ReLUInPlace.apply(x) if torch.is_grad_enabled() and x.requires_grad else x.relu_()
+
+
+def _nature_convs() -> nn.Sequential:
+    return nn.Sequential(
+        SpaceToDepthConv2d(3, 32, 8, stride=FIRST_CONV_STRIDE), ConvReLU(),
+        nn.Conv2d(32, 64, 4, stride=2), ConvReLU(),
+        nn.Conv2d(64, 64, 3, stride=1), ConvReLU(),
+    )  # fmt: skip
+
+
+class StaticImageEncoder(nn.Module):
+    """HULC's static camera network: NatureCNN convs → spatial softmax → FC 512 → FC → LayerNorm.
+    Input: frames from ``gather_frames(..., space_to_depth=FIRST_CONV_STRIDE)``."""
+
+    def __init__(self, out_features: int):
+        super().__init__()
+        self.convs = _nature_convs()
+        self.spatial_softmax = SpatialSoftmax()
+        self.head = nn.Sequential(nn.Linear(128, 512), nn.ReLU(), nn.Linear(512, out_features), nn.LayerNorm(out_features))
+
+    def forward(self, packed_images: Tensor) -> Tensor:
+        return self.head(self.spatial_softmax(self.convs(packed_images)))
+
+
+class GripperImageEncoder(nn.Module):
+    """HULC's gripper camera network: NatureCNN → flatten → 128 → 512 → out → LayerNorm.
+    Input: frames from ``gather_frames(..., space_to_depth=FIRST_CONV_STRIDE)``."""
+
+    def __init__(self, out_features: int, image_shape: tuple[int, int, int]):
+        super().__init__()
+        self.convs = _nature_convs()
+        with torch.no_grad():
+            self.feature_shape = tuple(self.convs(gather_frames(torch.zeros(1, *image_shape), space_to_depth=FIRST_CONV_STRIDE)).shape[1:])  # fmt: skip
+        c, h, w = self.feature_shape
+        self.head = nn.Sequential(
+            nn.Flatten(), nn.Linear(c * h * w, 128), nn.ReLU(), nn.Linear(128, 512), nn.ReLU(),
+            nn.Linear(512, out_features), nn.LayerNorm(out_features),
+        )  # fmt: skip
+
+    def forward(self, packed_images: Tensor) -> Tensor:
+        features = self.convs(packed_images)
+        if not features.is_contiguous(memory_format=torch.channels_last):
+            return self.head(features)
+        # Flatten in memory (h, w, c) order with the first layer's weight permuted to match: the same function as
+        # flattening (c, h, w), without a layout copy forward and a mixed-layout gradient backward.
+        first = self.head[1]
+        c, h, w = self.feature_shape
+        weight = first.weight.view(-1, c, h, w).permute(0, 2, 3, 1).reshape(first.weight.shape)
+        hidden = F.linear(features.permute(0, 2, 3, 1).flatten(1), weight, first.bias)
+        return self.head[2:](hidden)
+
+
+class StateEncoder(nn.Module):
+    """Optional proprioceptive features from the raw robot_obs (…, ≥7): TCP position and gripper width normalised
+    with the dataset's mean/std (buffers, saved with the weights), sin/cos of the TCP Euler angles (no wrap at ±π)
+    → Linear → LayerNorm, like the image encoders' heads."""
+
+    def __init__(self, out_features: int):
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(4))  # x, y, z (m), gripper width (m)
+        self.register_buffer("std", torch.ones(4))
+        self.head = nn.Sequential(nn.Linear(10, out_features), nn.LayerNorm(out_features))
+
+    @torch.no_grad()
+    def set_stats(self, mean: Tensor, std: Tensor) -> None:
+        """Normalisation from the dataset's robot_obs statistics (15 values: [0:3] position, [6] width)."""
+        keep = [0, 1, 2, 6]
+        self.mean.copy_(torch.as_tensor(mean, dtype=torch.float32).flatten()[keep])
+        self.std.copy_(torch.as_tensor(std, dtype=torch.float32).flatten()[keep].clamp_min(1e-6))
+
+    def forward(self, state: Tensor) -> Tensor:
+        scalars = (state[..., [0, 1, 2, 6]] - self.mean) / self.std
+        euler = state[..., 3:6]
+        return self.head(torch.cat([scalars, euler.sin(), euler.cos()], dim=-1))
