@@ -390,3 +390,20 @@ def test_state_input_needs_the_gripper_width(prior_dir):
     short = {**features.input_features, "observation.state": PolicyFeature(FeatureType.STATE, (6,))}
     with pytest.raises(ValueError, match=r"state_features=8 reads the gripper width at observation.state\[6\]"):
         SPILPolicy(tiny_spil_config(prior_dir, state_features=8, input_features=short))
+
+
+def test_plan_recognition_sequence_feature_is_the_mean_over_real_frames():
+    """The window feature (plan logits' input, CLIP's vision side) = mean of to_sequence over the real frames."""
+    from lerobot_spil.policies.spil.modeling_spil import PlanRecognitionNetwork
+
+    torch.manual_seed(0)
+    net = PlanRecognitionNetwork(tiny_spil_config(None)).eval()
+    emb = torch.randn(3, WINDOW, 16)
+    valid = torch.arange(WINDOW)[None] < torch.tensor([[WINDOW], [7], [6]])
+    logits, seq_feat = net(emb, valid)
+    x = net.transformer(emb + net.position, src_key_padding_mask=~valid)
+    expected = torch.stack([net.to_sequence(x[i, valid[i]]).mean(0) for i in range(3)])
+    torch.testing.assert_close(seq_feat, expected, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(logits, net.to_plan(expected), rtol=1e-5, atol=1e-6)
+    emb[2, 6:] = 100.0  # padding frames do not change the feature
+    torch.testing.assert_close(net(emb, valid)[1][2], seq_feat[2], rtol=1e-5, atol=1e-6)

@@ -175,9 +175,10 @@ class PlanRecognitionNetwork(nn.Module):
 
     def forward(self, emb: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
         x = self.transformer(emb + self.position[:, : emb.shape[1]], src_key_padding_mask=~valid)
-        feats = self.to_sequence(x)
-        mask = valid.unsqueeze(-1).to(feats.dtype)
-        seq_feat = (feats * mask).sum(1) / mask.sum(1).clamp_min(1.0)  # mean over the real frames
+        # Mean of to_sequence over the real frames, as to_sequence of their mean (the same: it is affine), so the
+        # wide per-frame projection (T × plan_sequence_features per window) is never formed.
+        weights = valid.to(x.dtype) / valid.sum(1, keepdim=True).clamp_min(1).to(x.dtype)
+        seq_feat = self.to_sequence((weights.unsqueeze(1) @ x).squeeze(1))
         return self.to_plan(seq_feat), seq_feat
 
 
