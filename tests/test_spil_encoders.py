@@ -50,15 +50,15 @@ def test_spatial_softmax_finds_feature_peaks_in_either_memory_layout():
 
 
 def test_random_shift_is_a_replicate_padded_crop():
-    """Training frames: [0, 1] → [-1, 1], each shifted by an integer offset with edge pixels repeated."""
+    """Training frames: each shifted by an integer offset with edge pixels repeated."""
     torch.manual_seed(0)
     images = torch.rand(4, 3, 9, 9)
     index = torch.tensor([3, 1])
     plain = gather_frames(images, index)
-    torch.testing.assert_close(plain, images[index] * 2 - 1)
+    torch.testing.assert_close(plain, images[index])  # values stay in [0, 1]: the first conv normalises
     assert plain.is_contiguous(memory_format=torch.channels_last)
     shifted = gather_frames(images, index, shift_pad=2)
-    padded = torch.nn.functional.pad(images[index] * 2 - 1, (2, 2, 2, 2), mode="replicate")
+    padded = torch.nn.functional.pad(images[index], (2, 2, 2, 2), mode="replicate")
     for k in range(2):  # each output frame is one of the 5 × 5 crops of its padded frame
         crops = [padded[k, :, dy : dy + 9, dx : dx + 9] for dy in range(5) for dx in range(5)]
         assert sum(torch.allclose(shifted[k], c) for c in crops) >= 1
@@ -84,12 +84,19 @@ def test_gather_frames_space_to_depth_is_pixel_unshuffle_of_the_frames(size):
 
 
 @pytest.mark.parametrize("size", [64, 67])
-def test_space_to_depth_conv_equals_the_strided_convolution(size):
+def test_space_to_depth_conv_is_normalise_then_strided_convolution(size):
     torch.manual_seed(0)
     conv = SpaceToDepthConv2d(3, 5, 8, stride=4)
-    images = torch.randn(2, 3, size, size)
-    expected = F.conv2d(images, conv.weight, conv.bias, stride=4)
-    torch.testing.assert_close(conv(gather_frames(images * 0.5 + 0.5, space_to_depth=4)), expected, rtol=1e-4, atol=1e-4)
+    frames = torch.rand(2, 3, size, size)
+    expected = F.conv2d(frames * 2 - 1, conv.weight, conv.bias, stride=4)  # Normalize(0.5, 0.5), then the conv
+    packed = gather_frames(frames, space_to_depth=4)
+    torch.testing.assert_close(conv(packed), expected, rtol=1e-4, atol=1e-4)
+    with torch.no_grad():  # inference caches the folded weights, and notices when the weights change
+        torch.testing.assert_close(conv(packed), expected, rtol=1e-4, atol=1e-4)
+        conv.weight.mul_(-1.0)
+        conv.bias.add_(1.0)
+        torch.testing.assert_close(conv(packed), F.conv2d(frames * 2 - 1, conv.weight, conv.bias, stride=4), rtol=1e-4, atol=1e-4)
+    images = frames
     assert set(conv.state_dict()) == {"weight", "bias"} and conv.weight.shape == (5, 3, 8, 8)
     with pytest.raises(ValueError, match="expected space-to-depth frames with 48 channels"):
         conv(images)

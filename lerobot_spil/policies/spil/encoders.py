@@ -22,16 +22,17 @@ def gather_frames(
     dtype: torch.dtype | None = None,
     space_to_depth: int = 1,
 ) -> Tensor:
-    """``images[index]`` (all frames when ``index`` is None) mapped from [0, 1] to [-1, 1] (the code's
-    Normalize(0.5, 0.5)), with an optional DrQ-style random shift: replicate-pad by ``shift_pad`` pixels and crop
-    back at a random integer offset, independently per frame (the original RandomShiftsAug, which grid_samples at
-    integer offsets). ``dtype``: of the result (bf16 under autocast, so the convolutions need no cast of their own).
+    """``images[index]`` (all frames when ``index`` is None, values kept in [0, 1]: the first convolution applies
+    the code's Normalize(0.5, 0.5)), with an optional DrQ-style random shift: replicate-pad by ``shift_pad`` pixels
+    and crop back at a random integer offset, independently per frame (the original RandomShiftsAug, which
+    grid_samples at integer offsets). ``dtype``: of the result (bf16 under autocast, so the convolutions need no
+    cast of their own).
 
     The result is channels-last (NHWC), the layout oneDNN's convolutions run fastest in on CPU (about 2× for
     forward and backward here). With ``space_to_depth`` = s > 1 it is ``F.pixel_unshuffle(frames, s)`` (rows and
     columns past a multiple of s dropped), written directly in that form: (N, C·s², H/s, W/s).
-    The shift runs frame by frame and normalises each padded frame while it is in cache: several times faster on
-    CPU than padding the whole batch and gathering crops with advanced indexing.
+    The shift runs frame by frame while each padded frame is in cache: several times faster on CPU than padding
+    the whole batch and gathering crops with advanced indexing.
     """
     m, c, h, w = images.shape
     s = space_to_depth
@@ -43,36 +44,44 @@ def gather_frames(
     frames = out.permute(0, 2, 3, 1).view(n, h // s, w // s, c, s, s).permute(0, 3, 1, 4, 2, 5)
     if shift_pad == 0:
         picked = (images if index is None else images[index])[..., :h, :w]
-        if s == 1:
-            return torch.sub(picked * 2.0, 1.0, out=out)
-        frames.copy_(picked.view(n, c, h // s, s, w // s, s).mul(2.0).sub_(1.0))
+        frames.copy_(picked.reshape(n, c, h // s, s, w // s, s))
         return out
     rows = range(m) if index is None else index.tolist()
     offsets = torch.randint(0, 2 * shift_pad + 1, (n, 2)).tolist()
     pads = (shift_pad,) * 4
     for k, (i, (dy, dx)) in enumerate(zip(rows, offsets, strict=True)):
-        padded = F.pad(images[i : i + 1], pads, mode="replicate").mul_(2.0).sub_(1.0)
+        padded = F.pad(images[i : i + 1], pads, mode="replicate")
         frames[k] = padded[0, :, dy : dy + h, dx : dx + w].view(c, h // s, s, w // s, s)
     return out
 
 
 class SpaceToDepthConv2d(nn.Conv2d):
-    """A convolution whose kernel is a multiple of its stride (NatureCNN's first layer: 8×8, stride 4), applied
-    to space-to-depth frames (``gather_frames(..., space_to_depth=stride)``) as the equivalent stride-1
-    convolution with a (kernel/stride)² kernel over C·stride² channels. Same parameters and state dict as
-    ``nn.Conv2d``; on CPU about 2× faster forward + backward, since oneDNN handles 3-channel, 8×8-kernel weight
-    gradients poorly."""
+    """NatureCNN's first layer (8×8 kernel, stride 4) on frames in [0, 1] from ``gather_frames(...,
+    space_to_depth=stride)``: the code's Normalize(0.5, 0.5) followed by the convolution.
+
+    Computed as the equivalent stride-1 convolution with a (kernel/stride)² kernel over C·stride² channels, with
+    the normalisation folded into the weights: conv(2x − 1; w, b) = conv(x; 2w, b − Σw). Same parameters and state
+    dict as ``nn.Conv2d``; on CPU about 2× faster forward + backward (oneDNN handles 3-channel, 8×8-kernel weight
+    gradients poorly) and no normalisation pass over the frames. At inference the folded weights are cached."""
 
     def __init__(self, in_channels: int, out_channels: int, kernel_size: int, stride: int):
         if kernel_size % stride:
             raise ValueError(f"kernel_size={kernel_size} must be a multiple of stride={stride}")
         super().__init__(in_channels, out_channels, kernel_size, stride=stride)
+        self._folded_cache: tuple | None = None
 
-    def packed_weight(self) -> Tensor:
-        """weight[o, c, a·s + i, b·s + j] → [o, c·s² + i·s + j, a, b] (pixel_unshuffle's channel order)."""
+    def folded_weights(self) -> tuple[Tensor, Tensor]:
+        """(2·weight with weight[o, c, a·s + i, b·s + j] at [o, c·s² + i·s + j, a, b] (pixel_unshuffle's channel
+        order), bias − Σ weight)."""
+        key = (self.weight._version, self.bias._version, self.weight.data_ptr(), self.weight.dtype)
+        if not torch.is_grad_enabled() and self._folded_cache is not None and self._folded_cache[0] == key:
+            return self._folded_cache[1]
         o, c, k, _ = self.weight.shape
         s = self.stride[0]
-        return self.weight.view(o, c, k // s, s, k // s, s).permute(0, 1, 3, 5, 2, 4).reshape(o, c * s * s, k // s, k // s)
+        packed = self.weight.view(o, c, k // s, s, k // s, s).permute(0, 1, 3, 5, 2, 4).reshape(o, c * s * s, k // s, k // s)
+        folded = (packed.mul(2.0).contiguous(memory_format=torch.channels_last), self.bias - self.weight.sum((1, 2, 3)))
+        self._folded_cache = (key, folded) if not torch.is_grad_enabled() else None
+        return folded
 
     def forward(self, packed: Tensor) -> Tensor:
         s = self.stride[0]
@@ -81,7 +90,8 @@ class SpaceToDepthConv2d(nn.Conv2d):
                 f"expected space-to-depth frames with {self.in_channels * s * s} channels (gather_frames(..., "
                 f"space_to_depth={s})), got shape {tuple(packed.shape)}"
             )
-        return F.conv2d(packed, self.packed_weight(), self.bias)
+        weight, bias = self.folded_weights()
+        return F.conv2d(packed, weight, bias)
 
 
 class _SpatialSoftmaxFunction(torch.autograd.Function):
@@ -112,15 +122,25 @@ class SpatialSoftmax(nn.Module):
     """Expected (x, y) image coordinates of each feature map's softmax (HULC, temperature 1) → (n, 2c) as
     [x of every channel, y of every channel]."""
 
+    def __init__(self):
+        super().__init__()
+        self._coords: tuple | None = None  # ((h, w, device), coordinates)
+
+    def coordinates(self, h: int, w: int, device: torch.device) -> Tensor:
+        """(h·w, 2): the (x, y) in [-1, 1] of each position in (h, w) order (cached per map size)."""
+        if self._coords is None or self._coords[0] != (h, w, device):
+            with torch.inference_mode(False), torch.no_grad():
+                ys = torch.linspace(-1, 1, h, device=device)
+                xs = torch.linspace(-1, 1, w, device=device)
+                self._coords = ((h, w, device), torch.stack([xs.repeat(h), ys.repeat_interleave(w)], dim=1))
+        return self._coords[1]
+
     def forward(self, features: Tensor) -> Tensor:
         n, c, h, w = features.shape
         # Positions in (h, w) order over a (n, h·w, c) view of channels-last features, so the gradient reaching
         # the convolutions is channels-last too (a mixed-layout conv backward is ~2× slower on CPU).
         logits = features.permute(0, 2, 3, 1).reshape(n, h * w, c)
-        ys = torch.linspace(-1, 1, h, device=features.device)
-        xs = torch.linspace(-1, 1, w, device=features.device)
-        coords = torch.stack([xs.repeat(h), ys.repeat_interleave(w)], dim=1)  # (h·w, 2): (x, y) of each position
-        keypoints = _SpatialSoftmaxFunction.apply(logits, coords)
+        keypoints = _SpatialSoftmaxFunction.apply(logits, self.coordinates(h, w, features.device))
         return keypoints.transpose(1, 2).reshape(n, 2 * c)
 
 
@@ -196,11 +216,11 @@ class GripperImageEncoder(nn.Module):
 
     def forward(self, packed_images: Tensor) -> Tensor:
         features = self.convs(packed_images)
-        if not features.is_contiguous(memory_format=torch.channels_last):
-            return self.head(features)
+        first = self.head[1]
+        if len(features) < first.out_features or not features.is_contiguous(memory_format=torch.channels_last):
+            return self.head(features)  # few frames (inference): copying them is cheaper than the weight
         # Flatten in memory (h, w, c) order with the first layer's weight permuted to match: the same function as
         # flattening (c, h, w), without a layout copy forward and a mixed-layout gradient backward.
-        first = self.head[1]
         c, h, w = self.feature_shape
         weight = first.weight.view(-1, c, h, w).permute(0, 2, 3, 1).reshape(first.weight.shape)
         hidden = F.linear(features.permute(0, 2, 3, 1).flatten(1), weight, first.bias)
