@@ -15,6 +15,7 @@ policy:
   language_encoder_hidden_dim: 128
   language_encoder_dim: 64
   optimizer_lr: 0.0003
+  replan_every: 15        # 3 skills: with 16-frame windows the selector RNN is trained on sequences of 2-4 skills (paper: 30 with 32)
   push_to_hub: false
   device: cpu
 batch_size: 8
