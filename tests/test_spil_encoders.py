@@ -140,3 +140,19 @@ def test_encoders_compute_hulcs_plain_networks_forward_and_backward(encoder_cls)
         torch.testing.assert_close(encoder(gather_frames(images, space_to_depth=FIRST_CONV_STRIDE)), out, rtol=1e-4, atol=1e-5)
     for name, p in encoder.named_parameters():
         torch.testing.assert_close(fast[name], p.grad, rtol=1e-3, atol=1e-5, msg=name)
+
+
+@pytest.mark.parametrize("expanded", [False, True])
+def test_conv_relu_gradient_equals_relu_for_dense_and_expanded_gradients(expanded):
+    from lerobot_spil.policies.spil.encoders import ConvReLU
+
+    x = torch.randn(2, 3, 4, 5, requires_grad=True)
+    upstream = torch.randn(2, 3, 4, 5)
+    grads = []
+    for relu in (ConvReLU(), torch.nn.ReLU()):
+        out = relu(x * 1.0)  # in place on a fresh tensor, as after a convolution
+        (out.sum() if expanded else (out * upstream).sum()).backward()
+        grads.append(x.grad.clone())
+        x.grad = None
+    torch.testing.assert_close(grads[0], grads[1])
+    assert (grads[0] == 0).any() and (grads[0] != 0).any()
