@@ -163,7 +163,7 @@ class _ReLUInPlace(torch.autograd.Function):
         (out,) = ctx.saved_tensors
         dense = grad.is_contiguous() or grad.is_contiguous(memory_format=torch.channels_last)
         if not dense or grad.shape != out.shape:  # e.g. an expanded gradient: not writable element by element
-            return torch.threshold_backward(grad, out, 0)
+            return torch.ops.aten.threshold_backward(grad, out, 0)
         return torch.ops.aten.threshold_backward.grad_input(grad, out, 0, grad_input=grad)
 
 
