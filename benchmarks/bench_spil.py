@@ -3,8 +3,8 @@
 Measures, each in its own subprocess (so peak memory is per configuration):
 - training windows/s at 8+8 and 32+32 windows (play + language) of 32 frames, 200×200 static + 84×84 gripper
   images (forward + backward + optimizer step of the policy's own preset, random weights);
-- select_action latency per action, averaged over whole replanning cycles (SPIL: a plan every 30 steps and
-  one network pass per 5-action skill);
+- select_action latency per action over blocks of whole replanning cycles (SPIL: a plan every 30 steps and one
+  network pass per 5-action skill; 60 actions a block): the median block, and the mean of all;
 - peak resident memory of the training process;
 - each in float32 and in bf16 autocast (what ``--policy.use_amp=true`` makes lerobot-train and lerobot-eval do on
   CPU; on CPUs with AMX or AVX512-BF16 oneDNN runs the convolutions and matmuls in bf16).
@@ -156,15 +156,21 @@ def worker(policy: str, mode: str, n: int, steps: int, threads: int, workdir: Pa
     obs = _observation(policy)
     if policy == "diffusion":  # 100 denoising steps per 5-action chunk (LeRobot's default): seconds per chunk
         steps = min(steps, 10)
+    # Blocks of whole replanning cycles (SPIL: 2 plans of 30 steps, 12 skills; ACT/Diffusion: 12 chunks of 5), the
+    # median block reported: robust to the bursts of a shared machine, and each block still averages plans in.
+    block = 60
     with torch.inference_mode(), autocast():
         for _ in range(30 if policy != "diffusion" else 5):  # warm-up: one replanning cycle (one chunk)
             model.select_action(obs)
         model.reset()
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            model.select_action(obs)
-        per_action = (time.perf_counter() - t0) / steps
-    return {"ms_per_action": per_action * 1e3}
+        blocks = []
+        for _ in range(max(1, steps // block)):
+            t0 = time.perf_counter()
+            for _ in range(min(block, steps)):
+                model.select_action(obs)
+            blocks.append((time.perf_counter() - t0) / min(block, steps))
+    per_action = sorted(blocks)[len(blocks) // 2]
+    return {"ms_per_action": per_action * 1e3, "ms_per_action_mean": sum(blocks) / len(blocks) * 1e3}
 
 
 def main() -> None:
@@ -218,10 +224,10 @@ def main() -> None:
     for (policy, mode, n, prec), r in results.items():
         if mode == "train":
             print(f"| {policy} | {prec} | {n}+{n} | {r['step_s']:.2f} | {r['windows_per_s']:.1f} | {r['peak_gb']:.2f} |")
-    print("\n| policy | precision | select_action ms/action |\n|---|---|---|")
+    print("\n| policy | precision | select_action ms/action (median block) | mean |\n|---|---|---|---|")
     for (policy, mode, _, prec), r in results.items():
         if mode == "infer":
-            print(f"| {policy} | {prec} | {r['ms_per_action']:.3f} |")
+            print(f"| {policy} | {prec} | {r['ms_per_action']:.3f} | {r['ms_per_action_mean']:.3f} |")
     print("\nRatios (SPIL vs baseline; > 1 means SPIL is faster / leaner; the original ran in float32):")
     for prec in precisions:
         for n in batches:
