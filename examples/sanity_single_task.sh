@@ -1,48 +1,65 @@
 #!/usr/bin/env bash
 # Single-task sanity check (issue 6, "What it must show"): SPIL trained on expert play of one easy task in scene
-# D, with small images, must clearly beat an untrained policy under lerobot-eval's single-task protocol.
-#   collect open/close-drawer play -> stage 1 -> SPIL -> lerobot-eval --env.task=open_drawer, trained vs untrained
+# D, with small images and the robot state, must clearly beat an untrained policy under lerobot-eval's single-task protocol.
+#   collect open_drawer play -> stage 1 -> SPIL -> lerobot-eval --env.task=open_drawer, trained vs untrained
 # Play episodes are short (100 frames) and start from CALVIN's initial states, as the evaluation does: half of
-# them start with the drawer closed and open it; in the others the expert can only move freely.
+# them start with the drawer closed and open it; in the others the expert can only move freely. SPIL sees the
+# TCP pose and gripper width besides the images (spil_sanity_cpu.yaml: state_features 16).
 # The "untrained" policy is the same SPIL config after 1 optimiser step on the same data and prior.
-# Measured on the 2-core CPU with these defaults (2026-12-14): 23 min 37 s in all; success 1/20 (5%) trained vs
-# 0/20 untrained, and 1/20 after resuming the SPIL run to 3000 steps. Not yet the clear margin the check asks for:
-# the policy reaches the drawer front but rarely hooks the handle (SANITY_SPIL_STEPS and a GPU are the next knobs).
+# Measured on the 2-core CPU, one torch thread + 1 loader worker (2026-12-14), 12,000 frames (206 language
+# episodes), stage 1 600 steps, SPIL 1,600 steps:
+#   SANITY_OUT=outputs/sanity_r1 SANITY_FRAMES=12000 bash examples/sanity_single_task.sh   (20 episodes)
+#   open_drawer success 85% (17/20) trained vs 0% (0/20) untrained. Collection 137 s; the rest ran while
+#   another job paused it about 2/3 of the time (61 min wall); SPIL trains at ~1.7 steps/s when it runs.
+#   Without state input (6,000 frames, 79 language episodes): 5% (1/20) vs 0/20.
+# Re-run only some stages: SANITY_SKIP_COLLECT=1 (reuse the data), SANITY_SKIP_PRIOR=1 (reuse data and prior).
 set -euo pipefail
 OUT=${SANITY_OUT:-outputs/sanity_open_drawer}
 TASK=${SANITY_TASK:-open_drawer}
 PLAY_TASKS=${SANITY_PLAY_TASKS:-$TASK}
-FRAMES=${SANITY_FRAMES:-6000}
+FRAMES=${SANITY_FRAMES:-12000}  # 120 play episodes -> ~200 open_drawer language episodes (6000 gave 79)
 EPISODE_FRAMES=${SANITY_EPISODE_FRAMES:-100}
+LANG_FRACTION=${SANITY_LANG_FRACTION:-0.3}
 NOISE=${SANITY_ACTION_NOISE:-0.05}  # expert action noise (the collector's default 0.15 is play-like but slow to fit)
 PRIOR_STEPS=${SANITY_PRIOR_STEPS:-600}
 SPIL_STEPS=${SANITY_SPIL_STEPS:-1600}
-EPISODES=${SANITY_EPISODES:-20}
+EPISODES=${SANITY_EPISODES:-50}  # 50 of the 96 open_drawer starts (a success ends an episode early: cheap)
 STATIC=64   # static camera, px (the encoder's spatial softmax needs >= 64 for a 4x4 map)
 GRIPPER=48  # gripper camera, px (NatureCNN needs >= 36)
 DATA=$OUT/data/calvin_d_$TASK
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
 
-rm -rf "$OUT"; mkdir -p "$OUT"
+SKIP_COLLECT=${SANITY_SKIP_COLLECT:-0}  # 1: reuse $DATA from an earlier run (stage 1 and SPIL re-run)
+SKIP_PRIOR=${SANITY_SKIP_PRIOR:-0}      # 1: also reuse the stage-1 prior in $OUT/prior (only SPIL + eval re-run)
+SPIL_ARGS=${SANITY_SPIL_ARGS:-}         # extra lerobot-train overrides for both SPIL runs, e.g. "--policy.optimizer_lr=3e-4"
+
 SECONDS=0
+if [[ $SKIP_PRIOR == 1 ]]; then rm -rf "$OUT"/{spil,untrained,eval_spil,eval_untrained}
+elif [[ $SKIP_COLLECT == 1 ]]; then rm -rf "$OUT"/{prior,spil,untrained,eval_spil,eval_untrained}
+else rm -rf "$OUT"; fi
+mkdir -p "$OUT"
+if [[ $SKIP_COLLECT != 1 && $SKIP_PRIOR != 1 ]]; then
 echo "== 1/5 collect $FRAMES frames of scripted play of $PLAY_TASKS in scene D (${STATIC}px / ${GRIPPER}px)"
 lerobot-spil-collect --scene D --frames "$FRAMES" --episode-frames "$EPISODE_FRAMES" --tasks "$PLAY_TASKS" \
-  --repo-id "local/calvin_d_$TASK" --root "$DATA" --lang-fraction 0.3 --no-videos \
+  --repo-id "local/calvin_d_$TASK" --root "$DATA" --lang-fraction "$LANG_FRACTION" --no-videos \
   --static-size "$STATIC" --gripper-size "$GRIPPER" --action-noise "$NOISE" --seed 0
 echo "   collect: ${SECONDS}s"
+fi
 
+PRIOR=$OUT/prior/checkpoints/last/pretrained_model
+if [[ $SKIP_PRIOR != 1 ]]; then
 echo "== 2/5 stage 1: skill prior"
 lerobot-train --config_path=configs/policy/skill_prior_sanity_cpu.yaml --dataset.repo_id="local/calvin_d_$TASK" \
   --dataset.root="$DATA" --steps="$PRIOR_STEPS" --save_freq="$PRIOR_STEPS" --output_dir="$OUT/prior" \
   --job_name=sanity_prior
-PRIOR=$OUT/prior/checkpoints/last/pretrained_model
 echo "   stage 1 done: ${SECONDS}s"
+fi
 
 echo "== 3/5 stage 2: SPIL, $SPIL_STEPS steps, and the untrained reference (1 step)"
 for run in "spil:$SPIL_STEPS" "untrained:1"; do
   lerobot-train --config_path=configs/policy/spil_sanity_cpu.yaml --policy.skill_prior_path="$PRIOR" \
     --dataset.repo_id="local/calvin_d_$TASK" --dataset.root="$DATA" --steps="${run#*:}" --save_freq="${run#*:}" \
-    --output_dir="$OUT/${run%%:*}" --job_name="sanity_${run%%:*}"
+    --output_dir="$OUT/${run%%:*}" --job_name="sanity_${run%%:*}" $SPIL_ARGS
   echo "   ${run%%:*} done: ${SECONDS}s"
 done
 
