@@ -3,7 +3,8 @@ Priors", eq. 5, Algorithm 2, Figure 4) as a LeRobot policy.
 
 Networks (paper names; Figure 4):
 
-- encoder f_Φ (HULC): ``StaticImageEncoder`` + ``GripperImageEncoder`` (perceptual embedding),
+- encoder f_Φ (HULC): ``StaticImageEncoder`` + ``GripperImageEncoder`` (+ the optional ``StateEncoder``; all in
+  ``encoders.py``) give the perceptual embedding,
   ``GoalEncoder`` for language goals (sentence embeddings) and visual goals (a play window's last frame),
   ``PlanRecognitionNetwork`` over the window and ``PlanProposalNetwork`` from the first frame and the goal,
   ``VisionLanguageProjection`` for HULC's contrastive loss;
