@@ -1,11 +1,11 @@
 """SPIL's per-frame encoders (part of f_Φ, HULC design): static and gripper camera networks, the optional state
-encoder, and the frame gathering (normalisation, random shifts) that feeds them.
+encoder, and the frame gathering (random shifts) that feeds them.
 
 The layouts are chosen for CPU training speed, with the parameters (and so the checkpoints) of the plain
 networks: frames are gathered straight into channels-last, space-to-depth form (``gather_frames``), NatureCNN's
-8×8 stride-4 first convolution runs as the equivalent 2×2 stride-1 convolution on that form
-(``SpaceToDepthConv2d``), the spatial softmax has a fused backward, and the gripper head reads the feature maps
-in their memory order.
+8×8 stride-4 first convolution runs as the equivalent 2×2 stride-1 convolution on that form with the image
+normalisation folded in (``SpaceToDepthConv2d``), the spatial softmax has a closed-form backward, the conv stack's
+ReLUs mask gradients in place, and the gripper head reads the feature maps in their memory order.
 """
 
 import torch
