@@ -1,17 +1,19 @@
 #!/usr/bin/env bash
 # Single-task sanity check (issue 6, "What it must show"): SPIL trained on expert play of one easy task in scene
-# D, with small images and the robot state, must clearly beat an untrained policy under lerobot-eval's single-task protocol.
+# D, with small images and the robot state, must clearly beat an untrained policy under lerobot-eval's
+# single-task protocol.
 #   collect open_drawer play -> stage 1 -> SPIL -> lerobot-eval --env.task=open_drawer, trained vs untrained
 # Play episodes are short (100 frames) and start from CALVIN's initial states, as the evaluation does: half of
 # them start with the drawer closed and open it; in the others the expert can only move freely. SPIL sees the
 # TCP pose and gripper width besides the images (spil_sanity_cpu.yaml: state_features 16).
 # The "untrained" policy is the same SPIL config after 1 optimiser step on the same data and prior.
-# Measured on the 2-core CPU, one torch thread + 1 loader worker (2026-12-14), 12,000 frames (206 language
-# episodes), stage 1 600 steps, SPIL 1,600 steps:
-#   SANITY_OUT=outputs/sanity_r1 SANITY_FRAMES=12000 bash examples/sanity_single_task.sh   (20 episodes)
-#   open_drawer success 85% (17/20) trained vs 0% (0/20) untrained. Collection 137 s; the rest ran while
-#   another job paused it about 2/3 of the time (61 min wall); SPIL trains at ~1.7 steps/s when it runs.
-#   Without state input (6,000 frames, 79 language episodes): 5% (1/20) vs 0/20.
+# Measured on the 2-core CPU, one torch thread + 1 loader worker, another job on the second core (2026-12-14):
+#   bash examples/sanity_single_task.sh   (these defaults, SANITY_OUT=outputs/sanity_r2)
+#   23 min 18 s in all (collect 162 s: 120 play + 206 language episodes; stage 1 180 s; SPIL 1,600 steps 895 s;
+#   untrained 21 s; eval 41 s + 85 s). open_drawer success 68% (34/50) trained vs 0% (0/50) untrained.
+#   An earlier run of the same settings (20 episodes): 85% (17/20) vs 0% (0/20);
+#   episodes 0-19 of the run above: 11/20 (training is not bit-reproducible run to run).
+#   Before the state input (images only, 6,000 frames, 79 language episodes): 5% (1/20) vs 0% (0/20).
 # Re-run only some stages: SANITY_SKIP_COLLECT=1 (reuse the data), SANITY_SKIP_PRIOR=1 (reuse data and prior).
 set -euo pipefail
 OUT=${SANITY_OUT:-outputs/sanity_open_drawer}
@@ -31,7 +33,7 @@ export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
 
 SKIP_COLLECT=${SANITY_SKIP_COLLECT:-0}  # 1: reuse $DATA from an earlier run (stage 1 and SPIL re-run)
 SKIP_PRIOR=${SANITY_SKIP_PRIOR:-0}      # 1: also reuse the stage-1 prior in $OUT/prior (only SPIL + eval re-run)
-SPIL_ARGS=${SANITY_SPIL_ARGS:-}         # extra lerobot-train overrides for both SPIL runs, e.g. "--policy.optimizer_lr=3e-4"
+SPIL_ARGS=${SANITY_SPIL_ARGS:-}         # extra lerobot-train args (both SPIL runs), e.g. "--policy.state_features=0"
 
 SECONDS=0
 if [[ $SKIP_PRIOR == 1 ]]; then rm -rf "$OUT"/{spil,untrained,eval_spil,eval_untrained}

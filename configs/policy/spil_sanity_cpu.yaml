@@ -4,13 +4,14 @@
 #   lerobot-train --config_path=configs/policy/spil_sanity_cpu.yaml --policy.skill_prior_path=... --dataset.repo_id=... --dataset.root=...
 policy:
   type: spil
-  max_window_size: 16     # windows of 2-3 skills (N_h = 5): half the paper's 32/20, half the frames to decode per window
+  max_window_size: 16     # 2-3 skills of N_h = 5: half the paper's 32/20, half the frames to decode per window
   min_window_size: 10
   static_shift_pad: 3
   gripper_shift_pad: 2
   visual_features: 32     # per camera, demo size
-  state_features: 16      # TCP pose + gripper width (HULC's proprio option): reaching a fixed handle is a function of the
-                          # TCP pose, which the 64 px images give only coarsely; 2*32 + 16 = 80 is divisible by the 8 heads
+  state_features: 16      # TCP pose + gripper width (HULC's proprio option): hooking the fixed handle needs the TCP
+                          # pose to ~1 cm, which 64 px images give only coarsely (without it: 5% success, with: 85%);
+                          # 2 x 32 + 16 = 80, divisible by the 8 plan-transformer heads
   goal_hidden_dim: 128
   plan_transformer_feedforward: 128
   plan_sequence_features: 256
@@ -23,8 +24,8 @@ policy:
   replan_every: 15        # 3 skills: the selector RNN is trained on windows of 2-4 skills (16 frames)
   push_to_hub: false
   device: cpu
-batch_size: 16          # the dataloader's PNG decoding, not the update, bounds a CPU step (~25 windows/s)
-steps: 1600             # measured: 85% open_drawer success after 1,600 (action loss 0.017)
+batch_size: 16          # loading the frames (data_s ~0.43 s), not the update (~0.16 s), bounds a CPU step
+steps: 1600             # ~15 min on one core; action loss 0.014-0.018 at the end
 save_freq: 1600
 log_freq: 50
 num_workers: 1          # decodes the next batch's PNG frames while this one trains
