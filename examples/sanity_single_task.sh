@@ -13,7 +13,8 @@
 #   untrained 21 s; eval 41 s + 85 s). open_drawer success 68% (34/50) trained vs 0% (0/50) untrained.
 #   An earlier run of the same settings (20 episodes): 85% (17/20) vs 0% (0/20);
 #   episodes 0-19 of the run above: 11/20 (training is not bit-reproducible run to run).
-#   Before the state input (images only, 6,000 frames, 79 language episodes): 5% (1/20) vs 0% (0/20).
+#   Images only, same data and prior (SANITY_SKIP_PRIOR=1 SANITY_SPIL_ARGS=--policy.state_features=0):
+#   6% (3/50) vs 0% (0/50), action loss 0.026 vs 0.014 with the state: the state input makes the margin.
 # Re-run only some stages: SANITY_SKIP_COLLECT=1 (reuse the data), SANITY_SKIP_PRIOR=1 (reuse data and prior).
 set -euo pipefail
 OUT=${SANITY_OUT:-outputs/sanity_open_drawer}

@@ -9,8 +9,9 @@ policy:
   static_shift_pad: 3
   gripper_shift_pad: 2
   visual_features: 32     # per camera, demo size
-  state_features: 16      # TCP pose + gripper width (HULC's proprio option): hooking the fixed handle needs the TCP
-                          # pose to ~1 cm, which 64 px images give only coarsely (without it: 5% success, with: 85%);
+  state_features: 16      # TCP pose + gripper width (HULC's proprio option): hooking the fixed handle needs a precise
+                          # TCP pose, which 64 px images give only coarsely (same data and prior: 68% of 50
+                          # open_drawer episodes with it, 6% without);
                           # 2 x 32 + 16 = 80, divisible by the 8 plan-transformer heads
   goal_hidden_dim: 128
   plan_transformer_feedforward: 128
