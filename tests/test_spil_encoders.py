@@ -96,10 +96,9 @@ def test_space_to_depth_conv_is_normalise_then_strided_convolution(size):
         conv.weight.mul_(-1.0)
         conv.bias.add_(1.0)
         torch.testing.assert_close(conv(packed), F.conv2d(frames * 2 - 1, conv.weight, conv.bias, stride=4), rtol=1e-4, atol=1e-4)
-    images = frames
     assert set(conv.state_dict()) == {"weight", "bias"} and conv.weight.shape == (5, 3, 8, 8)
     with pytest.raises(ValueError, match="expected space-to-depth frames with 48 channels"):
-        conv(images)
+        conv(frames)
     with pytest.raises(ValueError, match="kernel_size=6 must be a multiple of stride=4"):
         SpaceToDepthConv2d(3, 5, 6, stride=4)
 

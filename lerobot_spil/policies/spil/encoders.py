@@ -232,20 +232,22 @@ class StateEncoder(nn.Module):
     with the dataset's mean/std (buffers, saved with the weights), sin/cos of the TCP Euler angles (no wrap at ±π)
     → Linear → LayerNorm, like the image encoders' heads."""
 
+    NORMALISED = [0, 1, 2, 6]  # robot_obs entries normalised with the stats: x, y, z (m), gripper width (m)
+    EULER = slice(3, 6)  # robot_obs entries fed as sin/cos
+
     def __init__(self, out_features: int):
         super().__init__()
-        self.register_buffer("mean", torch.zeros(4))  # x, y, z (m), gripper width (m)
-        self.register_buffer("std", torch.ones(4))
-        self.head = nn.Sequential(nn.Linear(10, out_features), nn.LayerNorm(out_features))
+        self.register_buffer("mean", torch.zeros(len(self.NORMALISED)))
+        self.register_buffer("std", torch.ones(len(self.NORMALISED)))
+        self.head = nn.Sequential(nn.Linear(len(self.NORMALISED) + 6, out_features), nn.LayerNorm(out_features))  # + sin, cos
 
     @torch.no_grad()
     def set_stats(self, mean: Tensor, std: Tensor) -> None:
         """Normalisation from the dataset's robot_obs statistics (15 values: [0:3] position, [6] width)."""
-        keep = [0, 1, 2, 6]
-        self.mean.copy_(torch.as_tensor(mean, dtype=torch.float32).flatten()[keep])
-        self.std.copy_(torch.as_tensor(std, dtype=torch.float32).flatten()[keep].clamp_min(1e-6))
+        self.mean.copy_(torch.as_tensor(mean, dtype=torch.float32).flatten()[self.NORMALISED])
+        self.std.copy_(torch.as_tensor(std, dtype=torch.float32).flatten()[self.NORMALISED].clamp_min(1e-6))
 
     def forward(self, state: Tensor) -> Tensor:
-        scalars = (state[..., [0, 1, 2, 6]] - self.mean) / self.std
-        euler = state[..., 3:6]
+        scalars = (state[..., self.NORMALISED] - self.mean) / self.std
+        euler = state[..., self.EULER]
         return self.head(torch.cat([scalars, euler.sin(), euler.cos()], dim=-1))
