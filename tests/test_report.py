@@ -110,3 +110,27 @@ def test_single_task_evaluations(tmp_path, capsys):
     chains = write_eval_info(tmp_path / "chains", [2, 3])
     assert main([str(chains), "--single-task"]) == 2
     assert "an LH-MTLC evaluation" in capsys.readouterr().err
+
+
+def test_block_of_rows_each_over_its_own_runs(tmp_path, capsys):
+    spil = [write_eval_info(tmp_path / f"spil{i}", g) for i, g in enumerate(([5, 5, 0, 0], [1, 1, 1, 1]))]
+    hulc = write_eval_info(tmp_path / "hulc", [0, 0, 0, 2])
+    out = tmp_path / "table"
+    rc = main(["--row", f"SPIL={spil[0]},{spil[1]}", "--row", f"HULC={hulc}", "--split", "D -> D", "--out", str(out)])
+    assert rc == 0
+    report = json.loads((out / "calvin_report.json").read_text())
+    spil_row, hulc_row = report["rows"]
+    assert spil_row["method"] == "SPIL" and spil_row["n_runs"] == 2
+    assert spil_row["avg_len_mean"] == pytest.approx((2.5 + 1.0) / 2)
+    assert spil_row["avg_len_std"] == pytest.approx(0.75)
+    assert hulc_row["n_runs"] == 1 and hulc_row["avg_len_mean"] == pytest.approx(0.5)
+    md = (out / "calvin_report.md").read_text().splitlines()
+    assert md[2].startswith("| SPIL | D -> D | 75.0% (25.0) |") and md[2].endswith("| 1.75 (0.75) |")
+    assert md[3].startswith("| HULC | D -> D | 25.0% |")
+    assert "| SPIL |" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("spec", ["SPIL", "=a", "SPIL="])
+def test_bad_row_spec_is_a_clear_error(tmp_path, spec, capsys):
+    assert main(["--row", spec, "--out", str(tmp_path)]) == 2
+    assert "METHOD=DIR" in capsys.readouterr().err

@@ -7,7 +7,10 @@ of chains with at least k instructions done, and the average length (mean of ``s
 "mean% (std)" over them, as in the paper.
 
     lerobot-spil-report outputs/eval/spil_d [more dirs ...] [--method SPIL] [--split "D -> D"]
+    lerobot-spil-report --row "SPIL=eval/spil_s0,eval/spil_s1" --row "HULC=eval/hulc_s0" --split "D -> D"
     lerobot-spil-report outputs/eval/open_drawer outputs/eval/stack_block --single-task
+
+``--row METHOD=DIR[,DIR...]`` (repeatable) gives a Table I block with one row per method, each over its own runs.
 
 Writes ``calvin_report.json`` and ``calvin_report.md`` into the (first) eval directory, or ``--out``.
 """
@@ -103,14 +106,17 @@ def _cell(values: list[float], percent: bool) -> str:
     return text
 
 
+TABLE_HEADER = "| Method | Train → Test | " + " | ".join(str(k) for k in range(1, CHAIN_LENGTH + 1)) + " | Avg. Len. |"
+TABLE_SEP = "|" + "---|" * (CHAIN_LENGTH + 3)
+
+
 def table_row(runs: list[ChainResults], method: str, split: str) -> dict:
     """The Table I row (mean and std over runs) as a dict and as a markdown table."""
     rates = np.array([r.success_rates for r in runs])  # (runs, 5)
     lens = [r.avg_len for r in runs]
     cells = [_cell(rates[:, k].tolist(), percent=True) for k in range(CHAIN_LENGTH)] + [_cell(lens, percent=False)]
-    header = "| Method | Train → Test | " + " | ".join(str(k) for k in range(1, CHAIN_LENGTH + 1)) + " | Avg. Len. |"
-    sep = "|" + "---|" * (CHAIN_LENGTH + 3)
-    markdown = f"{header}\n{sep}\n| {method} | {split} | " + " | ".join(cells) + " |\n"
+    line = f"| {method} | {split} | " + " | ".join(cells) + " |"
+    markdown = f"{TABLE_HEADER}\n{TABLE_SEP}\n{line}\n"
     return {
         "method": method,
         "split": split,
@@ -122,8 +128,28 @@ def table_row(runs: list[ChainResults], method: str, split: str) -> dict:
         "avg_len_std": float(np.std(lens)),
         "cells": cells,
         "runs": [asdict(r) for r in runs],
+        "line": line,
         "markdown": markdown,
     }
+
+
+def parse_row_spec(spec: str) -> tuple[str, list[str]]:
+    """``METHOD=DIR[,DIR...]`` → (method, dirs); a clear error for anything else."""
+    method, sep, dirs = spec.partition("=")
+    paths = [d for d in dirs.split(",") if d]
+    if not sep or not method.strip() or not paths:
+        raise ValueError(f"--row {spec!r}: expected METHOD=DIR[,DIR...], e.g. --row 'SPIL=eval/s0,eval/s1'")
+    return method.strip(), paths
+
+
+def table_block(rows: list[tuple[str, list[str]]], split: str) -> dict:
+    """Table I with one row per (method, eval dirs): each row's cells are mean (std) over its own runs."""
+    built = []
+    for method, dirs in rows:
+        runs = [chain_results(chain_lengths_from_eval_info(d), source=str(d)) for d in dirs]
+        built.append(table_row(runs, method, split))
+    markdown = "\n".join([TABLE_HEADER, TABLE_SEP] + [r["line"] for r in built]) + "\n"
+    return {"split": split, "rows": built, "n_chains": [n for r in built for n in r["n_chains"]], "markdown": markdown}
 
 
 def single_task_table(eval_dirs: list[str]) -> dict:
@@ -152,7 +178,11 @@ def _write_atomic(path: Path, text: str) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="lerobot-spil-report", description=__doc__.split("\n\n")[0])
-    parser.add_argument("eval_dirs", nargs="+", help="lerobot-eval output dir(s) (or their eval_info.json)")
+    parser.add_argument("eval_dirs", nargs="*", help="lerobot-eval output dir(s) (or their eval_info.json)")
+    parser.add_argument(
+        "--row", action="append", default=[], metavar="METHOD=DIR[,DIR...]",
+        help="one Table I row per method over its eval dirs (repeatable); replaces the positional dirs",
+    )
     parser.add_argument("--method", default="policy", help="row label (default: policy)")
     parser.add_argument("--split", default="D → D", help="Train → Test column (default: D → D)")
     parser.add_argument("--out", default=None, help="directory for calvin_report.{json,md} (default: first eval dir)")
@@ -160,8 +190,14 @@ def main(argv: list[str] | None = None) -> int:
         "--single-task", action="store_true", help="success rate per task of single-task evals (--env.task=<task>)"
     )
     args = parser.parse_args(argv)
+    if bool(args.row) == bool(args.eval_dirs):
+        parser.error("give either eval dirs (one row, --method) or one or more --row METHOD=DIR[,DIR...]")
+    if args.row and args.single_task:
+        parser.error("--row builds LH-MTLC rows; --single-task takes eval dirs")
     try:
-        if args.single_task:
+        if args.row:
+            row = table_block([parse_row_spec(r) for r in args.row], args.split)
+        elif args.single_task:
             row = single_task_table(args.eval_dirs)
         else:
             runs = [chain_results(chain_lengths_from_eval_info(d), source=str(d)) for d in args.eval_dirs]
@@ -169,7 +205,7 @@ def main(argv: list[str] | None = None) -> int:
     except (FileNotFoundError, ValueError) as e:
         print(f"lerobot-spil-report: error: {e}", file=sys.stderr)
         return 2
-    first = Path(args.eval_dirs[0])
+    first = Path(args.eval_dirs[0] if args.eval_dirs else parse_row_spec(args.row[0])[1][0])
     out = Path(args.out) if args.out else (first if first.is_dir() else first.parent)
     out.mkdir(parents=True, exist_ok=True)
     _write_atomic(out / "calvin_report.json", json.dumps(row, indent=2) + "\n")
@@ -178,7 +214,7 @@ def main(argv: list[str] | None = None) -> int:
         print("Single-task evaluation, success per task:")
     else:
         n = ", ".join(str(c) for c in row["n_chains"])
-        print(f"LH-MTLC, no. instructions in a row ({n} chains{' per run' if len(runs) > 1 else ''}):")
+        print(f"LH-MTLC, no. instructions in a row ({n} chains{' per run' if len(row['n_chains']) > 1 else ''}):")
     print(row["markdown"], end="")
     print(f"written: {out / 'calvin_report.json'}, {out / 'calvin_report.md'}")
     return 0
