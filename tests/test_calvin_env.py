@@ -278,3 +278,80 @@ def test_config_presets_parse(preset):
     assert cfg.type == "calvin_d" and cfg.task == "lh_mtlc"
     assert EvalConfig(**data["eval"]).n_episodes == data["eval"]["n_episodes"]
     assert set(data) == {"env", "eval"} and {f.name for f in dataclasses.fields(EvalConfig)} >= set(data["eval"])
+
+
+def test_state_observation_setting_renders_nothing_and_scores_the_same():
+    """``obs_type="state"``: robot_obs + scene_obs only, no renderer while stepping; the same physics, chain,
+    instructions and reward as with cameras; ``render()`` (eval videos) builds the static camera on first use."""
+    blind = CalvinEnv(scene="D", subtask_steps=12, chains=[CHEAT_CHAIN], obs_type="state")
+    seeing = CalvinEnv(scene="D", subtask_steps=12, chains=[CHEAT_CHAIN])
+    try:
+        obs, info = blind.reset(seed=0)
+        ref, ref_info = seeing.reset(seed=0)
+        assert set(obs) == {"agent_pos", "environment_state"} and blind.observation_space.contains(obs)
+        assert blind.sim._cameras is None and blind._video_camera is None  # no renderer built
+        assert info == ref_info and blind.task_description == seeing.task_description
+        batch = {k: v[None] for k, v in obs.items()}
+        assert set(preprocess_observation(batch)) == {"observation.state", "observation.environment_state"}
+        rng = np.random.default_rng(0)
+        for _ in range(5):  # the same actions give the same states: same physics, no camera in the loop
+            action = rng.uniform(-1, 1, 7)
+            obs, *_ = blind.step(action)
+            ref, *_ = seeing.step(action)
+            np.testing.assert_array_equal(obs["agent_pos"], ref["agent_pos"])
+            np.testing.assert_array_equal(obs["environment_state"], ref["environment_state"])
+        assert blind._video_camera is None
+        total = {}
+        for name, env in (("state", blind), ("pixels", seeing)):
+            env.reset(seed=0)
+            rewards = []
+            for task in CHEAT_CHAIN.tasks:
+                CHEATS[task](env)
+                for _ in range(3):
+                    _, r, term, _, info = env.step(NOOP)
+                    if r:
+                        break
+                rewards.append(r)
+            total[name] = (rewards, term, info["is_success"])
+        assert total["state"] == total["pixels"] == ([1.0] * 5, True, True)
+        # the video frame: rendered on demand, once per state, like the camera env's
+        blind.reset(seed=0)
+        seeing.reset(seed=0)
+        frame = blind.render()
+        assert blind._video_camera is not None and blind.sim._cameras is None
+        assert frame.shape == seeing.render().shape
+        np.testing.assert_allclose(frame.astype(float).mean(), seeing.render().astype(float).mean(), atol=1.0)
+        assert blind._frames_version == blind._sim_version  # cached: a second render() renders nothing new
+        cached = blind._frames["static"]
+        blind.render()
+        assert blind._frames["static"] is cached
+        blind.step(NOOP)
+        blind.render()
+        assert blind._frames["static"] is not cached
+    finally:
+        blind.close()
+        seeing.close()
+
+
+def test_state_env_config_has_no_camera_features():
+    cfg = make_env_config("calvin_d", obs_type="state")
+    assert set(cfg.features) == {"action", "agent_pos", "environment_state"}
+    assert cfg.gym_kwargs["obs_type"] == "state"
+    features = env_to_policy_features(cfg)
+    assert {k: tuple(v.shape) for k, v in features.items()} == {
+        "action": (7,), "observation.state": (15,), "observation.environment_state": (24,),
+    }  # fmt: skip
+    for scene in "abc":
+        assert not any(k.startswith("pixels") for k in make_env_config(f"calvin_{scene}", obs_type="state").features)
+    with pytest.raises(ValueError, match="unknown CALVIN obs_type 'pixels'; expected 'pixels_agent_pos'.*'state'"):
+        make_env_config("calvin_d", obs_type="pixels")
+    with pytest.raises(ValueError, match="unknown CALVIN obs_type"):
+        CalvinEnv(obs_type="rgb")
+    vec = make_env(make_env_config("calvin_d", obs_type="state", subtask_steps=2), n_envs=2)["lh_mtlc"][0]
+    try:
+        obs, _ = vec.reset(seed=[0, 1])
+        assert set(obs) == {"agent_pos", "environment_state"} and obs["agent_pos"].shape == (2, 15)
+        obs, *_ = vec.step(np.tile(NOOP, (2, 1)))
+        assert obs["environment_state"].shape == (2, 24)
+    finally:
+        vec.close()

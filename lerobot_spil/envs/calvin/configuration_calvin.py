@@ -4,7 +4,9 @@
 instructions; ``--eval.n_episodes=1000`` for the full official set); ``--env.task=open_drawer`` evaluates one
 task alone. Observations reach the policy as ``observation.images.static``, ``observation.images.gripper``,
 ``observation.state`` (robot_obs, 15) and ``observation.environment_state`` (scene_obs, 24) — the keys of
-the project's dataset schema — and the instruction as ``task``.
+the project's dataset schema — and the instruction as ``task``. ``--env.obs_type=state`` is CALVIN's
+state-observation setting: ``observation.state`` and ``observation.environment_state`` only, nothing rendered
+(except the frames of the recorded eval videos).
 """
 
 from __future__ import annotations
@@ -20,7 +22,24 @@ from lerobot.envs.utils import _LazyAsyncVectorEnv, freeze_after_episode_end
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGES, OBS_STATE
 
 from lerobot_spil.envs.calvin.chains import NUM_CALVIN_CHAINS, SCENES, check_scene
-from lerobot_spil.envs.calvin.env import EP_LEN, FPS, LH_MTLC, CalvinEnv, check_protocol
+from lerobot_spil.envs.calvin.env import (
+    EP_LEN,
+    FPS,
+    LH_MTLC,
+    OBS_PIXELS,
+    CalvinEnv,
+    check_obs_type,
+    check_protocol,
+)
+
+# env observation key -> policy feature key (LeRobot's preprocess_observation does the same renaming)
+ENV_TO_POLICY_KEYS = {
+    ACTION: ACTION,
+    "agent_pos": OBS_STATE,
+    "environment_state": OBS_ENV_STATE,
+    "pixels/static": f"{OBS_IMAGES}.static",
+    "pixels/gripper": f"{OBS_IMAGES}.gripper",
+}
 
 
 @EnvConfig.register_subclass("calvin")
@@ -33,6 +52,8 @@ class CalvinEnvConfig(EnvConfig):
             +1 per subtask done in a row (``avg_sum_reward`` = CALVIN's average length); or one of the 34 task
             names for single-task evaluation from a state where its precondition holds.
         scene: "A", "B", "C" or "D" (CALVIN evaluates in D; the ``calvin_x`` types fix it).
+        obs_type: ``"pixels_agent_pos"`` (default): both cameras, robot_obs and scene_obs; ``"state"``: CALVIN's
+            state observations (robot_obs + scene_obs), no camera features, nothing rendered while stepping.
         subtask_steps: steps allowed per subtask, at 30 Hz (CALVIN: 360 = 12 s). Smaller only for smoke tests.
         num_chains: size of the chain list; episode ``k`` plays chain ``k % num_chains``.
         chain_seed: seed of the chain list; 0 with 1000 chains is CALVIN's official evaluation set (any other
@@ -40,7 +61,8 @@ class CalvinEnvConfig(EnvConfig):
         instructions_path: YAML/JSON file ``task -> [sentences]`` to ask with instead of CALVIN's evaluation
             sentences (the first sentence of each task is used unless ``sample_instructions``).
         sample_instructions: draw one of a task's sentences per subtask (seeded by the episode's seed).
-        static_size, gripper_size: square camera image sizes in pixels (CALVIN: 200 and 84).
+        static_size, gripper_size: square camera image sizes in pixels (CALVIN: 200 and 84); with ``state`` the
+            static size is that of the eval video.
         render_scale: upscaling of the static camera in the eval videos, which also show the instruction.
         fast_render: no shadows/reflections/skybox (much faster on CPU).
         strict_push_into: push_into_drawer also requires the robot not to touch the block (calvin_env's
@@ -49,6 +71,7 @@ class CalvinEnvConfig(EnvConfig):
 
     task: str | None = LH_MTLC
     scene: str = "D"
+    obs_type: str = OBS_PIXELS
     fps: int = FPS
     subtask_steps: int = EP_LEN
     num_chains: int = NUM_CALVIN_CHAINS
@@ -61,15 +84,7 @@ class CalvinEnvConfig(EnvConfig):
     fast_render: bool = True
     strict_push_into: bool = False
     features: dict[str, PolicyFeature] = field(default_factory=dict)
-    features_map: dict[str, str] = field(
-        default_factory=lambda: {
-            ACTION: ACTION,
-            "agent_pos": OBS_STATE,
-            "environment_state": OBS_ENV_STATE,
-            "pixels/static": f"{OBS_IMAGES}.static",
-            "pixels/gripper": f"{OBS_IMAGES}.gripper",
-        }
-    )
+    features_map: dict[str, str] = field(default_factory=lambda: dict(ENV_TO_POLICY_KEYS))
 
     # Scene of a preset type (calvin_a … calvin_d); None for the generic ``calvin`` type.
     preset_scene: ClassVar[str | None] = None
@@ -77,6 +92,7 @@ class CalvinEnvConfig(EnvConfig):
     def __post_init__(self):
         self.task = check_protocol(LH_MTLC if self.task is None else self.task)
         self.scene = check_scene(self.scene)
+        self.obs_type = check_obs_type(self.obs_type)
         if self.preset_scene is not None and self.scene != self.preset_scene:
             raise ValueError(
                 f"env type {self.type} is scene {self.preset_scene}; got --env.scene={self.scene!r} "
@@ -87,19 +103,28 @@ class CalvinEnvConfig(EnvConfig):
         for name in ("subtask_steps", "num_chains", "static_size", "gripper_size", "render_scale"):
             if getattr(self, name) < 1:
                 raise ValueError(f"env.{name} must be >= 1, got {getattr(self, name)}")
+        # What the env observes, so that a policy built from (or checked against) the env sees no camera in the
+        # state setting.
         self.features = {
             ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(7,)),
             "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(15,)),
             "environment_state": PolicyFeature(type=FeatureType.ENV, shape=(24,)),
-            "pixels/static": PolicyFeature(type=FeatureType.VISUAL, shape=(self.static_size, self.static_size, 3)),
-            "pixels/gripper": PolicyFeature(type=FeatureType.VISUAL, shape=(self.gripper_size, self.gripper_size, 3)),
         }
+        if self.obs_type == OBS_PIXELS:
+            self.features["pixels/static"] = PolicyFeature(
+                type=FeatureType.VISUAL, shape=(self.static_size, self.static_size, 3)
+            )
+            self.features["pixels/gripper"] = PolicyFeature(
+                type=FeatureType.VISUAL, shape=(self.gripper_size, self.gripper_size, 3)
+            )
+        self.features_map = {key: ENV_TO_POLICY_KEYS[key] for key in self.features}
 
     @property
     def gym_kwargs(self) -> dict[str, Any]:
         return {
             "scene": self.scene,
             "task": self.task,
+            "obs_type": self.obs_type,
             "num_chains": self.num_chains,
             "chain_seed": self.chain_seed,
             "subtask_steps": self.subtask_steps,

@@ -15,6 +15,12 @@ calvin_agent's ``evaluate_policy`` does. Reward is +1 per completed subtask, so 
 were done; ``info["is_success"]`` is true once every subtask is done. The current instruction is
 ``task_description`` (read by ``lerobot-eval`` every step) and changes right after a subtask is completed.
 
+Observations (``obs_type``): ``pixels_agent_pos`` (default) gives both cameras (``pixels/static``,
+``pixels/gripper``), ``agent_pos`` (robot_obs, 15) and ``environment_state`` (scene_obs, 24); ``state`` is
+CALVIN's state-observation setting: ``agent_pos`` and ``environment_state`` only, with no renderer built and no
+frame rendered while stepping. ``render()`` (eval videos) then renders the static camera on demand, building its
+renderer on first use, so only the episodes ``lerobot-eval`` records pay for rendering.
+
 The simulator is built on the first ``reset()`` (in the worker process of an async vector env), as LeRobot's
 LIBERO env does.
 """
@@ -45,6 +51,9 @@ from lerobot_spil.envs.calvin.instructions import InstructionTable
 from lerobot_spil.envs.calvin.tasks import TASK_NAMES, TaskOracle
 
 LH_MTLC = "lh_mtlc"
+OBS_PIXELS = "pixels_agent_pos"  # both cameras + robot_obs + scene_obs
+OBS_STATE_ONLY = "state"  # CALVIN's state observations: robot_obs + scene_obs, nothing rendered
+OBS_TYPES = (OBS_PIXELS, OBS_STATE_ONLY)
 PROTOCOLS = (LH_MTLC, *TASK_NAMES)
 EP_LEN = 360  # CALVIN's steps per subtask (12 s at 30 Hz)
 FPS = 30
@@ -62,6 +71,16 @@ def check_protocol(task: str) -> str:
     return task
 
 
+def check_obs_type(obs_type: str) -> str:
+    """``pixels_agent_pos`` or ``state``, else a ValueError naming the choices."""
+    if obs_type not in OBS_TYPES:
+        raise ValueError(
+            f"unknown CALVIN obs_type {obs_type!r}; expected {OBS_PIXELS!r} (cameras + robot_obs + scene_obs) or "
+            f"{OBS_STATE_ONLY!r} (robot_obs + scene_obs, no rendering)"
+        )
+    return obs_type
+
+
 class CalvinEnv(gym.Env):
     """CALVIN evaluation episodes (LH-MTLC chains or single tasks) in the MuJoCo scene.
 
@@ -77,7 +96,10 @@ class CalvinEnv(gym.Env):
         instructions_path: a YAML/JSON instruction table of one's own; default CALVIN's evaluation sentences.
         sample_instructions: draw a sentence per subtask from the table with the episode's seed instead of
             using each task's first sentence (CALVIN uses the first).
-        static_size, gripper_size: camera image sizes (CALVIN: 200 and 84).
+        obs_type: ``"pixels_agent_pos"`` (cameras + robot_obs + scene_obs) or ``"state"`` (robot_obs +
+            scene_obs; nothing is rendered unless ``render()`` is called).
+        static_size, gripper_size: camera image sizes (CALVIN: 200 and 84); with ``obs_type="state"`` only the
+            static size matters (the video frame).
         render_scale: ``render()`` upscales the static camera by this factor for the video, with the
             instruction written under it.
         strict_push_into: see :func:`tasks.push_object_into`.
@@ -104,6 +126,7 @@ class CalvinEnv(gym.Env):
         fast_render: bool = True,
         strict_push_into: bool = False,
         render_mode: str = "rgb_array",
+        obs_type: str = OBS_PIXELS,
         chains: Sequence[Chain] | None = None,
     ):
         super().__init__()
@@ -120,6 +143,7 @@ class CalvinEnv(gym.Env):
         if render_mode != "rgb_array":
             raise ValueError(f"render_mode must be 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
+        self.obs_type = check_obs_type(obs_type)
         self.subtask_steps = int(subtask_steps)
         self.num_chains, self.chain_seed = int(num_chains), int(chain_seed)
         self.static_size, self.gripper_size = int(static_size), int(gripper_size)
@@ -151,19 +175,20 @@ class CalvinEnv(gym.Env):
             self.num_subtasks = max(len(c.tasks) for c in self._chains)
             self._max_episode_steps = self.num_subtasks * self.subtask_steps
         self._sim = None
+        self._video_camera = None  # obs_type "state": the static camera's renderer, built by the first render()
 
-        self.observation_space = spaces.Dict(
-            {
-                "pixels": spaces.Dict(
-                    {
-                        "static": spaces.Box(0, 255, (self.static_size, self.static_size, 3), np.uint8),
-                        "gripper": spaces.Box(0, 255, (self.gripper_size, self.gripper_size, 3), np.uint8),
-                    }
-                ),
-                "agent_pos": spaces.Box(-np.inf, np.inf, (15,), np.float32),
-                "environment_state": spaces.Box(-np.inf, np.inf, (24,), np.float32),
+        state_spaces = {
+            "agent_pos": spaces.Box(-np.inf, np.inf, (15,), np.float32),
+            "environment_state": spaces.Box(-np.inf, np.inf, (24,), np.float32),
+        }
+        if self.obs_type == OBS_PIXELS:
+            pixels = {
+                "static": spaces.Box(0, 255, (self.static_size, self.static_size, 3), np.uint8),
+                "gripper": spaces.Box(0, 255, (self.gripper_size, self.gripper_size, 3), np.uint8),
             }
-        )
+            self.observation_space = spaces.Dict({"pixels": spaces.Dict(pixels), **state_spaces})
+        else:
+            self.observation_space = spaces.Dict(state_spaces)
         # Out-of-range values are clipped to [-1, 1] by the simulator (calvin_env would scale anything).
         self.action_space = spaces.Box(-1.0, 1.0, (7,), np.float32)
 
@@ -174,6 +199,8 @@ class CalvinEnv(gym.Env):
         self._steps_in_subtask = 0
         self._start_info: dict | None = None
         self._frames: dict[str, np.ndarray] | None = None
+        self._sim_version = 0  # bumped whenever the scene may have changed; keys the cached video frame
+        self._frames_version = -1
 
     # ------------------------------------------------------------------------------------------------ set-up
     @property
@@ -186,7 +213,7 @@ class CalvinEnv(gym.Env):
                 scene=self.scene,
                 static_size=self.static_size,
                 gripper_size=self.gripper_size,
-                render=True,
+                render=self.obs_type == OBS_PIXELS,
                 fast_render=self.fast_render,
             )
         return self._sim
@@ -306,12 +333,27 @@ class CalvinEnv(gym.Env):
         )
 
     def _observation(self) -> dict:
-        self._frames = self.sim.render()
-        return {
-            "pixels": {"static": self._frames["static"], "gripper": self._frames["gripper"]},
+        self._sim_version += 1
+        obs = {
             "agent_pos": self.sim.robot_obs().astype(np.float32),
             "environment_state": self.sim.scene_obs().astype(np.float32),
         }
+        if self.obs_type == OBS_PIXELS:
+            self._frames, self._frames_version = self.sim.render(), self._sim_version
+            obs["pixels"] = {"static": self._frames["static"], "gripper": self._frames["gripper"]}
+        return obs
+
+    def _static_frame(self) -> np.ndarray:
+        """The static camera of the current state: the observation's, or (``state``) rendered now, at most once
+        per step (a finished episode, stepped no more, is not rendered again)."""
+        if self._frames_version != self._sim_version:
+            if self._video_camera is None:
+                from lerobot_spil.envs.calvin.cameras import CameraRig
+
+                size = (self.static_size, self.static_size)
+                self._video_camera = CameraRig(self.sim.model, {"static": size}, fast=self.fast_render)
+            self._frames, self._frames_version = self._video_camera.render(self.sim.data), self._sim_version
+        return self._frames["static"]
 
     def _info(self, is_success: bool, completed) -> dict:
         return {
@@ -324,9 +366,9 @@ class CalvinEnv(gym.Env):
 
     def render(self) -> np.ndarray:
         """The static camera, upscaled ``render_scale``×, over a strip with the progress and instruction."""
-        if self._frames is None:
+        if self._start_info is None:
             raise RuntimeError("CalvinEnv.render() called before reset()")
-        frame = self._frames["static"]
+        frame = self._static_frame()
         if self.render_scale > 1:
             frame = cv2.resize(frame, None, fx=self.render_scale, fy=self.render_scale, interpolation=cv2.INTER_NEAREST)
         width = frame.shape[1]
@@ -358,6 +400,9 @@ class CalvinEnv(gym.Env):
         return np.ascontiguousarray(np.concatenate([frame, strip], axis=0))
 
     def close(self) -> None:
+        if self._video_camera is not None:
+            self._video_camera.close()
+            self._video_camera = None
         if self._sim is not None:
             self._sim.close()
             self._sim = None
