@@ -79,7 +79,8 @@ def test_cli_validation():
     with pytest.raises(SystemExit):
         parse_args(["--frames", "10", "--repo-id", REPO, "--root", "/tmp/x", "--lang-fraction", "2"])
     cfg = parse_args(["--scene", "a,B", "--frames", "10", "--repo-id", REPO, "--root", "/tmp/x", "--no-videos"])
-    assert cfg.scenes == ("A", "B") and not cfg.use_videos and cfg.lang_fraction == 0.01
+    assert cfg.scenes == ("A", "B") and not cfg.use_videos and cfg.lang_fraction == 0.01 and cfg.cameras
+    assert not parse_args(["--frames", "10", "--repo-id", REPO, "--root", "/tmp/x", "--no-cameras"]).cameras
 
 
 def test_tasks_option_restricts_play_and_is_validated(capsys):
@@ -234,3 +235,37 @@ def test_killed_collector_leaves_a_loadable_dataset_and_resumes(tmp_path):
     assert ds.meta.total_episodes == len(play) + len(schema.load_language_records(root))
     info = json.loads((root / "meta" / "info.json").read_text())
     assert info["total_episodes"] == ds.meta.total_episodes
+
+
+@pytest.mark.slow
+def test_no_cameras_collects_the_same_play_without_images(tmp_path, capsys):
+    """``--no-cameras``: the schema without image features, the same play and language episodes as with cameras
+    (same seed), and ``--resume`` refuses to mix the two kinds with a message naming the flag."""
+    blind, seeing = tmp_path / "blind", tmp_path / "seeing"
+    common = ["--scene", "D", "--frames", "200", "--episode-frames", "100", "--repo-id", REPO, "--lang-fraction",
+              "0.05", "--seed", "2", "--static-size", "16", "--gripper-size", "16", "--no-videos"]  # fmt: skip
+    assert main([*common, "--root", str(blind), "--no-cameras"]) == 0
+    assert main([*common, "--root", str(seeing)]) == 0
+    keys = [schema.STATE, schema.ENV_STATE, schema.ACTION, "episode_index", "task_index"]
+    (a, ds_a), (b, ds_b) = _columns(blind, keys), _columns(seeing, keys)
+    assert not ds_a.meta.camera_keys and set(ds_b.meta.camera_keys) == set(schema.CAMERA_KEYS)
+    for key in keys:  # rendering changes nothing in the play: frame for frame the same states and actions
+        np.testing.assert_array_equal(a[key], b[key])
+    records = schema.load_language_records(blind)
+    assert records and records == schema.load_language_records(seeing)
+    assert "No camera features" in _card_description(["--no-cameras"])
+    assert "No camera features" not in _card_description([])
+
+    capsys.readouterr()
+    assert main([*common, "--root", str(blind), "--resume"]) == 2
+    assert "has no camera features" in capsys.readouterr().err
+    assert main([*common, "--root", str(seeing), "--resume", "--no-cameras"]) == 2
+    assert "has camera features" in capsys.readouterr().err
+    assert main([*common, "--frames", "300", "--root", str(blind), "--resume", "--no-cameras"]) == 0
+    assert len(schema.load_play_records(blind)) == 3
+
+
+def _card_description(flags: list[str]) -> str:
+    from lerobot_spil.datasets.collect import Collector
+
+    return Collector(parse_args(["--frames", "1", "--repo-id", REPO, "--root", "/tmp/x", *flags])).card_facts().description

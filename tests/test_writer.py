@@ -113,6 +113,77 @@ def test_bad_use_is_rejected_with_clear_messages(tmp_path):
         SpilDatasetWriter(REPO, root, use_videos=True, resume=True)
 
 
+def blind(frame_: dict) -> dict:
+    """The frame without its camera images (a dataset of CALVIN's state setting)."""
+    return {k: v for k, v in frame_.items() if k not in schema.CAMERA_KEYS}
+
+
+def test_dataset_without_cameras_and_resume_refuses_the_other_kind(tmp_path):
+    root, cams = tmp_path / "blind", tmp_path / "cams"
+    with SpilDatasetWriter(REPO, root, cameras=False, checkpoint_every=1) as w:
+        w.start_play_episode("unit", scene="D")
+        for i in range(4):
+            w.add_frame(blind(frame(i)))
+        w.end_episode()
+        w.write_language_episode((blind(frame(i)) for i in (1, 2)), "open_drawer", "open the drawer",
+                                 "play_episode:0", 1, 2, "D")  # fmt: skip
+        w.start_play_episode("unit")
+        with pytest.raises(ValueError, match="has camera images, but this dataset was created without cameras"):
+            w.add_frame(frame(5))
+        w.discard_episode()
+    ds = LeRobotDataset(REPO, root=root)
+    assert ds.num_episodes == 2 and ds.num_frames == 6 and not ds.meta.camera_keys
+    assert set(ds.meta.features) >= {schema.STATE, schema.ENV_STATE, schema.ACTION, schema.ABS_ACTION}
+    assert float(ds[5][schema.STATE][0]) == 2 and ds[5]["task"] == "open the drawer"
+    assert not (root / "videos").exists()
+
+    # resuming with the other choice is refused before anything is written, naming what the dataset holds
+    with pytest.raises(ValueError, match=r"has no camera features .*--no-cameras.*cannot add camera frames"):
+        SpilDatasetWriter(REPO, root, use_videos=False, resume=True)
+    with SpilDatasetWriter(REPO, cams, use_videos=False) as w:
+        w.start_play_episode("unit")
+        w.add_frame(frame(0))
+        with pytest.raises(ValueError, match="has no camera images, but this dataset has cameras"):
+            w.add_frame(blind(frame(1)))
+        w.end_episode()
+    with pytest.raises(ValueError, match=r"has camera features \(observation.images.static, observation.images."
+                                         r"gripper\); cannot add frames without cameras"):
+        SpilDatasetWriter(REPO, cams, cameras=False, resume=True)
+    with SpilDatasetWriter(REPO, root, cameras=False, resume=True) as w:  # the same choice resumes
+        assert w.num_episodes == 2
+        w.start_play_episode("unit")
+        w.add_frame(blind(frame(7)))
+        w.end_episode()
+    assert LeRobotDataset(REPO, root=root).num_frames == 7
+
+
+def test_lean_episode_save_writes_the_same_rows(tmp_path):
+    """The writer skips LeRobot's no-op image embedding and the content hash of the episode table: the parquet
+    rows are those of LeRobot's plain save_episode."""
+    import pyarrow.parquet as pq
+
+    from lerobot_spil.datasets import writer as writer_module
+
+    roots = {}
+    for lean in (True, False):
+        root = roots[lean] = tmp_path / f"lean_{lean}"
+        dataset = LeRobotDataset.create(REPO, schema.FPS, schema.dataset_features(cameras=False), root=root,
+                                        use_videos=False)  # fmt: skip
+        for i in range(5):
+            dataset.add_frame(blind(frame(i)))
+        if lean:
+            with writer_module._lean_episode_tables():
+                dataset.save_episode()
+        else:
+            dataset.save_episode()
+        dataset.finalize()
+    lean, plain = (pq.read_table(next((roots[k] / "data").rglob("*.parquet"))) for k in (True, False))
+    assert lean.equals(plain) and lean.num_rows == 5
+    from lerobot.datasets import dataset_writer
+
+    assert dataset_writer.embed_images.__module__ == "lerobot.datasets.io_utils"  # put back after the save
+
+
 def test_exception_in_loop_drops_open_episode_and_keeps_saved_ones(tmp_path):
     root = tmp_path / "ds"
     with pytest.raises(RuntimeError, match="corrupt source"):

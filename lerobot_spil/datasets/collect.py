@@ -14,6 +14,9 @@ interrupted run with the episodes an uninterrupted run would have written. Stopp
 leaves a dataset that loads and holds every finished episode; a hard kill loses at most the episodes after the
 writer's last checkpoint (``--checkpoint-every``), and ``--resume`` rolls back to it.
 
+``--no-cameras`` records CALVIN's state-observation setting: the same play, annotation and language episodes
+without the two camera features (nothing is rendered), so collection runs at the speed of the physics.
+
 ``--tasks`` restricts play and labels to some tasks (a single-task sanity check plays e.g.
 ``open_drawer,close_drawer``, so that each task's precondition comes back after the other).
 
@@ -144,6 +147,7 @@ class CollectConfig:
     seed: int = 0
     episode_frames: int = 1800
     use_videos: bool = True
+    cameras: bool = True  # False: no camera features, nothing rendered (CALVIN's state observations)
     static_size: int = 200
     gripper_size: int = 84
     resume: bool = False
@@ -200,7 +204,8 @@ class Collector:
 
         if scene not in self._sims:
             self._sims[scene] = CalvinSim(scene, static_size=self.config.static_size,
-                                          gripper_size=self.config.gripper_size, render=True, fast_render=True)
+                                          gripper_size=self.config.gripper_size, render=self.config.cameras,
+                                          fast_render=True)
         return self._sims[scene]
 
     def record_play_episode(self, writer: SpilDatasetWriter, episode: int, num_frames: int,
@@ -216,8 +221,9 @@ class Collector:
         writer.start_play_episode(source=f"mujoco:{scene}:seed={cfg.seed}:episode={episode}", source_start=0,
                                   scene=scene)
         frames, infos = [], []
+        no_images = {"static": None, "gripper": None}
         for _ in range(num_frames):
-            images = sim.render()
+            images = sim.render() if cfg.cameras else no_images
             robot_obs, scene_obs = sim.robot_obs(), sim.scene_obs()
             infos.append(sim.get_info())
             action = next(actions)
@@ -255,10 +261,15 @@ class Collector:
         cfg = self.config
         shape = lambda n: (n, n, 3)  # noqa: E731
         try:
-            with SpilDatasetWriter(cfg.repo_id, cfg.root, use_videos=cfg.use_videos, resume=cfg.resume,
-                                   static_shape=shape(cfg.static_size), gripper_shape=shape(cfg.gripper_size),
-                                   checkpoint_every=cfg.checkpoint_every,
-                                   image_writer_threads=cfg.image_writer_threads) as writer:
+            writer = SpilDatasetWriter(cfg.repo_id, cfg.root, use_videos=cfg.use_videos, cameras=cfg.cameras,
+                                       resume=cfg.resume, static_shape=shape(cfg.static_size),
+                                       gripper_shape=shape(cfg.gripper_size), checkpoint_every=cfg.checkpoint_every,
+                                       image_writer_threads=cfg.image_writer_threads)
+        except (ValueError, FileExistsError, FileNotFoundError) as e:  # a root that cannot take these frames
+            print(f"lerobot-spil-collect: error: {e}", file=sys.stderr)
+            return 2
+        try:
+            with writer:
                 done = _restore_annotator(cfg.root, self.annotator) if cfg.resume else 0
                 if cfg.resume:
                     logger.info("resuming %s: %s", cfg.root, writer.resume_report)
@@ -297,6 +308,7 @@ class Collector:
                 f"(CALVIN's automatic annotation), measured {self.annotator.fraction:.4f} "
                 f"({self.annotator.labelled} language episodes)."
                 + ("" if cfg.tasks == TASK_NAMES else f" Play and labels restricted to {', '.join(cfg.tasks)}.")
+                + ("" if cfg.cameras else " No camera features: robot_obs and scene_obs only (CALVIN's state setting).")
             ),
             tags=["calvin", "mujoco", "play", *[f"scene-{s}" for s in cfg.scenes]],
         )
@@ -321,6 +333,8 @@ def parse_args(argv: Sequence[str] | None = None) -> CollectConfig:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--episode-frames", type=int, default=1800, help="frames per play episode (60 s at 30 fps)")
     p.add_argument("--no-videos", action="store_true", help="store the cameras as PNG instead of MP4")
+    p.add_argument("--no-cameras", action="store_true",
+                   help="no camera features, nothing rendered: robot_obs + scene_obs only (CALVIN's state setting)")
     p.add_argument("--static-size", type=int, default=200, help="static camera size (CALVIN: 200)")
     p.add_argument("--gripper-size", type=int, default=84, help="gripper camera size (CALVIN: 84)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted collection in --root")
@@ -340,7 +354,7 @@ def parse_args(argv: Sequence[str] | None = None) -> CollectConfig:
             lang_fraction=args.lang_fraction, seed=args.seed,
             tasks=TASK_NAMES if args.tasks == "all" else tuple(t.strip() for t in args.tasks.split(",") if t.strip()),
             episode_frames=args.episode_frames,
-            use_videos=not args.no_videos, static_size=args.static_size, gripper_size=args.gripper_size,
+            use_videos=not args.no_videos, cameras=not args.no_cameras, static_size=args.static_size, gripper_size=args.gripper_size,
             resume=args.resume, push_to_hub=args.push_to_hub, private=args.private,
             checkpoint_every=args.checkpoint_every, image_writer_threads=args.image_writer_threads, play=play,
         )

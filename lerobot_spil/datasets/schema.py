@@ -54,13 +54,21 @@ SCENE_OBS_NAMES = [
 ACTION_NAMES = ["x", "y", "z", "ex", "ey", "ez", "gripper"]
 
 
-def dataset_features(use_videos: bool = True, static_shape=STATIC_SHAPE, gripper_shape=GRIPPER_SHAPE) -> dict:
-    """LeRobot feature spec of the schema. ``use_videos=False`` stores the cameras as PNG in parquet."""
+CAMERA_KEYS = (STATIC_IMAGE, GRIPPER_IMAGE)
+
+
+def dataset_features(use_videos: bool = True, static_shape=STATIC_SHAPE, gripper_shape=GRIPPER_SHAPE,
+                     cameras: bool = True) -> dict:
+    """LeRobot feature spec of the schema. ``use_videos=False`` stores the cameras as PNG in parquet;
+    ``cameras=False`` leaves them out (CALVIN's state-observation setting: robot_obs + scene_obs only)."""
     image_dtype = "video" if use_videos else "image"
     camera_names = ["height", "width", "channels"]
-    return {
+    images = {
         STATIC_IMAGE: {"dtype": image_dtype, "shape": tuple(static_shape), "names": camera_names},
         GRIPPER_IMAGE: {"dtype": image_dtype, "shape": tuple(gripper_shape), "names": camera_names},
+    }
+    return {
+        **(images if cameras else {}),
         STATE: {"dtype": "float32", "shape": (ROBOT_OBS_DIM,), "names": ROBOT_OBS_NAMES},
         ENV_STATE: {"dtype": "float32", "shape": (SCENE_OBS_DIM,), "names": SCENE_OBS_NAMES},
         ACTION: {"dtype": "float32", "shape": (ACTION_DIM,), "names": ACTION_NAMES},
@@ -69,24 +77,30 @@ def dataset_features(use_videos: bool = True, static_shape=STATIC_SHAPE, gripper
 
 
 def make_frame(
-    rgb_static: np.ndarray,
-    rgb_gripper: np.ndarray,
+    rgb_static: np.ndarray | None,
+    rgb_gripper: np.ndarray | None,
     robot_obs: np.ndarray,
     scene_obs: np.ndarray,
     rel_action: np.ndarray,
     abs_action: np.ndarray,
     task: str,
 ) -> dict:
-    """One frame for ``LeRobotDataset.add_frame`` in the schema's keys and dtypes."""
-    return {
-        STATIC_IMAGE: np.asarray(rgb_static, dtype=np.uint8),
-        GRIPPER_IMAGE: np.asarray(rgb_gripper, dtype=np.uint8),
+    """One frame for ``LeRobotDataset.add_frame`` in the schema's keys and dtypes; ``None`` images (both) make a
+    frame of a dataset without cameras."""
+    if (rgb_static is None) != (rgb_gripper is None):
+        raise ValueError("make_frame: give both camera images or neither (a dataset without cameras)")
+    frame = {}
+    if rgb_static is not None:
+        frame[STATIC_IMAGE] = np.asarray(rgb_static, dtype=np.uint8)
+        frame[GRIPPER_IMAGE] = np.asarray(rgb_gripper, dtype=np.uint8)
+    frame.update({
         STATE: np.asarray(robot_obs, dtype=np.float32),
         ENV_STATE: np.asarray(scene_obs, dtype=np.float32),
         ACTION: np.asarray(rel_action, dtype=np.float32),
         ABS_ACTION: np.asarray(abs_action, dtype=np.float32),
         "task": task,
-    }
+    })
+    return frame
 
 
 def is_language_task(task: str) -> bool:

@@ -68,6 +68,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
+from datasets import arrow_dataset
+from datasets.features.features import require_storage_embed
+from datasets.fingerprint import generate_random_fingerprint
+from lerobot.datasets import dataset_writer as lerobot_dataset_writer
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.datasets.utils import create_lerobot_dataset_card
 
@@ -91,6 +95,34 @@ COMMITTED_DIRS = ("data", "videos", "meta/episodes")
 SNAPSHOT_FILES = ("meta/info.json", "meta/stats.json", "meta/tasks.parquet")
 TEMP_IMAGES_DIR = "images"  # LeRobot's staging folder of the open episode's frames
 PARALLEL_ENCODING_MIN_FRAMES = 300  # 10 s at 30 fps: below, encoding both cameras in-process is faster
+
+
+@contextlib.contextmanager
+def _lean_episode_tables() -> Iterator[None]:
+    """Two costs of LeRobot's ``save_episode`` that buy nothing for the episode table it builds, left out.
+
+    ``save_episode`` turns the episode into a temporary ``datasets.Dataset`` and (1) hashes all of it with dill
+    for a fingerprint (used only to cache transforms of that throwaway table), then (2) maps
+    ``embed_table_storage`` over it row by row (``embed_images``; ~7 ms a frame here), which leaves a table
+    without image columns unchanged. For MP4 cameras (not in parquet) or no cameras that is most of what a
+    frame or a short language episode costs. Here the fingerprint is random and ``embed_images`` is skipped
+    when no column holds images; PNG-image datasets still embed their images. The rows written are the same.
+    """
+    original_embed = lerobot_dataset_writer.embed_images
+    original_fingerprint = arrow_dataset.generate_fingerprint
+
+    def embed_images(dataset):
+        if not any(require_storage_embed(feature) for feature in dataset.features.values()):
+            return dataset
+        return original_embed(dataset)
+
+    lerobot_dataset_writer.embed_images = embed_images
+    arrow_dataset.generate_fingerprint = lambda dataset: generate_random_fingerprint()
+    try:
+        yield
+    finally:
+        lerobot_dataset_writer.embed_images = original_embed
+        arrow_dataset.generate_fingerprint = original_fingerprint
 
 
 class DatasetWriteInterrupted(KeyboardInterrupt):
@@ -191,6 +223,8 @@ class SpilDatasetWriter:
         repo_id: dataset id, e.g. ``"local/calvin_dd"`` or ``"user/calvin_dd"`` (for the Hub).
         root: local folder of the dataset. Must not exist unless ``resume=True``.
         use_videos: cameras as MP4 (LeRobot's default codec) when True, as PNG inside parquet when False.
+        cameras: False writes no camera features at all (CALVIN's state-observation setting); frames then carry
+            no images, and resuming checks that the dataset was written with the same choice.
         resume: reopen an existing dataset (rolled back to its last checkpoint if a run was killed hard);
             a missing ``root`` is created.
         robot_type: stored in ``meta/info.json``.
@@ -214,6 +248,7 @@ class SpilDatasetWriter:
         root: str | Path,
         *,
         use_videos: bool = True,
+        cameras: bool = True,
         resume: bool = False,
         robot_type: str | None = "franka_panda",
         static_shape: tuple[int, int, int] = STATIC_SHAPE,
@@ -238,6 +273,7 @@ class SpilDatasetWriter:
             raise ValueError(f"on_interrupt must be 'drop' or 'save', got {on_interrupt!r}")
         self.repo_id = repo_id
         self.root = Path(root)
+        self.cameras = cameras
         self.checkpoint_every = checkpoint_every
         self.checkpoint_every_s = checkpoint_every_s
         self.on_interrupt = on_interrupt
@@ -259,7 +295,7 @@ class SpilDatasetWriter:
 
         if resume and (self.root / "meta" / "info.json").exists():
             self.resume_report = self._recover()
-            self._check_schema(use_videos, static_shape, gripper_shape)
+            self._check_schema(use_videos, static_shape, gripper_shape, cameras)
             self.dataset = LeRobotDataset.resume(repo_id, root=self.root, **self._open_kwargs)
         else:
             if resume and self.root.exists() and any(self.root.iterdir()):
@@ -274,7 +310,7 @@ class SpilDatasetWriter:
             self.dataset = LeRobotDataset.create(
                 repo_id,
                 FPS,
-                schema.dataset_features(use_videos, static_shape, gripper_shape),
+                schema.dataset_features(use_videos, static_shape, gripper_shape, cameras=cameras),
                 root=self.root,
                 robot_type=robot_type,
                 use_videos=use_videos,
@@ -368,6 +404,12 @@ class SpilDatasetWriter:
             raise ValueError(
                 f"frame {self._open.num_frames} of the open {self._open.kind} episode has task {task!r}, "
                 f"expected {self._open.task!r}"
+            )
+        if (schema.STATIC_IMAGE in frame) != self.cameras:
+            raise ValueError(
+                f"frame {self._open.num_frames} of the open {self._open.kind} episode "
+                + ("has no camera images, but this dataset has cameras" if self.cameras
+                   else "has camera images, but this dataset was created without cameras (cameras=False)")
             )
         frame = {**frame, "task": self._open.task}
         with self._critical_section():  # an interruption never leaves LeRobot's buffer half-appended
@@ -489,7 +531,8 @@ class SpilDatasetWriter:
             parallel = self.parallel_encoding
             if parallel is None:
                 parallel = ep.num_frames >= PARALLEL_ENCODING_MIN_FRAMES
-            self.dataset.save_episode(parallel_encoding=parallel)
+            with _lean_episode_tables():
+                self.dataset.save_episode(parallel_encoding=parallel)
         except BaseException:
             self._broken = True  # LeRobot may have written the parquet rows but not the metadata
             raise
@@ -602,9 +645,19 @@ class SpilDatasetWriter:
             dropped_records=before - n,
         )
 
-    def _check_schema(self, use_videos: bool, static_shape, gripper_shape) -> None:
+    def _check_schema(self, use_videos: bool, static_shape, gripper_shape, cameras: bool = True) -> None:
         info = json.loads((self.root / "meta" / "info.json").read_text(encoding="utf-8"))
-        expected = schema.dataset_features(use_videos, static_shape, gripper_shape)
+        has_cameras = [key for key in schema.CAMERA_KEYS if key in info["features"]]
+        if bool(has_cameras) != cameras:
+            raise ValueError(
+                f"{self.root}/meta/info.json: "
+                + (f"the dataset has camera features ({', '.join(has_cameras)}); cannot add frames without cameras "
+                   "to it: resume without --no-cameras (cameras=True), or write a camera-less dataset to another root"
+                   if has_cameras else
+                   "the dataset has no camera features (it was written with --no-cameras, cameras=False); cannot add "
+                   "camera frames to it: resume with --no-cameras, or write camera frames to another root")
+            )
+        expected = schema.dataset_features(use_videos, static_shape, gripper_shape, cameras=cameras)
         for key, ft in expected.items():
             got = info["features"].get(key)
             if got is None or got["dtype"] != ft["dtype"] or tuple(got["shape"]) != tuple(ft["shape"]):
