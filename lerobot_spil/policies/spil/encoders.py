@@ -1,5 +1,6 @@
-"""SPIL's per-frame encoders (part of f_Φ, HULC design): static and gripper camera networks, the optional state
-encoder, and the frame gathering (random shifts) that feeds them.
+"""Per-frame encoders of HULC's f_Φ (shared by ``spil`` and ``hulc``): static and gripper camera networks, the
+optional state encoder, the state setting's encoder of robot_obs + scene_obs, and the frame gathering (random
+shifts) that feeds the cameras.
 
 The layouts are chosen for CPU training speed, with the parameters (and so the checkpoints) of the plain
 networks: frames are gathered straight into channels-last, space-to-depth form (``gather_frames``), NatureCNN's
@@ -11,6 +12,9 @@ ReLUs mask gradients in place, and the gripper head reads the feature maps in th
 import torch
 import torch.nn.functional as F  # noqa: N812
 from torch import Tensor, nn
+
+from lerobot_spil.datasets.schema import ROBOT_OBS_NAMES, SCENE_OBS_NAMES
+from lerobot_spil.policies.layers import make_mlp
 
 FIRST_CONV_STRIDE = 4  # NatureCNN's first layer: 8×8 kernel, stride 4; frames are packed by this factor
 
@@ -251,3 +255,50 @@ class StateEncoder(nn.Module):
         scalars = (state[..., self.NORMALISED] - self.mean) / self.std
         euler = state[..., self.EULER]
         return self.head(torch.cat([scalars, euler.sin(), euler.cos()], dim=-1))
+
+
+# Columns of [robot_obs, scene_obs] that are Euler angles (TCP and block orientations), by their schema names.
+STATE_OBS_EULER = [i for i, name in enumerate(ROBOT_OBS_NAMES + SCENE_OBS_NAMES) if name.endswith(("_ex", "_ey", "_ez"))]
+# The other columns: positions (m), joint angles (rad), articulations, lights, gripper width and action.
+STATE_OBS_NORMALISED = [i for i in range(len(ROBOT_OBS_NAMES) + len(SCENE_OBS_NAMES)) if i not in STATE_OBS_EULER]
+# Floor of the per-column std: a column that never moves in the training data (a block nobody touched) would
+# otherwise turn a millimetre of difference at evaluation into an input of thousands.
+STATE_OBS_MIN_STD = 1e-3
+
+
+class StateObsEncoder(nn.Module):
+    """f_Φ of CALVIN's state setting (calvin_models' ``state_obs`` = robot_obs + scene_obs, ``robot_scene``
+    proprioception dims): the observation is the full robot and scene state, no camera.
+
+    As the original, the state is normalised with the dataset's per-column mean/std (buffers, saved with the
+    weights); the Euler angles of the TCP and of the blocks enter as sin/cos instead, so nothing jumps where an
+    angle wraps at ±π. An MLP (``hidden_layers`` × [Linear + ReLU] → Linear) and a LayerNorm, like the image
+    encoders' heads, then give the perceptual embedding (the original feeds the normalised vector itself)."""
+
+    def __init__(self, out_features: int, hidden_dim: int, hidden_layers: int):
+        super().__init__()
+        self.robot_obs_dim, self.scene_obs_dim = len(ROBOT_OBS_NAMES), len(SCENE_OBS_NAMES)
+        self.register_buffer("mean", torch.zeros(len(STATE_OBS_NORMALISED)))
+        self.register_buffer("std", torch.ones(len(STATE_OBS_NORMALISED)))
+        in_features = len(STATE_OBS_NORMALISED) + 2 * len(STATE_OBS_EULER)  # + sin, cos
+        self.net = nn.Sequential(make_mlp(in_features, hidden_dim, hidden_layers, out_features), nn.LayerNorm(out_features))
+
+    @torch.no_grad()
+    def set_stats(self, mean: Tensor, std: Tensor) -> None:
+        """Normalisation from the dataset statistics of [robot_obs, scene_obs] (15 + 24 values)."""
+        mean, std = (torch.as_tensor(x, dtype=torch.float32).flatten() for x in (mean, std))
+        expected = self.robot_obs_dim + self.scene_obs_dim
+        if mean.numel() != expected or std.numel() != expected:
+            raise ValueError(
+                f"state statistics hold {mean.numel()} means and {std.numel()} stds, expected {expected} "
+                f"(robot_obs {self.robot_obs_dim} + scene_obs {self.scene_obs_dim})"
+            )
+        self.mean.copy_(mean[STATE_OBS_NORMALISED])
+        self.std.copy_(std[STATE_OBS_NORMALISED].clamp_min(STATE_OBS_MIN_STD))
+
+    def forward(self, robot_obs: Tensor, scene_obs: Tensor) -> Tensor:
+        """robot_obs (…, 15), scene_obs (…, 24), raw → embedding (…, out_features)."""
+        state = torch.cat([robot_obs, scene_obs.to(robot_obs.dtype)], dim=-1)
+        scalars = (state[..., STATE_OBS_NORMALISED] - self.mean) / self.std
+        euler = state[..., STATE_OBS_EULER]
+        return self.net(torch.cat([scalars, euler.sin(), euler.cos()], dim=-1))

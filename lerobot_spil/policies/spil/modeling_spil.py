@@ -3,9 +3,9 @@ Priors", eq. 5, Algorithm 2, Figure 4) as a LeRobot policy.
 
 Networks (paper names; Figure 4):
 
-- encoder f_Φ (HULC): ``StaticImageEncoder`` + ``GripperImageEncoder`` (+ the optional ``StateEncoder``; all in
-  ``encoders.py``) give the perceptual embedding,
-  ``GoalEncoder`` for language goals (sentence embeddings) and visual goals (a play window's last frame),
+- encoder f_Φ (HULC, shared with the ``hulc`` policy: ``lerobot_spil.policies.hulc_encoder``): the perceptual
+  encoder (two CNNs on the cameras, or an MLP on robot_obs + scene_obs in CALVIN's state setting, chosen by the
+  dataset's features), ``GoalEncoder`` for language goals and visual goals (a play window's last frame),
   ``PlanRecognitionNetwork`` over the window and ``PlanProposalNetwork`` from the first frame and the goal,
   ``VisionLanguageProjection`` for HULC's contrastive loss;
 - ``SkillEmbeddingSelector`` f_λ: one skill embedding z per N_h frames;
@@ -19,7 +19,6 @@ Networks (paper names; Figure 4):
 import contextvars
 import json
 import logging
-import math
 import re
 from collections import deque
 from pathlib import Path
@@ -33,18 +32,28 @@ from lerobot.utils.constants import ACTION
 from safetensors import safe_open
 from safetensors.torch import load_file
 from torch import Tensor, nn
-from torch.distributions import Independent, Normal, OneHotCategoricalStraightThrough, kl_divergence
+from torch.distributions import Normal, kl_divergence
 
 from lerobot_spil.action_frames import frame_to_world, world_to_frame
 from lerobot_spil.datasets.schema import NO_INSTRUCTION, STATE
 from lerobot_spil.language import OBS_LANGUAGE_EMBEDDING
+from lerobot_spil.policies.hulc_encoder import (  # noqa: F401  (GoalEncoder, PlanRecognitionNetwork: the shared f_Φ parts)
+    GoalEncoder,
+    HULCEncoder,
+    PlanProposalNetwork,
+    PlanRecognitionNetwork,
+    VisionLanguageProjection,
+)
+from lerobot_spil.policies.hulc_encoder import balanced_kl as _balanced_kl
+from lerobot_spil.policies.hulc_encoder import masked_mean as _masked_mean
+from lerobot_spil.policies.hulc_encoder import plan_distribution as _plan_distribution
+from lerobot_spil.policies.hulc_encoder import plan_mode as _mode
 from lerobot_spil.policies.layers import make_mlp, make_rnn
 from lerobot_spil.policies.skill_prior.configuration_skill_prior import SkillPriorConfig
 from lerobot_spil.policies.skill_prior.modeling_skill_prior import BaseSkillLocator, SkillGenerator
 from lerobot_spil.skills import BASE_SKILLS
 
 from .configuration_spil import SPILConfig
-from .encoders import FIRST_CONV_STRIDE, GripperImageEncoder, StateEncoder, StaticImageEncoder, gather_frames
 
 logger = logging.getLogger(__name__)
 
@@ -144,79 +153,6 @@ def load_skill_prior(config: SPILConfig) -> tuple[SkillPriorConfig, SkillGenerat
 # Building blocks.
 
 
-class GoalEncoder(nn.Module):
-    """HULC's goal encoders: MLP in → 2048 → 2048 → latent goal, LayerNorm (language: sentence embedding in;
-    visual: the perceptual embedding of the goal frame in)."""
-
-    def __init__(self, in_features: int, hidden_dim: int, out_features: int):
-        super().__init__()
-        self.net = nn.Sequential(make_mlp(in_features, hidden_dim, 2, out_features), nn.LayerNorm(out_features))
-
-    def forward(self, x: Tensor) -> Tensor:
-        return self.net(x)
-
-
-class PlanRecognitionNetwork(nn.Module):
-    """HULC's plan recognition: transformer over the window's perceptual embeddings → plan logits.
-
-    Returns (plan logits (B, categoricals·classes), sequence feature (B, plan_sequence_features)).
-    """
-
-    def __init__(self, config: SPILConfig):
-        super().__init__()
-        d = config.perceptual_dim
-        self.position = nn.Parameter(torch.zeros(1, config.max_window_size, d))
-        layer = nn.TransformerEncoderLayer(
-            d, config.plan_transformer_heads, config.plan_transformer_feedforward,
-            config.plan_transformer_dropout, batch_first=True,
-        )  # fmt: skip
-        self.transformer = nn.TransformerEncoder(layer, config.plan_transformer_layers, enable_nested_tensor=False)
-        self.to_sequence = nn.Linear(d, config.plan_sequence_features)
-        self.to_plan = nn.Linear(config.plan_sequence_features, config.plan_categoricals * config.plan_classes)
-
-    def forward(self, emb: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
-        x = self.transformer(emb + self.position[:, : emb.shape[1]], src_key_padding_mask=~valid)
-        # Mean of to_sequence over the real frames, as to_sequence of their mean (the same: it is affine), so the
-        # wide per-frame projection (T × plan_sequence_features per window) is never formed.
-        weights = valid.to(x.dtype) / valid.sum(1, keepdim=True).clamp_min(1).to(x.dtype)
-        seq_feat = self.to_sequence((weights.unsqueeze(1) @ x).squeeze(1))
-        return self.to_plan(seq_feat), seq_feat
-
-
-class PlanProposalNetwork(nn.Module):
-    """HULC's plan proposal p(plan | first observation, goal): 4 × [Linear 2048 + ReLU] → plan logits."""
-
-    def __init__(self, config: SPILConfig):
-        super().__init__()
-        in_dim = config.perceptual_dim + config.latent_goal_dim
-        out_dim = config.plan_categoricals * config.plan_classes
-        self.net = make_mlp(in_dim, config.plan_proposal_hidden_dim, config.plan_proposal_layers, out_dim)
-
-    def forward(self, first_emb: Tensor, goal: Tensor) -> Tensor:
-        return self.net(torch.cat([first_emb, goal], dim=-1))
-
-
-class VisionLanguageProjection(nn.Module):
-    """HULC's ProjVisLang: both sides projected to a shared space for the contrastive (CLIP) loss."""
-
-    def __init__(self, config: SPILConfig):
-        super().__init__()
-        self.vision = make_mlp(config.plan_sequence_features, 128, 1, config.clip_projection_dim)
-        self.language = make_mlp(config.latent_goal_dim, 128, 1, config.clip_projection_dim)
-        self.logit_scale = nn.Parameter(torch.tensor(math.log(1 / 0.07)))
-
-    def forward(self, seq_feat: Tensor, lang_goal: Tensor) -> Tensor:
-        """Symmetric InfoNCE over the given language windows (matching pairs on the diagonal); 0 for none, with
-        every parameter still in the graph (DDP)."""
-        if len(seq_feat) == 0:
-            return 0.0 * sum(p.sum() for p in self.parameters())
-        v = F.normalize(self.vision(seq_feat), dim=-1)
-        t = F.normalize(self.language(lang_goal), dim=-1)
-        logits = self.logit_scale.exp() * v @ t.T
-        labels = torch.arange(len(v), device=v.device)
-        return (F.cross_entropy(logits, labels) + F.cross_entropy(logits.T, labels)) / 2
-
-
 class SkillEmbeddingSelector(nn.Module):
     """f_λ: (perceptual embedding, latent goal, plan) at each skill's first frame → skill embedding z.
 
@@ -296,8 +232,9 @@ class BaseSkillSelector(nn.Module):
         return self.head(self.rnn(torch.cat([skill_emb, lang], dim=-1))[0])
 
 
-class SPIL(nn.Module):
-    """All networks of Algorithm 2; f_θ and f_κ are frozen (no gradient, always in eval mode)."""
+class SPIL(HULCEncoder):
+    """All networks of Algorithm 2: HULC's f_Φ (the base class) plus f_λ, f_ω and the frozen f_θ and f_κ (no
+    gradient, always in eval mode)."""
 
     def __init__(
         self,
@@ -305,19 +242,8 @@ class SPIL(nn.Module):
         prior_config: SkillPriorConfig,
         generator: SkillGenerator,
         locator: BaseSkillLocator,
-        gripper_shape: tuple[int, int, int],
     ):
-        super().__init__()
-        self.config = config
-        self.static_encoder = StaticImageEncoder(config.visual_features)
-        self.gripper_encoder = GripperImageEncoder(config.visual_features, gripper_shape)
-        self.state_encoder = StateEncoder(config.state_features) if config.state_features else None
-        perceptual = config.perceptual_dim
-        self.language_goal_encoder = GoalEncoder(config.language_embedding_dim, config.goal_hidden_dim, config.latent_goal_dim)
-        self.visual_goal_encoder = GoalEncoder(perceptual, config.goal_hidden_dim, config.latent_goal_dim)
-        self.plan_recognition = PlanRecognitionNetwork(config)
-        self.plan_proposal = PlanProposalNetwork(config)
-        self.vision_language = VisionLanguageProjection(config)
+        super().__init__(config)
         self.skill_embedding_selector = SkillEmbeddingSelector(config, prior_config.latent_dim)
         self.base_skill_selector = BaseSkillSelector(config) if config.use_base_skills else None
         self.skill_generator = generator.requires_grad_(False).eval()
@@ -338,23 +264,6 @@ class SPIL(nn.Module):
         mods = [self.language_goal_encoder, self.vision_language]
         return mods + ([self.base_skill_selector] if self.base_skill_selector is not None else [])
 
-    def encode_observations(
-        self, static: Tensor, gripper: Tensor, state: Tensor, index: Tensor | None = None, augment: bool = False
-    ) -> Tensor:
-        """Perceptual embeddings (N, perceptual_dim) of the frames ``index`` of (M, C, H, W) images in [0, 1] and
-        (M, 15) raw robot states (all frames when ``index`` is None); with ``augment`` each frame is randomly
-        shifted (training). The state is used only with ``state_features`` > 0."""
-        cfg = self.config
-        device_type = static.device.type
-        # Under autocast (--policy.use_amp) the frames are written in its dtype directly (one pass less).
-        dtype = torch.get_autocast_dtype(device_type) if torch.is_autocast_enabled(device_type) else None
-        static = gather_frames(static, index, cfg.static_shift_pad if augment else 0, dtype, FIRST_CONV_STRIDE)
-        gripper = gather_frames(gripper, index, cfg.gripper_shift_pad if augment else 0, dtype, FIRST_CONV_STRIDE)
-        parts = [self.static_encoder(static), self.gripper_encoder(gripper)]
-        if self.state_encoder is not None:
-            parts.append(self.state_encoder((state if index is None else state[index]).to(parts[0].dtype)))
-        return torch.cat(parts, dim=-1)
-
     def decode_skills(self, z: Tensor) -> Tensor:
         """Frozen f_θ: z (…, N_z) → actions (…, N_h, 7) in the prior's frame (gradients flow to z only)."""
         lead = z.shape[:-1]
@@ -362,36 +271,6 @@ class SPIL(nn.Module):
         with torch.backends.cudnn.flags(enabled=not (z.is_cuda and torch.is_grad_enabled())):
             actions = self.skill_generator(z.reshape(-1, z.shape[-1]))
         return actions.reshape(*lead, *actions.shape[-2:])
-
-
-def _plan_distribution(logits: Tensor, categoricals: int, classes: int) -> Independent:
-    # float32 even under autocast: bf16 probabilities fail the distribution's simplex check.
-    return Independent(OneHotCategoricalStraightThrough(logits=logits.float().view(-1, categoricals, classes)), 1)
-
-
-def _mode(plan: Independent, classes: int) -> Tensor:
-    """The most likely discrete plan, one-hot (B, categoricals, classes)."""
-    logits = plan.base_dist.logits
-    return F.one_hot(logits.argmax(-1), classes).to(logits.dtype)
-
-
-def _balanced_kl(recognition: Independent, proposal: Independent, mix: float) -> Tensor:
-    """HULC's KL balancing: mix·KL(sg(q_rec) ‖ p_prop) + (1 − mix)·KL(q_rec ‖ sg(p_prop)), mean over windows."""
-
-    def detached(d: Independent) -> Independent:
-        return Independent(OneHotCategoricalStraightThrough(logits=d.base_dist.logits.detach()), 1)
-
-    lhs = kl_divergence(detached(recognition), proposal).mean()
-    rhs = kl_divergence(recognition, detached(proposal)).mean()
-    return mix * lhs + (1 - mix) * rhs
-
-
-def _masked_mean(x: Tensor, mask: Tensor) -> Tensor:
-    """Mean of x over the True entries of mask (mask broadcast over x's trailing dims)."""
-    while mask.ndim < x.ndim:
-        mask = mask.unsqueeze(-1)
-    mask = mask.to(x.dtype).expand_as(x)
-    return (x * mask).sum() / mask.sum().clamp_min(1.0)
 
 
 class SPILPolicy(PreTrainedPolicy):
@@ -420,14 +299,9 @@ class SPILPolicy(PreTrainedPolicy):
         self.prior_config = prior_cfg
         self.euler_convention = getattr(prior_cfg, "euler_convention", "xyz")
         self.frame_reference = getattr(prior_cfg, "frame_reference", "first")
-        gripper_shape = tuple(config.image_features[config.gripper_image_key].shape)
-        self.model = SPIL(config, prior_cfg, generator, locator, gripper_shape)
-        if self.model.state_encoder is not None:
-            stats = (kwargs.get("dataset_stats") or {}).get(STATE)
-            if stats is not None:  # lerobot-train passes the dataset's; a checkpoint brings its own buffers
-                self.model.state_encoder.set_stats(stats["mean"], stats["std"])
-            elif not _BUILDING_FROM_CHECKPOINT.get():
-                logging.warning("spil: state_features > 0 but no dataset_stats for %r; the state is not normalised", STATE)
+        self.model = SPIL(config, prior_cfg, generator, locator)
+        # lerobot-train passes the dataset's statistics; a checkpoint brings its own buffers.
+        self.model.set_dataset_stats(kwargs.get("dataset_stats"), warn=not _BUILDING_FROM_CHECKPOINT.get())
         self.reset()
 
     @classmethod
@@ -514,24 +388,14 @@ class SPILPolicy(PreTrainedPolicy):
 
     def _loss(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         cfg, model, n_h = self.config, self.model, self.skill_horizon
-        static, gripper = batch[cfg.static_image_key], batch[cfg.gripper_image_key]
-        if static.ndim != 5:
-            raise ValueError(
-                f"{cfg.static_image_key!r} has shape {tuple(static.shape)}; training expects windows (B, T, C, H, W) "
-                "from the policy's observation_delta_indices"
-            )
-        b, t = static.shape[:2]
-        device = static.device
+        b, t = model.window_shape(batch)
+        device = batch[ACTION].device
         valid = self._window_mask(batch, b, t, device)
         tasks = self._tasks_of(batch, b)
         is_lang = torch.tensor([task != NO_INSTRUCTION for task in tasks], device=device)
 
         # f_Φ: perceptual embeddings of the real frames only (padding and truncated tails are never encoded).
-        flat = valid.flatten().nonzero().squeeze(1)
-        emb_real = model.encode_observations(
-            static.flatten(0, 1), gripper.flatten(0, 1), batch[STATE].flatten(0, 1), flat, augment=self.training
-        )
-        emb = emb_real.new_zeros(b * t, emb_real.shape[-1]).index_copy(0, flat, emb_real).view(b, t, -1)
+        emb = model.encode_windows(batch, valid, augment=self.training)
 
         # Goals: the instruction (language windows) or the window's last real frame (play windows).
         last = valid.long().cumsum(1).argmax(1)
@@ -639,13 +503,9 @@ class SPILPolicy(PreTrainedPolicy):
     # --------------------------------------------------------------------------------------------- inference
 
     def _observation_step(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
-        cfg = self.config
-        static, gripper = batch[cfg.static_image_key], batch[cfg.gripper_image_key]
-        if static.ndim == 5:  # a (B, 1, C, H, W) observation window
-            static, gripper = static[:, -1], gripper[:, -1]
         state = batch[STATE]
         state = state[:, -1] if state.ndim == 3 else state
-        return self.model.encode_observations(static, gripper, state), state
+        return self.model.encode_observations(self.model.current_frames(batch)), state
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:

@@ -1,0 +1,264 @@
+"""HULC's encoder f_Φ, shared by the ``spil`` and ``hulc`` policies: perception, goals, latent plans and the
+contrastive vision–language projection, built from a :class:`HULCEncoderConfig`.
+
+Networks (HULC's names in brackets):
+
+- perceptual encoder (``ConcatEncoders``): ``StaticImageEncoder`` + ``GripperImageEncoder`` (+ the optional
+  ``StateEncoder``) in the image setting, ``StateObsEncoder`` over robot_obs + scene_obs in CALVIN's state
+  setting (all in ``spil/encoders.py``);
+- ``GoalEncoder`` for language goals (sentence embeddings) and visual goals (a play window's last frame);
+- ``PlanRecognitionNetwork`` over the window and ``PlanProposalNetwork`` from the first frame and the goal, with
+  the discrete plan distribution (32 categoricals × 32 classes) and the balanced plan KL;
+- ``VisionLanguageProjection`` (``ProjVisLang``) for the contrastive loss.
+
+:class:`HULCEncoder` owns them as direct attributes, and each policy's network derives from it, so the state-dict
+keys (``static_encoder.*``, ``plan_recognition.*``…) are the same in both policies' checkpoints.
+"""
+
+import logging
+import math
+
+import torch
+import torch.nn.functional as F  # noqa: N812
+from torch import Tensor, nn
+from torch.distributions import Independent, OneHotCategoricalStraightThrough, kl_divergence
+
+from lerobot_spil.datasets.schema import ENV_STATE, STATE
+from lerobot_spil.policies.configuration_hulc_encoder import IMAGE_SETTING, HULCEncoderConfig
+from lerobot_spil.policies.layers import make_mlp
+from lerobot_spil.policies.spil.encoders import (
+    FIRST_CONV_STRIDE,
+    GripperImageEncoder,
+    StateEncoder,
+    StateObsEncoder,
+    StaticImageEncoder,
+    gather_frames,
+)
+
+logger = logging.getLogger(__name__)
+
+# Dimensions of one frame of each perceptual input: images (C, H, W), states (D,).
+_FRAME_NDIM = {STATE: 1, ENV_STATE: 1}
+
+
+class GoalEncoder(nn.Module):
+    """HULC's goal encoders: MLP in → 2048 → 2048 → latent goal, LayerNorm (language: sentence embedding in;
+    visual: the perceptual embedding of the goal frame in)."""
+
+    def __init__(self, in_features: int, hidden_dim: int, out_features: int):
+        super().__init__()
+        self.net = nn.Sequential(make_mlp(in_features, hidden_dim, 2, out_features), nn.LayerNorm(out_features))
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.net(x)
+
+
+class PlanRecognitionNetwork(nn.Module):
+    """HULC's plan recognition: transformer over the window's perceptual embeddings → plan logits.
+
+    Returns (plan logits (B, categoricals·classes), sequence feature (B, plan_sequence_features)).
+    """
+
+    def __init__(self, config: HULCEncoderConfig):
+        super().__init__()
+        d = config.perceptual_dim
+        self.position = nn.Parameter(torch.zeros(1, config.max_window_size, d))
+        layer = nn.TransformerEncoderLayer(
+            d, config.plan_transformer_heads, config.plan_transformer_feedforward,
+            config.plan_transformer_dropout, batch_first=True,
+        )  # fmt: skip
+        self.transformer = nn.TransformerEncoder(layer, config.plan_transformer_layers, enable_nested_tensor=False)
+        self.to_sequence = nn.Linear(d, config.plan_sequence_features)
+        self.to_plan = nn.Linear(config.plan_sequence_features, config.plan_categoricals * config.plan_classes)
+
+    def forward(self, emb: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
+        x = self.transformer(emb + self.position[:, : emb.shape[1]], src_key_padding_mask=~valid)
+        # Mean of to_sequence over the real frames, as to_sequence of their mean (the same: it is affine), so the
+        # wide per-frame projection (T × plan_sequence_features per window) is never formed.
+        weights = valid.to(x.dtype) / valid.sum(1, keepdim=True).clamp_min(1).to(x.dtype)
+        seq_feat = self.to_sequence((weights.unsqueeze(1) @ x).squeeze(1))
+        return self.to_plan(seq_feat), seq_feat
+
+
+class PlanProposalNetwork(nn.Module):
+    """HULC's plan proposal p(plan | first observation, goal): 4 × [Linear 2048 + ReLU] → plan logits."""
+
+    def __init__(self, config: HULCEncoderConfig):
+        super().__init__()
+        in_dim = config.perceptual_dim + config.latent_goal_dim
+        out_dim = config.plan_categoricals * config.plan_classes
+        self.net = make_mlp(in_dim, config.plan_proposal_hidden_dim, config.plan_proposal_layers, out_dim)
+
+    def forward(self, first_emb: Tensor, goal: Tensor) -> Tensor:
+        return self.net(torch.cat([first_emb, goal], dim=-1))
+
+
+class VisionLanguageProjection(nn.Module):
+    """HULC's ProjVisLang: both sides projected to a shared space for the contrastive (CLIP) loss."""
+
+    def __init__(self, config: HULCEncoderConfig):
+        super().__init__()
+        self.vision = make_mlp(config.plan_sequence_features, 128, 1, config.clip_projection_dim)
+        self.language = make_mlp(config.latent_goal_dim, 128, 1, config.clip_projection_dim)
+        self.logit_scale = nn.Parameter(torch.tensor(math.log(1 / 0.07)))
+
+    def forward(self, seq_feat: Tensor, lang_goal: Tensor) -> Tensor:
+        """Symmetric InfoNCE over the given language windows (matching pairs on the diagonal); 0 for none, with
+        every parameter still in the graph (DDP)."""
+        if len(seq_feat) == 0:
+            return 0.0 * sum(p.sum() for p in self.parameters())
+        v = F.normalize(self.vision(seq_feat), dim=-1)
+        t = F.normalize(self.language(lang_goal), dim=-1)
+        logits = self.logit_scale.exp() * v @ t.T
+        labels = torch.arange(len(v), device=v.device)
+        return (F.cross_entropy(logits, labels) + F.cross_entropy(logits.T, labels)) / 2
+
+
+def plan_distribution(logits: Tensor, categoricals: int, classes: int) -> Independent:
+    """HULC's discrete plan: ``categoricals`` independent one-hot categoricals (straight-through samples)."""
+    # float32 even under autocast: bf16 probabilities fail the distribution's simplex check.
+    return Independent(OneHotCategoricalStraightThrough(logits=logits.float().view(-1, categoricals, classes)), 1)
+
+
+def plan_mode(plan: Independent, classes: int) -> Tensor:
+    """The most likely discrete plan, one-hot (B, categoricals, classes)."""
+    logits = plan.base_dist.logits
+    return F.one_hot(logits.argmax(-1), classes).to(logits.dtype)
+
+
+def balanced_kl(recognition: Independent, proposal: Independent, mix: float) -> Tensor:
+    """HULC's KL balancing: mix·KL(sg(q_rec) ‖ p_prop) + (1 − mix)·KL(q_rec ‖ sg(p_prop)), mean over windows."""
+
+    def detached(d: Independent) -> Independent:
+        return Independent(OneHotCategoricalStraightThrough(logits=d.base_dist.logits.detach()), 1)
+
+    lhs = kl_divergence(detached(recognition), proposal).mean()
+    rhs = kl_divergence(recognition, detached(proposal)).mean()
+    return mix * lhs + (1 - mix) * rhs
+
+
+def masked_mean(x: Tensor, mask: Tensor) -> Tensor:
+    """Mean of x over the True entries of mask (mask broadcast over x's trailing dims)."""
+    while mask.ndim < x.ndim:
+        mask = mask.unsqueeze(-1)
+    mask = mask.to(x.dtype).expand_as(x)
+    return (x * mask).sum() / mask.sum().clamp_min(1.0)
+
+
+class HULCEncoder(nn.Module):
+    """HULC's f_Φ: the perceptual encoder of the configured observation setting, the language and visual goal
+    encoders, plan recognition and proposal, and the vision–language projection.
+
+    A base class: ``SPIL`` and ``HULC`` derive from it and add their action generation."""
+
+    def __init__(self, config: HULCEncoderConfig):
+        super().__init__()
+        self.config = config
+        self.static_encoder = self.gripper_encoder = self.state_encoder = self.state_obs_encoder = None
+        if config.observation_setting == IMAGE_SETTING:
+            gripper_shape = tuple(config.image_features[config.gripper_image_key].shape)
+            self.static_encoder = StaticImageEncoder(config.visual_features)
+            self.gripper_encoder = GripperImageEncoder(config.visual_features, gripper_shape)
+            self.state_encoder = StateEncoder(config.state_features) if config.state_features else None
+        else:
+            self.state_obs_encoder = StateObsEncoder(
+                config.state_obs_features, config.state_obs_hidden_dim, config.state_obs_layers
+            )
+        perceptual = config.perceptual_dim
+        self.language_goal_encoder = GoalEncoder(config.language_embedding_dim, config.goal_hidden_dim, config.latent_goal_dim)
+        self.visual_goal_encoder = GoalEncoder(perceptual, config.goal_hidden_dim, config.latent_goal_dim)
+        self.plan_recognition = PlanRecognitionNetwork(config)
+        self.plan_proposal = PlanProposalNetwork(config)
+        self.vision_language = VisionLanguageProjection(config)
+
+    def set_dataset_stats(self, dataset_stats: dict | None, warn: bool = True) -> None:
+        """Normalise the state inputs with lerobot-train's dataset statistics (``mean``/``std`` per key); the
+        buffers are saved with the weights, so a checkpoint brings its own and needs none."""
+        stats = dataset_stats or {}
+        for encoder, needed in ((self.state_encoder, (STATE,)), (self.state_obs_encoder, (STATE, ENV_STATE))):
+            if encoder is None:
+                continue
+            missing = [k for k in needed if stats.get(k) is None]
+            if missing:
+                if warn:
+                    logger.warning("%s: no dataset_stats for %s; the state is not normalised", self.config.type, missing)
+                continue
+            mean = torch.cat([torch.as_tensor(stats[k]["mean"], dtype=torch.float32).flatten() for k in needed])
+            std = torch.cat([torch.as_tensor(stats[k]["std"], dtype=torch.float32).flatten() for k in needed])
+            encoder.set_stats(mean, std)
+
+    def window_shape(self, batch: dict[str, Tensor]) -> tuple[int, int]:
+        """(B, T) of a training batch, whose perceptual inputs must be (B, T, …) windows."""
+        shapes = {}
+        for key in self.config.perception_keys:
+            if key not in batch:
+                raise ValueError(self.missing_input_message(key, sorted(batch)))
+            frame_ndim = _FRAME_NDIM.get(key, 3)
+            if batch[key].ndim != frame_ndim + 2:
+                raise ValueError(
+                    f"{key!r} has shape {tuple(batch[key].shape)}; training expects windows (B, T, …) of "
+                    f"{frame_ndim}-d frames from the policy's observation_delta_indices"
+                )
+            shapes[key] = tuple(batch[key].shape[:2])
+        if len(set(shapes.values())) > 1:
+            raise ValueError(f"the perceptual inputs disagree on (B, T): {shapes}")
+        return next(iter(shapes.values()))
+
+    def missing_input_message(self, key: str, present: list[str]) -> str:
+        """What a batch or observation without ``key`` lacks, and which observation setting needs it."""
+        cfg = self.config
+        if cfg.observation_setting == IMAGE_SETTING:
+            setting = (
+                f"the image setting (cameras {cfg.static_image_key!r} and {cfg.gripper_image_key!r}"
+                + (f", and {STATE!r}" if cfg.state_features else "")
+                + "); for lerobot-eval on CALVIN use the default --env.obs_type (camera images), not state"
+            )
+        else:
+            setting = (
+                f"CALVIN's state setting ({STATE!r} = robot_obs and {ENV_STATE!r} = scene_obs); for lerobot-eval "
+                "on CALVIN use --env.obs_type=state"
+            )
+        return f"{cfg.type} was trained for {setting}; the input has no {key!r} (it has {present})"
+
+    def current_frames(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
+        """The perceptual inputs of the current step, (B, …): the last frame of (B, T, …) windows."""
+        frames = {}
+        for key in self.config.perception_keys:
+            if key not in batch:
+                raise ValueError(self.missing_input_message(key, sorted(batch)))
+            x = batch[key]
+            frames[key] = x[:, -1] if x.ndim == _FRAME_NDIM.get(key, 3) + 2 else x
+        return frames
+
+    def encode_observations(
+        self, frames: dict[str, Tensor], index: Tensor | None = None, augment: bool = False
+    ) -> Tensor:
+        """Perceptual embeddings (N, perceptual_dim) of the frames ``index`` of per-frame inputs (M, …) (all frames
+        when ``index`` is None): images (M, C, H, W) in [0, 1], raw robot_obs (M, 15) and scene_obs (M, 24). With
+        ``augment`` each image is randomly shifted (training)."""
+        cfg = self.config
+        if self.state_obs_encoder is not None:
+            robot_obs, scene_obs = frames[STATE], frames[ENV_STATE]
+            if index is not None:
+                robot_obs, scene_obs = robot_obs[index], scene_obs[index]
+            return self.state_obs_encoder(robot_obs, scene_obs)
+        static, gripper = frames[cfg.static_image_key], frames[cfg.gripper_image_key]
+        device_type = static.device.type
+        # Under autocast (--policy.use_amp) the frames are written in its dtype directly (one pass less).
+        dtype = torch.get_autocast_dtype(device_type) if torch.is_autocast_enabled(device_type) else None
+        static = gather_frames(static, index, cfg.static_shift_pad if augment else 0, dtype, FIRST_CONV_STRIDE)
+        gripper = gather_frames(gripper, index, cfg.gripper_shift_pad if augment else 0, dtype, FIRST_CONV_STRIDE)
+        parts = [self.static_encoder(static), self.gripper_encoder(gripper)]
+        if self.state_encoder is not None:
+            state = frames[STATE]
+            parts.append(self.state_encoder((state if index is None else state[index]).to(parts[0].dtype)))
+        return torch.cat(parts, dim=-1)
+
+    def encode_windows(self, batch: dict[str, Tensor], valid: Tensor, augment: bool = False) -> Tensor:
+        """(B, T, perceptual_dim) embeddings of a batch of windows. Only the real frames (``valid``) are encoded
+        (padding and truncated tails never are); the others are zeros."""
+        b, t = valid.shape
+        flat = valid.flatten().nonzero().squeeze(1)
+        frames = {key: batch[key].flatten(0, 1) for key in self.config.perception_keys}
+        emb_real = self.encode_observations(frames, flat, augment=augment)
+        return emb_real.new_zeros(b * t, emb_real.shape[-1]).index_copy(0, flat, emb_real).view(b, t, -1)
