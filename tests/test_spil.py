@@ -157,11 +157,11 @@ def test_instruction_change_and_reset_clear_queue_and_plan(prior_dir):
     with mock.patch.object(policy.model.plan_proposal, "forward", wraps=policy.model.plan_proposal.forward) as plan:
         policy.select_action(observation("open the drawer"))
         policy.select_action(observation("open the drawer"))
-        assert len(policy._action_queue) == n_h - 2 and plan.call_count == 1
+        assert policy._rollout.queued().tolist() == [n_h - 2] and plan.call_count == 1
         policy.select_action(observation("push the sliding door to the left side"))  # the next subtask
-        assert len(policy._action_queue) == n_h - 1 and plan.call_count == 2
+        assert policy._rollout.queued().tolist() == [n_h - 1] and plan.call_count == 2
         policy.reset()
-        assert len(policy._action_queue) == 0 and policy._plan is None
+        assert policy._rollout.num_envs == 0 and policy._rollout.get("plan") is None
         policy.select_action(observation("push the sliding door to the left side"))
         assert plan.call_count == 3
     with pytest.raises(ValueError, match="language instructions"):

@@ -21,10 +21,10 @@ import json
 import logging
 import math
 import re
-from collections import deque
 from pathlib import Path
 
 import draccus
+import numpy as np
 import torch
 import torch.nn.functional as F  # noqa: N812
 from lerobot.configs import PreTrainedConfig
@@ -39,6 +39,7 @@ from lerobot_spil.action_frames import frame_to_world, world_to_frame
 from lerobot_spil.datasets.schema import NO_INSTRUCTION, STATE
 from lerobot_spil.language import OBS_LANGUAGE_EMBEDDING
 from lerobot_spil.policies.layers import make_mlp, make_rnn
+from lerobot_spil.policies.rollout_state import RolloutState
 from lerobot_spil.policies.skill_prior.configuration_skill_prior import SkillPriorConfig
 from lerobot_spil.policies.skill_prior.modeling_skill_prior import BaseSkillLocator, SkillGenerator
 from lerobot_spil.skills import BASE_SKILLS
@@ -453,14 +454,9 @@ class SPILPolicy(PreTrainedPolicy):
         return [p for p in self.parameters() if p.requires_grad]
 
     def reset(self) -> None:
-        """Forget queued actions, plan and selector state (called by lerobot-eval at each episode start)."""
-        self._action_queue: deque[Tensor] = deque()
-        self._plan: Tensor | None = None
-        self._goal: Tensor | None = None
-        self._plan_constant: Tensor | None = None
-        self._hidden = None
-        self._steps_since_plan = 0
-        self._tasks: tuple[str, ...] | None = None
+        """Forget every sub-env's queued actions, plan, latent goal and selector state (lerobot-eval calls it at
+        the start of each batch of episodes)."""
+        self._rollout = RolloutState()
 
     # ---------------------------------------------------------------------------------------------- training
 
@@ -638,64 +634,108 @@ class SPILPolicy(PreTrainedPolicy):
 
     # --------------------------------------------------------------------------------------------- inference
 
-    def _observation_step(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+    def _observation_step(self, batch: dict[str, Tensor], envs: np.ndarray | None = None) -> tuple[Tensor, Tensor]:
+        """Perceptual embeddings and robot states (n, 15) of the current frame of the sub-envs ``envs`` (all
+        when None): only those frames are encoded."""
         cfg = self.config
-        static, gripper = batch[cfg.static_image_key], batch[cfg.gripper_image_key]
-        if static.ndim == 5:  # a (B, 1, C, H, W) observation window
-            static, gripper = static[:, -1], gripper[:, -1]
-        state = batch[STATE]
-        state = state[:, -1] if state.ndim == 3 else state
+        frames = []
+        for key, window_ndim in ((cfg.static_image_key, 5), (cfg.gripper_image_key, 5), (STATE, 3)):
+            x = batch[key]
+            x = x[:, -1] if x.ndim == window_ndim else x  # the last frame of a (B, 1, …) observation window
+            frames.append(x if envs is None else x.index_select(0, torch.from_numpy(envs).to(x.device)))
+        static, gripper, state = frames
         return self.model.encode_observations(static, gripper, state), state
 
-    @torch.no_grad()
-    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
-        """The next skill: (B, N_h, 7) world-frame rel actions, gripper ±1.
-
-        Stateful like the original rollout: it advances the skill selector's hidden state and replans every
-        ``replan_every`` steps (counted in actions handed out by :meth:`select_action`).
-        """
-        cfg, model = self.config, self.model
-        emb, state = self._observation_step(batch)
-        if self._plan is None or self._steps_since_plan >= cfg.replan_every:
-            if self._goal is None:  # the latent goal depends on the instruction only: once per instruction
-                self._goal = model.language_goal_encoder(self._sentence_embeddings(batch).to(emb.dtype))
-            proposal = _plan_distribution(model.plan_proposal(emb, self._goal), cfg.plan_categoricals, cfg.plan_classes)
-            plan = proposal.sample() if cfg.plan_sampling == "sample" else _mode(proposal, cfg.plan_classes)
-            self._plan = plan.flatten(1).to(emb.dtype)
-            self._hidden = None
-            self._steps_since_plan = 0
-            selector = model.skill_embedding_selector
-            goal_plan = torch.cat([self._goal, self._plan], dim=-1)
-            self._plan_constant = selector.plan_constant(goal_plan) if selector.fast_step else goal_plan
+    def _next_skills(self, batch: dict[str, Tensor], envs: np.ndarray | None) -> Tensor:
+        """The next skill of the sub-envs ``envs`` (all when None), (n, N_h, 7) world-frame rel actions with the
+        gripper ±1, in one network pass; advances their selector hidden state and replans those whose plan is
+        due (none yet, or ``replan_every`` actions since the last plan)."""
+        cfg, model, rollout = self.config, self.model, self._rollout
+        idx = rollout.indices(envs)
+        emb, state = self._observation_step(batch, envs)
         selector = model.skill_embedding_selector
+        age = rollout.steps_since("plan", idx)
+        due = (age < 0) | (age >= cfg.replan_every)
+        if due.any():
+            replan = idx[due]
+            sentences = self._sentence_embeddings(batch)
+            no_goal = replan[~rollout.holds("goal", replan)]
+            if len(no_goal):  # the latent goal depends on the instruction only: once per instruction and sub-env
+                own = sentences.index_select(0, torch.from_numpy(no_goal).to(sentences.device)).to(emb.dtype)
+                rollout.put("goal", model.language_goal_encoder(own), no_goal)
+            goal = rollout.get("goal", replan)
+            first = emb if due.all() else emb[torch.from_numpy(due).to(emb.device)]
+            logits = model.plan_proposal(first, goal)
+            rollout.check_finite(
+                logits, "plan proposal logits", replan, self.name, lambda: self._inputs_of(batch, replan)
+            )
+            proposal = _plan_distribution(logits, cfg.plan_categoricals, cfg.plan_classes)
+            plan = proposal.sample() if cfg.plan_sampling == "sample" else _mode(proposal, cfg.plan_classes)
+            goal_plan = torch.cat([goal, plan.flatten(1).to(emb.dtype)], dim=-1)
+            constant = selector.plan_constant(goal_plan) if selector.fast_step else goal_plan
+            rollout.put("plan_constant", constant, replan)
+            rollout.put("plan", goal_plan[:, goal.shape[-1] :], replan)
+            rollout.mark("plan", replan)  # replan_every counts actions handed out from here
+            rollout.forget("hidden", replan)  # the selector starts afresh with each plan
+        constant, hidden = rollout.get("plan_constant", idx), rollout.get("hidden", idx)
         if selector.fast_step:  # goal and plan enter through a per-plan constant (same function, less work)
-            z, self._hidden = selector.step(emb, self._plan_constant, self._hidden)
+            z, hidden = selector.step(emb, constant, hidden)
         else:
-            z, _, self._hidden = selector(torch.cat([emb, self._plan_constant], dim=-1)[:, None], self._hidden)
+            z, _, hidden = selector(torch.cat([emb, constant], dim=-1)[:, None], hidden)
             z = z[:, 0]
-        skill = model.decode_skills(z).float()  # (B, N_h, 7) in the prior's frame, relative to the current pose
+        rollout.put("hidden", hidden, idx, batch_dim=1)  # (layers, n, H), or an LSTM's (h, c)
+        skill = model.decode_skills(z).float()  # (n, N_h, 7) in the prior's frame, relative to the current pose
         # float32 actions even under autocast (--policy.use_amp): envs and robots take float32 arrays.
         actions = frame_to_world(skill, state[:, None], cfg.action_frame, self.euler_convention).float()
+        rollout.check_finite(actions, "actions", idx, self.name, lambda: self._inputs_of(batch, idx))
         gripper = torch.where(actions[..., 6:] > 0, 1.0, -1.0).to(actions.dtype)  # the code's wrapper: ±1
         return torch.cat([actions[..., :6], gripper], dim=-1)
 
-    @torch.no_grad()
-    def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
-        """One world-frame rel action (B, 7). Networks run once per skill; queue, plan and selector state are
-        reset when the instruction changes (lerobot-eval moves to the next subtask of a chain)."""
-        batch_size = batch[STATE].shape[0]
-        tasks = tuple(self._tasks_of(batch, batch_size))
+    def _inputs_of(self, batch: dict[str, Tensor], envs: np.ndarray) -> dict[str, Tensor]:
+        """The observation tensors of some sub-envs, for the non-finite-output error to say where NaN came from."""
+        cfg = self.config
+        keys = (cfg.static_image_key, cfg.gripper_image_key, STATE, OBS_LANGUAGE_EMBEDDING)
+        present = [k for k in keys if isinstance(batch.get(k), Tensor)]
+        return {k: batch[k].index_select(0, torch.from_numpy(envs).to(batch[k].device)) for k in present}
+
+    def _begin_step(self, batch: dict) -> None:
+        """Read the sub-envs' instructions; reset the state of those whose instruction changed."""
+        tasks = self._tasks_of(batch, batch[STATE].shape[0])
         if NO_INSTRUCTION in tasks:
             raise ValueError(
                 f"spil acts on language instructions; got task {NO_INSTRUCTION!r} (play, no instruction) at inference"
             )
-        if tasks != self._tasks:
-            self.reset()
-            self._tasks = tasks
-        if not self._action_queue:
-            self._action_queue.extend(self.predict_action_chunk(batch).transpose(0, 1))
-        self._steps_since_plan += 1
-        return self._action_queue.popleft()
+        self._rollout.begin_step(tasks)
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        """The next skill of every sub-env: (B, N_h, 7) world-frame rel actions, gripper ±1.
+
+        Stateful like the original rollout: each call advances every sub-env's skill selector hidden state by one
+        skill and replans a sub-env every ``replan_every`` actions; a sub-env whose instruction changed starts
+        afresh. :meth:`select_action` queues these chunks.
+        """
+        self._begin_step(batch)
+        actions = self._next_skills(batch, None)
+        self._rollout.end_step(actions.shape[1])
+        return actions
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        """One world-frame rel action per sub-env (B, 7).
+
+        Networks run once per skill, on all the sub-envs whose queue ran dry at this step together (all of them
+        while they stay in step). Queue, plan, latent goal and selector state are kept per sub-env and reset
+        only for the sub-env whose instruction changed (lerobot-eval moves that chain to its next subtask).
+        """
+        self._begin_step(batch)
+        rollout = self._rollout
+        envs = rollout.envs_needing_actions()
+        if len(envs):
+            rollout.push_actions(envs, self._next_skills(batch, None if len(envs) == rollout.num_envs else envs))
+        action = rollout.pop_actions()
+        rollout.end_step()
+        return action
 
     # ------------------------------------------------------------------------------------------------- Hub
 
