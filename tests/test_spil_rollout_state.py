@@ -7,6 +7,7 @@ from unittest import mock
 import pytest
 import torch
 
+from lerobot_spil.datasets.schema import STATE
 from lerobot_spil.language import OBS_LANGUAGE_EMBEDDING
 from lerobot_spil.policies.rollout_state import NonFiniteOutputError, RolloutState
 from lerobot_spil.policies.spil.modeling_spil import SPILPolicy
@@ -85,7 +86,7 @@ def test_sub_envs_that_need_a_skill_at_the_same_step_share_one_network_pass(prio
         mock.patch.object(model.plan_proposal, "forward", wraps=model.plan_proposal.forward) as plan,
     ):
         run(policy, [0, 1])
-    sizes = [call.args[0].shape[0] for call in enc.call_args_list]
+    sizes = [call.args[0][STATE].shape[0] for call in enc.call_args_list]
     # Sub-env 0: skills at 0, 5, then 7 (reset), 12, 17, 22; sub-env 1: every 5 steps.
     skill_steps = {0: [0, 5, 7, 12, 17, 22], 1: list(range(0, STEPS, n_h))}
     expected = [sum(s in steps for steps in skill_steps.values()) for s in sorted(set().union(*skill_steps.values()))]
