@@ -20,7 +20,7 @@ lerobot-train --config_path=configs/policy/skill_prior_demo_cpu.yaml --dataset.r
 PRIOR=$OUT/prior/checkpoints/last/pretrained_model
 lerobot-spil-viz-skills --policy.path="$PRIOR" --dataset.repo_id=local/calvin_d_play --dataset.root="$DATA" --output="$OUT/latent_space.png"
 
-echo "== 3/5 stage 2: SPIL (eq. 5)"
+echo "== 3/5 stage 2: SPIL (eq. 4)"
 lerobot-train --config_path=configs/policy/spil_demo_cpu.yaml --policy.skill_prior_path="$PRIOR" \
   --dataset.repo_id=local/calvin_d_play --dataset.root="$DATA" --steps="$SPIL_STEPS" --save_freq="$SPIL_STEPS" \
   --output_dir="$OUT/spil" --job_name=demo_spil

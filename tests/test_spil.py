@@ -73,7 +73,7 @@ def test_batches_without_language_windows_train_every_parameter(prior_dir):
     batch = window_batch(3, 0)
     del batch[OBS_LANGUAGE_EMBEDDING]
     loss, logs = policy.forward(batch)
-    assert torch.isfinite(loss) and logs["language_windows"] == 0 and "skill_loss" not in logs
+    assert torch.isfinite(loss) and logs["lang_share"] == 0 and logs["clip_windows"] == 0 and "skill_loss" not in logs
     loss.backward()
     missing = [n for n, p in policy.named_parameters() if p.requires_grad and p.grad is None]
     assert missing == []
@@ -84,25 +84,107 @@ def test_batches_without_language_windows_train_every_parameter(prior_dir):
     assert [n for n, p in policy.named_parameters() if p.requires_grad and p.grad is None] == []
 
 
-def test_base_skill_terms_follow_eq5_and_the_ablation_removes_them(prior_dir):
+def test_pooled_weighting_adds_the_base_skill_terms_and_the_ablation_removes_them(prior_dir):
+    """loss_weighting="pooled": one mean over all windows + γ1·L_skill + γ2·L_cat (the full KL) on top."""
     batch = window_batch(2, 2)
-    policy = make_policy(prior_dir, gamma_1=0.5, gamma_2=0.25)
+    policy = make_policy(prior_dir, gamma_1=0.5, gamma_2=0.25, loss_weighting="pooled")
     policy.eval()  # no random truncation or augmentation: the loss is a deterministic function of the batch
-    torch.manual_seed(1)
     loss, logs = policy.forward(batch)
     rest = logs["action_loss"] + policy.config.kl_beta * logs["plan_kl"] + policy.config.clip_beta * logs["clip_loss"]
     assert logs["skill_loss"] > 0 and logs["cat_loss"] >= 0
     assert loss.item() == pytest.approx(rest + 0.5 * logs["skill_loss"] + 0.25 * logs["cat_loss"], rel=1e-5)
 
-    ablated = make_policy(prior_dir, use_base_skills=False, gamma_1=0.5, gamma_2=0.25)
+    ablated = make_policy(prior_dir, use_base_skills=False, gamma_1=0.5, gamma_2=0.25, loss_weighting="pooled")
     ablated.eval()
     assert ablated.model.base_skill_selector is None
     assert not any("base_skill_selector" in k for k in ablated.state_dict())
-    torch.manual_seed(1)
     loss_a, logs_a = ablated.forward(batch)
     assert "skill_loss" not in logs_a and "cat_loss" not in logs_a
     rest_a = logs_a["action_loss"] + ablated.config.kl_beta * logs_a["plan_kl"] + ablated.config.clip_beta * logs_a["clip_loss"]
     assert loss_a.item() == pytest.approx(rest_a, rel=1e-5)
+
+
+def test_code_weighting_averages_the_play_and_language_losses(prior_dir):
+    """loss_weighting="code" (default), as the original's training step: (L_play + L_lang) / 2, each the mean over
+    its own windows, γ1·L_skill + γ2·L_cat inside L_lang, the contrastive term outside the average; L_cat at the
+    code's scale (mean over the 3 classes, about a third of the KL)."""
+    batch = window_batch(1, 3)  # unequal groups: a pooled mean would weigh the language windows 3:1
+    policy = make_policy(prior_dir, gamma_1=0.5, gamma_2=0.25)
+    assert policy.config.loss_weighting == "code"
+    policy.eval()
+
+    def sub(rows):
+        return {k: v[rows] if isinstance(v, torch.Tensor) else [v[i] for i in rows] for k, v in batch.items()}
+
+    loss, logs = policy.forward(batch)
+    play_loss, _ = policy.forward(sub([0]))  # a batch of one group is that group's loss
+    lang_loss, lang_logs = policy.forward(sub([1, 2, 3]))
+    clip = policy.config.clip_beta * lang_logs["clip_loss"]
+    assert lang_logs["skill_loss"] > 0
+    assert loss.item() == pytest.approx((play_loss.item() + lang_loss.item() - clip) / 2 + clip, rel=1e-5)
+    # The γ terms enter at half weight: L_lang holds them and is averaged with L_play.
+    plain, _ = make_policy(prior_dir, gamma_1=0.0, gamma_2=0.0).eval().forward(batch)
+    gammas = 0.5 * logs["skill_loss"] + 0.25 * logs["cat_loss"]
+    assert (loss - plain).item() == pytest.approx(gammas / 2, rel=1e-4)
+    # The categorical term: the code's mean over classes is a third of the KL (q is far from the 1e-3 clip).
+    _, pooled_logs = make_policy(prior_dir, loss_weighting="pooled").eval().forward(batch)
+    assert logs["cat_loss"] == pytest.approx(pooled_logs["cat_loss"] / 3, rel=1e-4)
+
+
+def _pad_as_the_original(batch: dict, real: torch.Tensor) -> dict:
+    """The original dataset's padding, written into the batch: frames past ``real`` repeat the last real
+    observation and state, actions past it are zero with the last gripper action held; nothing is flagged."""
+    out = dict(batch)
+    t = batch["action"].shape[1]
+    source = torch.minimum(torch.arange(t)[None], (real - 1)[:, None])
+    for key in ("observation.images.static", "observation.images.gripper", "observation.state"):
+        x = batch[key]
+        out[key] = x[torch.arange(len(x))[:, None], source]
+    action = batch["action"].clone()
+    past = torch.arange(t)[None] >= real[:, None]
+    held = action[torch.arange(len(action)), real - 1, 6]
+    action[past] = 0.0
+    action[..., 6] = torch.where(past, held[:, None], action[..., 6])
+    out["action"] = action
+    out["action_is_pad"] = torch.zeros_like(batch["action_is_pad"])
+    return out
+
+
+def test_short_windows_are_padded_and_trained_on_as_the_original(prior_dir):
+    """window_padding="repeat" (default): a window cut by its episode's end (LeRobot's ``action_is_pad``) has the
+    same loss as the original dataset's padded window (last observation repeated, zero motion, gripper held,
+    all frames trained on); "mask" leaves the padded frames out. Neither reads the padded frames' own data."""
+    batch = window_batch(2, 2)
+    real = torch.tensor([WINDOW, 7, WINDOW, 6])
+    batch["action_is_pad"] = torch.arange(WINDOW)[None] >= real[:, None]
+    noisy = dict(batch)  # what LeRobot puts into the padded frames must not matter
+    noisy["action"] = torch.where(batch["action_is_pad"][..., None], torch.rand_like(batch["action"]), batch["action"])
+    losses = {}
+    for padding in ("repeat", "mask"):
+        policy = make_policy(prior_dir, window_padding=padding, clip_last_windows=0).eval()
+        losses[padding] = policy.forward(batch)[0].item()
+        assert policy.forward(noisy)[0].item() == pytest.approx(losses[padding], rel=1e-6)
+    original = make_policy(prior_dir, clip_last_windows=0).eval().forward(_pad_as_the_original(batch, real))[0]
+    assert losses["repeat"] == pytest.approx(original.item(), rel=1e-5)
+    assert losses["mask"] != pytest.approx(losses["repeat"], rel=1e-3)
+
+
+def test_training_truncation_draws_lengths_as_the_original(prior_dir):
+    """In training a window keeps L ~ U{min_window_size … frames left in its episode} real frames (the original's
+    window-size draw), and the real frames are always a prefix."""
+    policy = make_policy(prior_dir, min_window_size=6).train()
+    n = 4000
+    available = torch.where(torch.arange(n) < n // 2, WINDOW, 8)  # half the windows end their episode at 8 frames
+    batch = {"action_is_pad": torch.arange(WINDOW)[None] >= available[:, None]}
+    torch.manual_seed(0)
+    valid = policy._window_mask(batch, n, WINDOW, "cpu")
+    lengths = valid.sum(1)
+    assert torch.equal(valid, torch.arange(WINDOW)[None] < lengths[:, None])
+    for avail, support in ((WINDOW, range(6, WINDOW + 1)), (8, range(6, 9))):
+        counts = torch.bincount(lengths[available == avail], minlength=WINDOW + 1)
+        assert set(counts.nonzero().squeeze(1).tolist()) == set(support)
+        share = counts[list(support)].float() / (n // 2)
+        assert (share - 1 / len(support)).abs().max() < 0.04, share
 
 
 def test_kl_form_of_the_base_skill_regulariser(prior_dir):
@@ -234,6 +316,8 @@ def test_bad_priors_give_clear_errors(prior_dir, tmp_path):
         ({"min_window_size": 40}, "min_window_size=40, max_window_size=32"),
         ({"base_skill_prior": (0.5, 0.5, 0.5)}, "base_skill_prior"),
         ({"skill_regularizer": "l2"}, "skill_regularizer"),
+        ({"loss_weighting": "sum"}, r"`loss_weighting` must be one of \('code', 'pooled'\), got 'sum'"),
+        ({"window_padding": "zeros"}, r"`window_padding` must be one of \('repeat', 'mask'\), got 'zeros'"),
         ({"gamma_1": -1.0}, "gamma_1"),
         ({"plan_transformer_heads": 7}, "divisible by plan_transformer_heads=7"),
         ({"clip_last_windows": -1}, "clip_last_windows must be >= 0"),

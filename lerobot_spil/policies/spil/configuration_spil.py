@@ -12,6 +12,8 @@ from lerobot_spil.language import DEFAULT_SENTENCE_MODEL
 SELECTOR_RNN_TYPES = ("rnn", "gru", "lstm")
 SKILL_REGULARIZERS = ("nll", "kl")
 PLAN_SAMPLING = ("sample", "mode")
+LOSS_WEIGHTINGS = ("code", "pooled")
+WINDOW_PADDINGS = ("repeat", "mask")
 
 
 @OptimizerConfig.register_subclass("spil_adam")
@@ -31,9 +33,10 @@ class SPILConfig(PreTrainedConfig):
 
     Training windows of ``min_window_size``…``max_window_size`` frames (all frames padded to the maximum) are
     either *play* windows (``task`` equal to ``lerobot_spil.datasets.schema.NO_INSTRUCTION``; the goal is the
-    window's last frame) or *language* windows (the goal is the instruction). The loss is eq. 5 of the paper
+    window's last frame) or *language* windows (the goal is the instruction). The loss is eq. 4 of the paper
     (reconstruction − γ1·base-skill regulariser − γ2·categorical regulariser) plus HULC's plan KL and, on
-    language windows, its contrastive vision–language loss.
+    language windows, its contrastive vision–language loss, weighed as the released code weighs them
+    (``loss_weighting``).
 
     Defaults are the paper's D→D hyper-parameters where the paper gives them and the released code's values
     otherwise; ``configs/policy/spil_d_d.yaml`` and ``spil_abc_d.yaml`` are the two paper presets (``lerobot-train
@@ -47,7 +50,13 @@ class SPILConfig(PreTrainedConfig):
             the prior's is an error (the N_h ablation needs a prior trained with that N_h).
         action_frame: the frame skills live in; must equal the prior's ("tcp" as the original code).
         max_window_size / min_window_size: frames per training window (padded length) and the lower bound of
-            the random truncation (code: 32 and 20).
+            the random truncation (code: 32 and 20): a window keeps L ~ U{min … frames left in its episode, at
+            most max} real frames; ``window_padding`` says what the rest is.
+        loss_weighting: "code" averages the play and the language windows' losses, (L_play + L_lang) / 2, with
+            the γ1, γ2 terms inside L_lang and the categorical term at the code's scale (mean over the 3 classes
+            of q·log(q/p), q clipped at 1e-3); the contrastive term is added outside the average. "pooled": one
+            mean over all windows, γ1·L_skill + γ2·KL(q‖p) added on top, so that against the action loss γ1
+            weighs 2× and γ2 6× what the code gives them.
         replan_every: env steps between plans at inference (code: 30). A replan happens at the first skill
             boundary at or after it.
     """
@@ -57,7 +66,11 @@ class SPILConfig(PreTrainedConfig):
     static_image_key: str = STATIC_IMAGE  # 200×200 static camera (HULC's vision_static)
     gripper_image_key: str = GRIPPER_IMAGE  # 84×84 gripper camera (HULC's vision_gripper)
     max_window_size: int = 32  # frames of a training window, padded length (code: 32)
-    min_window_size: int = 20  # random truncation: each window keeps T ~ U{min..max} frames (code: 20)
+    min_window_size: int = 20  # random truncation: each window keeps L ~ U{min..frames left, <= max} (code: 20)
+    # Frames of a window past its L real ones: "repeat" (code) pads with the last observation, zero relative
+    # actions and the last gripper action held, and trains on them (action loss, plan recognition, skill
+    # terms); "mask" leaves them out of all of those.
+    window_padding: str = "repeat"
     # Images and proprioception stay raw: images are mapped to [-1, 1] inside the model (the code's
     # Normalize(0.5, 0.5)); the frame conversion and the frozen generator need raw robot_obs and actions.
     normalization_mapping: dict[str, NormalizationMode] = field(
@@ -119,7 +132,8 @@ class SPILConfig(PreTrainedConfig):
     language_encoder_hidden_dim: int = 2048  # f_ω's own language embedding MLP (384→2048→2048→256)
     language_encoder_dim: int = 256
 
-    # Loss: eq. 5 + HULC terms.
+    # Loss: eq. 4 + HULC terms, and how they are weighed: "code" (L_play + L_lang) / 2 or "pooled" (see Args).
+    loss_weighting: str = "code"
     # Ablation "w/o base skills" (Table I): no f_ω, no base-skill and categorical regularisers.
     use_base_skills: bool = True
     gamma_1: float = 5e-3  # γ1, base-skill regulariser (paper and code: 5e-3; ablation 1e-2)
@@ -204,6 +218,8 @@ class SPILConfig(PreTrainedConfig):
             "selector_rnn_type": (self.selector_rnn_type, SELECTOR_RNN_TYPES),
             "skill_regularizer": (self.skill_regularizer, SKILL_REGULARIZERS),
             "plan_sampling": (self.plan_sampling, PLAN_SAMPLING),
+            "loss_weighting": (self.loss_weighting, LOSS_WEIGHTINGS),
+            "window_padding": (self.window_padding, WINDOW_PADDINGS),
             "action_frame": (self.action_frame, ("tcp", "world")),
         }
         for name, (value, allowed) in choices.items():

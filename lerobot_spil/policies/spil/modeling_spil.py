@@ -1,5 +1,5 @@
 """SPIL stage 2: imitation learning with base skill priors (paper section "Imitation Learning with Base Skill
-Priors", eq. 5, Algorithm 2, Figure 4) as a LeRobot policy.
+Priors", eq. 4, Algorithm 2, Figure 4) as a LeRobot policy.
 
 Networks (paper names; Figure 4):
 
@@ -41,6 +41,7 @@ from lerobot_spil.language import OBS_LANGUAGE_EMBEDDING
 from lerobot_spil.policies.layers import make_mlp, make_rnn
 from lerobot_spil.policies.skill_prior.configuration_skill_prior import SkillPriorConfig
 from lerobot_spil.policies.skill_prior.modeling_skill_prior import BaseSkillLocator, SkillGenerator
+from lerobot_spil.policies.skill_prior.windows import pad_after
 from lerobot_spil.skills import BASE_SKILLS
 
 from .configuration_spil import SPILConfig
@@ -469,14 +470,18 @@ class SPILPolicy(PreTrainedPolicy):
         return self.prior_config.skill_horizon
 
     def _window_mask(self, batch: dict[str, Tensor], batch_size: int, window: int, device) -> Tensor:
-        """(B, T) frames that take part: inside the episode and, in training, inside a random truncation."""
+        """(B, T) real frames of each window, a prefix: inside the episode and, in training, inside a random
+        length drawn as the original's datasets draw it, L ~ U{min_window_size … frames left in the episode}
+        (at most the window)."""
         valid = torch.ones(batch_size, window, dtype=torch.bool, device=device)
         for key in (f"{ACTION}_is_pad", f"{STATE}_is_pad"):
             if key in batch:
                 valid &= ~batch[key].bool()
         if self.training and self.config.min_window_size < window:
-            lengths = torch.randint(self.config.min_window_size, window + 1, (batch_size, 1), device=device)
-            valid &= torch.arange(window, device=device) < lengths
+            available = valid.sum(1)
+            low = available.clamp(max=self.config.min_window_size)
+            lengths = low + (torch.rand(batch_size, device=device) * (available - low + 1)).long()
+            valid &= torch.arange(window, device=device) < lengths[:, None]
         valid[:, 0] = True  # a window has at least its first frame
         return valid
 
@@ -501,7 +506,7 @@ class SPILPolicy(PreTrainedPolicy):
         return batch[OBS_LANGUAGE_EMBEDDING]
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
-        """Loss of one batch of windows (eq. 5 + plan KL + contrastive loss); the batch is not modified."""
+        """Loss of one batch of windows (eq. 4 + plan KL + contrastive loss); the batch is not modified."""
         if not self.training:
             return self._loss(batch)
         rank = torch.distributed.get_rank() if torch.distributed.is_initialized() else 0
@@ -533,8 +538,22 @@ class SPILPolicy(PreTrainedPolicy):
         )
         emb = emb_real.new_zeros(b * t, emb_real.shape[-1]).index_copy(0, flat, emb_real).view(b, t, -1)
 
+        # Padding of windows shorter than T (truncated, or cut by the episode end). "repeat", as the original:
+        # the last real observation repeated (its embedding: the original repeats the already augmented frame),
+        # and the padded frames are trained on like real ones; the zero-motion, gripper-held targets follow
+        # below. "mask": padded frames take no part in the loss, the plan recognition or the skill terms.
+        lengths = valid.sum(1)
+        state = batch[STATE]
+        if cfg.window_padding == "repeat":
+            source = torch.minimum(torch.arange(t, device=device), (lengths - 1)[:, None])  # (B, T)
+            emb = emb.gather(1, source[..., None].expand(-1, -1, emb.shape[-1]))
+            state = state.gather(1, source[..., None].expand(-1, -1, state.shape[-1]))
+            frames = torch.ones_like(valid)
+        else:
+            frames = valid
+
         # Goals: the instruction (language windows) or the window's last real frame (play windows).
-        last = valid.long().cumsum(1).argmax(1)
+        last = lengths - 1
         goal = emb.new_zeros(b, cfg.latent_goal_dim)
         sentence = self._sentence_embeddings(batch) if bool(is_lang.any()) else None
         lang_goal = None
@@ -546,17 +565,16 @@ class SPILPolicy(PreTrainedPolicy):
             goal = goal.index_put((play,), model.visual_goal_encoder(emb[play, last[play]]))
 
         # Plans: recognition over the window (sampled, straight-through) and proposal from first frame + goal.
-        rec_logits, seq_feat = model.plan_recognition(emb, valid)
+        rec_logits, seq_feat = model.plan_recognition(emb, frames)
+        prop_logits = model.plan_proposal(emb[:, 0], goal)
         recognition = _plan_distribution(rec_logits, cfg.plan_categoricals, cfg.plan_classes)
-        proposal = _plan_distribution(model.plan_proposal(emb[:, 0], goal), cfg.plan_categoricals, cfg.plan_classes)
         # Training samples the plan (straight-through); evaluation losses use its mode, so they are deterministic.
         plan = recognition.rsample() if self.training else _mode(recognition, cfg.plan_classes)
         plan = plan.flatten(1)
-        plan_kl = _balanced_kl(recognition, proposal, cfg.kl_balancing_mix)
 
         # f_λ: one skill embedding per N_h frames (n + 1 = ceil(T / N_h) skills), decoded by the frozen f_θ.
         starts = torch.arange(0, t, n_h, device=device)
-        skill_valid = valid[:, starts]
+        skill_valid = frames[:, starts]
         selector_in = torch.cat([emb[:, starts], goal[:, None].expand(-1, len(starts), -1),
                                  plan[:, None].expand(-1, len(starts), -1)], dim=-1)  # fmt: skip
         z_mu, z_scale, _ = model.skill_embedding_selector(selector_in)
@@ -564,35 +582,62 @@ class SPILPolicy(PreTrainedPolicy):
         pred = model.decode_skills(z).flatten(1, 2)[:, :t]  # (B, T, 7) in the prior's frame
 
         # Targets: the dataset's world-frame rel actions in the skills' frame (one shared conversion).
-        state = batch[STATE]
         if self.frame_reference == "first":  # each skill's actions relative to its first frame's pose
             state = state[:, (torch.arange(t, device=device) // n_h) * n_h]
         target = world_to_frame(batch[ACTION], state, cfg.action_frame, self.euler_convention).to(pred.dtype)
+        if cfg.window_padding == "repeat":  # the original's padding of relative actions: no motion, gripper held
+            target = pad_after(target, lengths)
 
-        # eq. 5, reconstruction term (L_huber): Huber loss on the 6 pose dims + the code's gripper hinge loss.
-        pose_loss = _masked_mean(F.huber_loss(pred[..., :6], target[..., :6], reduction="none", delta=cfg.huber_delta), valid)
-        gripper_loss = _masked_mean((1 - pred[..., 6] * target[..., 6]).clamp_min(0.0), valid)
+        # eq. 4, reconstruction term (L_huber): Huber loss on the 6 pose dims + the code's gripper hinge loss; with
+        # HULC's plan KL, per group of windows (rows).
+        pose_error = F.huber_loss(pred[..., :6], target[..., :6], reduction="none", delta=cfg.huber_delta)
+        gripper_error = (1 - pred[..., 6] * target[..., 6]).clamp_min(0.0)
+
+        def reconstruction_and_kl(rows) -> tuple[Tensor, Tensor, Tensor]:
+            kl = _balanced_kl(
+                _plan_distribution(rec_logits[rows], cfg.plan_categoricals, cfg.plan_classes),
+                _plan_distribution(prop_logits[rows], cfg.plan_categoricals, cfg.plan_classes),
+                cfg.kl_balancing_mix,
+            )  # fmt: skip
+            return _masked_mean(pose_error[rows], frames[rows]), _masked_mean(gripper_error[rows], frames[rows]), kl
+
+        pose_loss, gripper_loss, plan_kl = reconstruction_and_kl(slice(None))
         action_loss = cfg.pose_loss_weight * pose_loss + cfg.gripper_loss_weight * gripper_loss
-        loss = action_loss + cfg.kl_beta * plan_kl
+        lang = is_lang.nonzero().squeeze(1)
+        play = (~is_lang).nonzero().squeeze(1)
+        if cfg.loss_weighting == "code":
+            # The original's training step: (L_play + L_lang) / 2, each the mean over its own windows, and the γ
+            # terms below inside L_lang (so they weigh half as much against the action loss as in one pooled mean).
+            parts = {}
+            for name, rows in (("play", play), ("lang", lang)):
+                if len(rows):
+                    pose, grip, kl = reconstruction_and_kl(rows)
+                    parts[name] = cfg.pose_loss_weight * pose + cfg.gripper_loss_weight * grip + cfg.kl_beta * kl
+        else:
+            parts = {"all": action_loss + cfg.kl_beta * plan_kl}
         logs = {"action_loss": action_loss.item(), "pose_loss": pose_loss.item(), "gripper_loss": gripper_loss.item(),
-                "plan_kl": plan_kl.item(), "language_windows": int(is_lang.sum())}  # fmt: skip
+                "plan_kl": plan_kl.item(), "lang_share": len(lang) / b, "clip_windows": 0}  # fmt: skip
 
+        clip_term = None
         if lang_goal is not None:
             # HULC's contrastive vision–language loss on the language windows (by default the last ones of each
-            # language episode only, as the code's aux_lang_loss_window).
+            # language episode only, as the code's aux_lang_loss_window); outside the average, as in the code.
             for_clip = self._clip_windows(batch, is_lang, b, t)
             clip_loss = model.vision_language(seq_feat[is_lang][for_clip], lang_goal[for_clip])
-            loss = loss + cfg.clip_beta * clip_loss
+            clip_term = cfg.clip_beta * clip_loss
             logs["clip_loss"], logs["clip_windows"] = clip_loss.item(), int(for_clip.sum())
             if model.base_skill_selector is not None:
-                lang = is_lang.nonzero().squeeze(1)
                 skill_loss, cat_loss = self._base_skill_terms(
                     emb[lang][:, starts], sentence[lang].to(emb.dtype), z_mu[lang],
                     None if z_scale is None else z_scale[lang], z[lang], skill_valid[lang],
                 )  # fmt: skip
-                # eq. 5: L = L_huber + γ1·Σ_k q_ω(y=k|c)·L_skill,k + γ2·D_KL(q_ω(y|c) ‖ p(y)) (as a loss to minimise)
-                loss = loss + cfg.gamma_1 * skill_loss + cfg.gamma_2 * cat_loss
+                # eq. 4: L = L_huber + γ1·Σ_k q_ω(y=k|c)·L_skill,k + γ2·D_KL(q_ω(y|c) ‖ p(y)) (as a loss to minimise)
+                key = "lang" if cfg.loss_weighting == "code" else "all"
+                parts[key] = parts[key] + cfg.gamma_1 * skill_loss + cfg.gamma_2 * cat_loss
                 logs["skill_loss"], logs["cat_loss"] = skill_loss.item(), cat_loss.item()
+        loss = sum(parts.values()) / len(parts)
+        if clip_term is not None:
+            loss = loss + clip_term
 
         # Parameters this batch did not use still join the graph with zero gradient, so that DDP's reducer sees
         # every parameter on every rank (batches without language windows, or without play windows).
@@ -618,7 +663,8 @@ class SPILPolicy(PreTrainedPolicy):
     def _base_skill_terms(
         self, skill_emb: Tensor, sentence: Tensor, z_mu: Tensor, z_scale: Tensor | None, z: Tensor, skill_valid: Tensor
     ) -> tuple[Tensor, Tensor]:
-        """γ1 and γ2 terms of eq. 5 on language windows: (L_skill, L_cat), averaged over the real skills."""
+        """γ1 and γ2 terms of eq. 4 on language windows: (L_skill, L_cat), averaged over the skills that take
+        part (all of them with ``window_padding="repeat"``)."""
         logits = self.model.base_skill_selector(skill_emb, sentence)  # f_ω: (B, S, 3)
         q = logits.softmax(-1)
         log_q = logits.log_softmax(-1)
@@ -631,9 +677,15 @@ class SPILPolicy(PreTrainedPolicy):
             # Base skill regulariser, paper form: D_KL(q_Φ,λ(z|x,c) ‖ p_κ(z|y=k)), summed over latent dims.
             per_skill = kl_divergence(Normal(z_mu.unsqueeze(-2), z_scale.unsqueeze(-2)), prior).sum(-1)
         skill_loss = _masked_mean((q * per_skill).sum(-1), skill_valid)
-        # Categorical regulariser: D_KL(q_ω(y|c) ‖ p(y)).
+        # Categorical regulariser D_KL(q_ω(y|c) ‖ p(y)). The code's scale ("code" weighting): the mean over the 3
+        # classes of q·log(q/p) with q clipped at 1e-3, i.e. about a third of the KL.
         log_p = torch.tensor(self.config.base_skill_prior, device=q.device, dtype=q.dtype).log()
-        cat_loss = _masked_mean((q * (log_q - log_p)).sum(-1), skill_valid)
+        if self.config.loss_weighting == "code":
+            q_clipped = q.clamp_min(1e-3)
+            per_skill_cat = (q_clipped * (q_clipped.log() - log_p)).mean(-1)
+        else:
+            per_skill_cat = (q * (log_q - log_p)).sum(-1)
+        cat_loss = _masked_mean(per_skill_cat, skill_valid)
         return skill_loss, cat_loss
 
     # --------------------------------------------------------------------------------------------- inference
