@@ -23,7 +23,7 @@ TINY_POLICY = {  # the test-sized network of _spil_helpers.tiny_spil_config, as 
     "plan_transformer_layers": 1, "plan_transformer_feedforward": 32, "plan_sequence_features": 32,
     "plan_proposal_hidden_dim": 32, "plan_proposal_layers": 2, "plan_categoricals": 4, "plan_classes": 4,
     "clip_projection_dim": 8, "skill_selector_hidden_dim": 32, "base_skill_selector_hidden_dim": 16,
-    "language_encoder_hidden_dim": 32, "language_encoder_dim": 8,
+    "language_encoder_hidden_dim": 32, "language_encoder_dim": 8, "play_batch_size": 1, "language_batch_size": 1,
 }  # fmt: skip
 
 
@@ -98,7 +98,7 @@ def test_accelerate_ddp_on_play_only_batches(workdir):
     cmd = [
         str(BIN / "accelerate"), "launch", "--multi_gpu", "--num_processes", "2", "--num_machines", "1",
         "--mixed_precision", "no", "--dynamo_backend", "no", "-m", "lerobot.scripts.lerobot_train",
-        *_train_args(workdir, "ddp", 2, data="play"),
+        *_train_args(workdir, "ddp", 2, data="play"), "--policy.play_batch_size=2", "--policy.language_batch_size=0",
     ]  # fmt: skip
     result = _run(cmd, workdir)
     log = result.stdout + result.stderr

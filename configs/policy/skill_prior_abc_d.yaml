@@ -16,10 +16,10 @@ policy:
   push_to_hub: false
   device: cuda
 batch_size: 256             # code (conf_sg/datamodule/datasets/default.yaml)
-# The code trains 100 epochs and keeps the best validation epoch (86 for ABC). CALVIN ABC as one LeRobot dataset
-# is ~2.94M frames (1.795M play + 17,870 language episodes of 64 frames): ~11.5k steps per epoch at batch 256.
-steps: 990000
-save_freq: 115000
+# The code trains 100 epochs and keeps the best validation epoch (86 for ABC). Stage 1 draws the play episodes
+# only (play_only, default): CALVIN ABC's ~1.795M play window starts are ~7.0k steps per epoch at batch 256.
+steps: 603000
+save_freq: 70000
 log_freq: 500
 num_workers: 8
 env_eval_freq: 0

@@ -16,10 +16,10 @@ policy:
   push_to_hub: false
   device: cuda
 batch_size: 256             # code (conf_sg/datamodule/datasets/default.yaml)
-# The code trains 100 epochs and keeps the best validation epoch (98 for D). CALVIN D as one LeRobot dataset
-# is ~840k frames (512k play + 5,124 language episodes of 64 frames): ~3.3k steps per epoch at batch 256.
-steps: 320000
-save_freq: 33000
+# The code trains 100 epochs and keeps the best validation epoch (98 for D). Stage 1 draws the play episodes only
+# (play_only, default): CALVIN D's ~512k play window starts are ~2.0k steps per epoch at batch 256.
+steps: 196000
+save_freq: 20000
 log_freq: 500
 num_workers: 8
 env_eval_freq: 0

@@ -15,14 +15,16 @@ policy:
   gamma_2: 0.00001
   use_base_skills: true
   replan_every: 30
+  play_batch_size: 32      # Algorithm 2: 32 play + 32 language windows per step and GPU (run_abc_d.sh)
+  language_batch_size: 32
   optimizer_lr: 0.0001
   push_to_hub: false
   device: cuda
-batch_size: 32             # paper ABC->D: 32
-# 30 epochs (paper) over CALVIN ABC: 1.795M play frames + 17,870 language episodes of 64 frames = ~2.94M
-# frames, i.e. ~92k steps per epoch at batch 32.
-steps: 2760000
-save_freq: 92000
+batch_size: 64             # = play_batch_size + language_batch_size (the paper's appendix lists 32 for ABC->D)
+# 30 epochs (paper). An epoch, as the code's combined loader, is one pass over the play windows: CALVIN ABC's
+# ~1.79M play window starts at 32 a step = ~56k steps (the language windows are cycled).
+steps: 1680000
+save_freq: 56000
 log_freq: 200
 num_workers: 8
 env_eval_freq: 0

@@ -13,14 +13,16 @@ policy:
   gamma_2: 0.00001         # categorical regulariser (paper and code)
   use_base_skills: true    # false = Table I "w/o base skills"
   replan_every: 30
+  play_batch_size: 32      # Algorithm 2: 32 play + 32 language windows per step and GPU (run_d_d.sh)
+  language_batch_size: 32
   optimizer_lr: 0.0001     # paper (code config: 2e-4)
   push_to_hub: false
   device: cuda
-batch_size: 64             # paper D->D: 64 windows per step (about half play, half language)
-# 40 epochs (paper) over CALVIN D as one LeRobot dataset: 512k play frames + 5,124 language episodes of
-# 64 frames = ~840k frames, i.e. ~13.1k steps per epoch at batch 64.
-steps: 525000
-save_freq: 13000
+batch_size: 64             # = play_batch_size + language_batch_size (paper D->D: 64)
+# 40 epochs (paper). An epoch, as the code's combined loader, is one pass over the play windows: CALVIN D's
+# ~511k play window starts at 32 a step = ~16k steps (its ~231k language starts are cycled ~2.2 times).
+steps: 640000
+save_freq: 16000
 log_freq: 200
 num_workers: 8
 env_eval_freq: 0

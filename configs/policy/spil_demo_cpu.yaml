@@ -16,9 +16,11 @@ policy:
   language_encoder_dim: 64
   optimizer_lr: 0.0003
   replan_every: 15        # 3 skills: with 16-frame windows the selector RNN is trained on sequences of 2-4 skills (paper: 30 with 32)
+  play_batch_size: 4      # Algorithm 2 at demo size: 4 play + 4 language windows a step
+  language_batch_size: 4
   push_to_hub: false
   device: cpu
-batch_size: 8
+batch_size: 8           # = play_batch_size + language_batch_size
 steps: 150
 save_freq: 150
 log_freq: 25

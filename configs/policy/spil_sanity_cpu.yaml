@@ -23,9 +23,11 @@ policy:
   language_encoder_dim: 64
   optimizer_lr: 0.001     # 10x the paper's 1e-4: a small network and only 1,600 steps
   replan_every: 15        # 3 skills: the selector RNN is trained on windows of 2-4 skills (16 frames)
+  play_batch_size: 8      # Algorithm 2: 8 play + 8 language windows a step
+  language_batch_size: 8
   push_to_hub: false
   device: cpu
-batch_size: 16          # loading the frames (data_s ~0.43 s), not the update (~0.16 s), bounds a CPU step
+batch_size: 16          # = play_batch_size + language_batch_size; loading the frames (data_s ~0.43 s), not the update (~0.16 s), bounds a CPU step
 steps: 1600             # ~15 min on one core; action loss 0.014-0.018 at the end
 save_freq: 1600
 log_freq: 50

@@ -45,6 +45,9 @@ class SkillPriorConfig(PreTrainedConfig):
     # Sample only windows that fit inside their episode (drops the last N_h − 1 start frames of each episode
     # from the sampler). Padded steps are masked out of the loss either way.
     drop_incomplete_windows: bool = True
+    # Learn skills from the play episodes only: a dataset's language episodes are copies of play windows, so
+    # drawing them too would repeat those windows (~39% of stage-1 windows on CALVIN D). False: every episode.
+    play_only: bool = True
 
     # Architecture (original code: 2-layer ReLU Elman RNNs with 256 units, locator MLPs 5×128).
     rnn_type: str = "rnn"  # "rnn" (ReLU Elman, as the code), "gru" or "lstm"

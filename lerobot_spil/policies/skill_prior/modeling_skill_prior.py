@@ -15,6 +15,7 @@ from torch import Tensor, nn
 from torch.distributions import Independent, Normal, kl_divergence
 
 from lerobot_spil.action_frames import frame_to_world
+from lerobot_spil.datasets.sampler import BatchRecipe, register_batch_recipe
 from lerobot_spil.policies.layers import make_mlp, make_rnn
 from lerobot_spil.skills import BASE_SKILLS, label_base_skills
 
@@ -120,6 +121,8 @@ class SkillPriorPolicy(PreTrainedPolicy):
         config.validate_features()
         if dataset_meta is not None:
             self._check_episode_lengths(dataset_meta)
+            if config.play_only:  # lerobot-train's sampler then draws play episodes only
+                register_batch_recipe(BatchRecipe.for_dataset(dataset_meta, self.name, play=None, language=0))
         self.config = config
         self.model = SkillPriorModel(config)
 

@@ -59,6 +59,10 @@ class SPILConfig(PreTrainedConfig):
             weighs 2× and γ2 6× what the code gives them.
         replan_every: env steps between plans at inference (code: 30). A replan happens at the first skill
             boundary at or after it.
+        play_batch_size / language_batch_size: play and language windows in every training batch (Algorithm 2;
+            the code's 32 + 32). lerobot-train's ``--batch_size`` must equal their sum: the policy's first
+            training step raises otherwise. A dataset without the episodes a nonzero count needs is refused when
+            the policy is built.
     """
 
     # Input / output structure.
@@ -71,6 +75,11 @@ class SPILConfig(PreTrainedConfig):
     # actions and the last gripper action held, and trains on them (action loss, plan recognition, skill
     # terms); "mask" leaves them out of all of those.
     window_padding: str = "repeat"
+    # Algorithm 2's batches: every lerobot-train batch holds this many play and language windows (original run
+    # scripts: 32 + 32 per GPU and step), so --batch_size must be their sum; 0 leaves a kind out (e.g.
+    # language_batch_size=0: play only). How: lerobot_spil/datasets/sampler.py.
+    play_batch_size: int = 32
+    language_batch_size: int = 32
     # Images and proprioception stay raw: images are mapped to [-1, 1] inside the model (the code's
     # Normalize(0.5, 0.5)); the frame conversion and the frozen generator need raw robot_obs and actions.
     normalization_mapping: dict[str, NormalizationMode] = field(
@@ -199,6 +208,11 @@ class SPILConfig(PreTrainedConfig):
         for name in ("static_shift_pad", "gripper_shift_pad"):
             if getattr(self, name) < 0:
                 raise ValueError(f"`{name}` must be >= 0 pixels, got {getattr(self, name)}")
+        if self.play_batch_size < 0 or self.language_batch_size < 0 or self.play_batch_size + self.language_batch_size < 1:
+            raise ValueError(
+                f"play_batch_size and language_batch_size must be >= 0 with a sum >= 1, got {self.play_batch_size} "
+                f"and {self.language_batch_size}"
+            )
         if self.clip_last_windows < 0:
             raise ValueError(f"clip_last_windows must be >= 0 (0: every language window), got {self.clip_last_windows}")
         for name in ("gamma_1", "gamma_2", "kl_beta", "clip_beta", "pose_loss_weight", "gripper_loss_weight"):

@@ -36,6 +36,7 @@ from torch import Tensor, nn
 from torch.distributions import Independent, Normal, OneHotCategoricalStraightThrough, kl_divergence
 
 from lerobot_spil.action_frames import frame_to_world, world_to_frame
+from lerobot_spil.datasets.sampler import BatchRecipe, register_batch_recipe
 from lerobot_spil.datasets.schema import NO_INSTRUCTION, STATE
 from lerobot_spil.language import OBS_LANGUAGE_EMBEDDING
 from lerobot_spil.policies.layers import make_mlp, make_rnn
@@ -405,6 +406,12 @@ class SPILPolicy(PreTrainedPolicy):
     def __init__(self, config: SPILConfig, **kwargs):
         super().__init__(config)
         config.validate_features()
+        # lerobot-train builds the policy with its dataset's metadata, before its sampler: ask for Algorithm 2's
+        # batches (and refuse a dataset without the episodes they need, before any step).
+        meta = kwargs.get("dataset_meta")
+        self._batch_recipe = None if meta is None else register_batch_recipe(
+            BatchRecipe.for_dataset(meta, "spil", config.play_batch_size, config.language_batch_size)
+        )
         if _BUILDING_FROM_CHECKPOINT.get():
             if config.skill_prior_config is None:
                 raise ValueError(
@@ -509,6 +516,7 @@ class SPILPolicy(PreTrainedPolicy):
         """Loss of one batch of windows (eq. 4 + plan KL + contrastive loss); the batch is not modified."""
         if not self.training:
             return self._loss(batch)
+        self._check_batch_recipe(batch)
         rank = torch.distributed.get_rank() if torch.distributed.is_initialized() else 0
         seed = (int(self.model.rng_seed) * 1_000_003 + int(self.model.training_forwards) * 7_919 + rank) % (2**63)
         self.model.training_forwards += 1
@@ -516,6 +524,21 @@ class SPILPolicy(PreTrainedPolicy):
         with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
             torch.manual_seed(seed)
             return self._loss(batch)
+
+    def _check_batch_recipe(self, batch: dict) -> None:
+        """Under lerobot-train's recipe sampler, a batch must hold exactly the configured play and language
+        windows: another --batch_size would mix blocks."""
+        recipe = self._batch_recipe
+        if recipe is None or recipe.sampler is None:
+            return
+        size = batch[ACTION].shape[0]
+        n_lang = sum(task != NO_INSTRUCTION for task in self._tasks_of(batch, size))
+        if (size - n_lang, n_lang) != (self.config.play_batch_size, self.config.language_batch_size):
+            raise ValueError(
+                f"a training batch holds {size - n_lang} play and {n_lang} language windows, but play_batch_size="
+                f"{self.config.play_batch_size} and language_batch_size={self.config.language_batch_size}: run "
+                f"lerobot-train with --batch_size={self.config.play_batch_size + self.config.language_batch_size}"
+            )
 
     def _loss(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         cfg, model, n_h = self.config, self.model, self.skill_horizon
