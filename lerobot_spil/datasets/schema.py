@@ -5,8 +5,9 @@ Written by the play collector (``lerobot-spil-collect``) and the CALVIN converte
 
 - *play episodes*: long continuous streams whose every frame carries ``task = NO_INSTRUCTION``;
 - *language episodes*: each language-annotated window copied as its own short episode whose frames carry
-  the instruction as ``task``. Uniform frame sampling in ``lerobot-train`` then draws play and language
-  windows in a ratio close to the paper's 1:1, and a language window never leaves its annotation.
+  the instruction as ``task``, so a language window never leaves its annotation. Under ``lerobot-train`` SPIL
+  draws a fixed number of windows of each kind per batch (Algorithm 2, ``sampler.py``); a uniform draw over
+  window starts would give far fewer language windows (~31% on CALVIN D).
 
 Which source frames a language episode copies, and its task id, are recorded one JSON line per episode in
 ``meta/spil_language_episodes.jsonl`` (see :class:`LanguageEpisodeRecord`); where each play episode comes
