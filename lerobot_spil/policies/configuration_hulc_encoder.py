@@ -29,6 +29,7 @@ from lerobot_spil.datasets.schema import (
 from lerobot_spil.language import DEFAULT_SENTENCE_MODEL
 
 PLAN_SAMPLING = ("sample", "mode")
+WINDOW_PADDINGS = ("repeat", "mask")
 IMAGE_SETTING = "images"
 STATE_SETTING = "state"
 
@@ -53,7 +54,12 @@ class HULCEncoderConfig(PreTrainedConfig):
     Args (grouped as the fields below):
         static_image_key / gripper_image_key: the two cameras of the image setting.
         max_window_size / min_window_size: frames per training window (padded length) and the lower bound of
-            the random truncation (code: 32 and 20).
+            the random truncation (code: 32 and 20): a window keeps L ~ U{min … frames left in its episode, at
+            most max} real frames; ``window_padding`` says what the rest is.
+        play_batch_size / language_batch_size: play and language windows in every training batch (Algorithm 2;
+            the code's 32 + 32). lerobot-train's ``--batch_size`` must equal their sum: the policy's first
+            training step raises otherwise. A dataset without the episodes a nonzero count needs is refused when
+            the policy is built.
         state_features: image setting only; > 0 adds that many features of the robot state to the perceptual
             embedding (HULC's optional proprio input). 0 = images only (paper).
         state_obs_hidden_dim / state_obs_layers / state_obs_features: the state setting's perceptual encoder,
@@ -67,7 +73,16 @@ class HULCEncoderConfig(PreTrainedConfig):
     static_image_key: str = STATIC_IMAGE  # 200×200 static camera (HULC's vision_static)
     gripper_image_key: str = GRIPPER_IMAGE  # 84×84 gripper camera (HULC's vision_gripper)
     max_window_size: int = 32  # frames of a training window, padded length (code: 32)
-    min_window_size: int = 20  # random truncation: each window keeps T ~ U{min..max} frames (code: 20)
+    min_window_size: int = 20  # random truncation: each window keeps L ~ U{min..frames left, <= max} (code: 20)
+    # Frames of a window past its L real ones: "repeat" (code) pads with the last observation, zero relative
+    # actions and the last gripper action held, and trains on them (action loss, plan recognition, skill
+    # terms); "mask" leaves them out of all of those.
+    window_padding: str = "repeat"
+    # Algorithm 2's batches: every lerobot-train batch holds this many play and language windows (original run
+    # scripts: 32 + 32 per GPU and step), so --batch_size must be their sum; 0 leaves a kind out (e.g.
+    # language_batch_size=0: play only). How: lerobot_spil/datasets/sampler.py.
+    play_batch_size: int = 32
+    language_batch_size: int = 32
     # Everything reaches the policy raw: images are mapped to [-1, 1] inside the model (the code's
     # Normalize(0.5, 0.5)), the state is normalised inside the model with the dataset's statistics (buffers
     # saved with the weights), and the frame conversion of actions needs the raw robot_obs and actions.
@@ -182,6 +197,13 @@ class HULCEncoderConfig(PreTrainedConfig):
             raise ValueError(f"`kl_balancing_mix` must be in [0, 1], got {self.kl_balancing_mix}")
         if not 0.0 <= self.plan_transformer_dropout < 1.0:
             raise ValueError(f"`plan_transformer_dropout` must be in [0, 1), got {self.plan_transformer_dropout}")
+        if self.play_batch_size < 0 or self.language_batch_size < 0 or self.play_batch_size + self.language_batch_size < 1:
+            raise ValueError(
+                f"play_batch_size and language_batch_size must be >= 0 with a sum >= 1, got {self.play_batch_size} "
+                f"and {self.language_batch_size}"
+            )
+        if self.window_padding not in WINDOW_PADDINGS:
+            raise ValueError(f"`window_padding` must be one of {WINDOW_PADDINGS}, got {self.window_padding!r}")
         if self.plan_sampling not in PLAN_SAMPLING:
             raise ValueError(f"`plan_sampling` must be one of {PLAN_SAMPLING}, got {self.plan_sampling!r}")
         if self.n_obs_steps != 1:
