@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import re
 import sys
 from collections import Counter
 from collections.abc import Iterator, Sequence
@@ -170,6 +171,55 @@ class CollectConfig:
         self.root = Path(self.root)
 
 
+_PLAY_SOURCE = re.compile(r"mujoco:(?P<scene>[^:]+):seed=(?P<seed>-?\d+):episode=(?P<episode>\d+)")
+
+
+def play_source(scene: str, seed: int, episode: int) -> str:
+    """Provenance of collected play episode ``episode``: its frames depend on these three alone (module doc)."""
+    return f"mujoco:{scene}:seed={seed}:episode={episode}"
+
+
+def _collected_with(play: list[schema.PlayEpisodeRecord]) -> tuple[str, bool]:
+    """What the play records of a dataset say it holds, and whether this collector wrote them."""
+    found = [_PLAY_SOURCE.fullmatch(r.source) for r in play]
+    if not all(found):
+        others = sorted({r.source for r, m in zip(play, found, strict=True) if m is None})
+        return f"play episodes from {', '.join(others)}, not a lerobot-spil-collect collection", False
+    scenes = [m["scene"] for m in found]
+    # --scene A,B,C cycles through its scenes: the shortest repeating prefix is the option
+    period = next(p for p in range(1, len(scenes) + 1) if all(s == scenes[i % p] for i, s in enumerate(scenes)))
+    seeds = sorted({int(m["seed"]) for m in found})
+    return f"play collected with --scene {','.join(scenes[:period])} --seed {','.join(map(str, seeds))}", True
+
+
+def check_resumed_collection(root: Path, scenes: Sequence[str], seed: int) -> None:
+    """``--resume`` continues only a collection of these scenes and seed: every stored episode must be the one
+    this run would have written (play episode ``k`` from ``play_source``, language episodes copying windows of
+    the play episode before them). Checked before the writer opens, so a refusal leaves the folder as it is."""
+    play = sorted(schema.load_play_records(root), key=lambda r: r.episode_index)
+    if not play:
+        return
+    ordinal = {r.episode_index: k for k, r in enumerate(play)}
+
+    def expected(index: int, record) -> str | None:
+        if isinstance(record, schema.PlayEpisodeRecord):
+            k = ordinal[index]
+            want = play_source(scenes[k % len(scenes)], seed, k)
+            return None if (record.source, record.source_start) == (want, 0) else f"play episode {want}"
+        before = [i for i in ordinal if i < index]
+        if not before:
+            return f"play episode {play_source(scenes[0], seed, 0)}"
+        want = f"play_episode:{max(before)}"
+        ok = isinstance(record, schema.LanguageEpisodeRecord) and record.source == want
+        return None if ok else f"a language episode copying a window of {want}"
+
+    held, ours = _collected_with(play)
+    hint = f"{root} holds {held}; " + (
+        "resume with those options, or use another --root" if ours else "use another --root"
+    )
+    schema.check_resumed_records(root, expected, hint=hint)
+
+
 def _restore_annotator(root: Path, annotator: StreamAnnotator) -> int:
     """Counts of an earlier run from its records; returns the play frames already recorded."""
     play = schema.load_play_records(root)
@@ -213,7 +263,7 @@ class Collector:
         random_start(sim, rng, cfg.play.block_jitter)
         expert = ScriptedExpert(sim, cfg.play.expert, seed=int(rng.integers(2**63)))
         actions = play_actions(expert, rng, cfg.play, self.task_counts, cfg.tasks)
-        writer.start_play_episode(source=f"mujoco:{scene}:seed={cfg.seed}:episode={episode}", source_start=0,
+        writer.start_play_episode(source=play_source(scene, cfg.seed, episode), source_start=0,
                                   scene=scene)
         frames, infos = [], []
         for _ in range(num_frames):
@@ -254,6 +304,8 @@ class Collector:
         """Collect until ``frames`` play frames exist; returns the process exit code."""
         cfg = self.config
         shape = lambda n: (n, n, 3)  # noqa: E731
+        if cfg.resume:
+            check_resumed_collection(cfg.root, cfg.scenes, cfg.seed)
         try:
             with SpilDatasetWriter(cfg.repo_id, cfg.root, use_videos=cfg.use_videos, resume=cfg.resume,
                                    static_shape=shape(cfg.static_size), gripper_shape=shape(cfg.gripper_size),
@@ -281,7 +333,10 @@ class Collector:
         finally:
             for sim in self._sims.values():
                 sim.close()
-        self.report()
+        if writer.num_play_episodes == writer.resume_report.num_play_episodes:
+            print(f"{cfg.root} already holds {done} play frames (--frames {cfg.frames}): nothing to collect")
+        else:
+            self.report()
         if cfg.push_to_hub:
             push_dataset_to_hub(cfg.repo_id, cfg.root, self.card_facts(), private=cfg.private)
         return 0
@@ -350,7 +405,13 @@ def parse_args(argv: Sequence[str] | None = None) -> CollectConfig:
 
 def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    return Collector(parse_args(argv)).run()
+    config = parse_args(argv)
+    try:
+        return Collector(config).run()
+    except (FileExistsError, FileNotFoundError, ValueError, RuntimeError) as e:
+        # the writer's and the resume checks' messages say what is wrong and what to do: no traceback
+        print(f"lerobot-spil-collect: error: {e}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

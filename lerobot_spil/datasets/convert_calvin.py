@@ -88,21 +88,20 @@ def check_resumed_records(root: Path, jobs: list[EpisodeJob], num_episodes: int,
     """The episodes already in ``root`` must be the first ``num_episodes`` jobs of this split and options."""
     if num_episodes > len(jobs):
         raise ValueError(f"{root} holds {num_episodes} episodes, more than the {len(jobs)} this split gives")
-    done = {r.episode_index: r for r in schema.load_play_records(root)}
-    done.update({r.episode_index: r for r in schema.load_language_records(root)})
-    for index in range(num_episodes):
-        job, record = jobs[index], done.get(index)
+
+    def expected(index: int, record) -> str | None:
+        job = jobs[index]
         got = None if record is None else (record.source, record.source_start, record.source_end)
         ok = got == (source, job.start, job.end) and isinstance(record, schema.LanguageEpisodeRecord) == (
             job.annotation is not None
         )
         if ok and job.annotation is not None:
             ok = (record.task_id, record.instruction) == (job.annotation.task_id, job.annotation.instruction)
-        if not ok:
-            raise ValueError(
-                f"{root}: episode {index} is {record}, but this split's episode {index} would be {job.describe()} "
-                f"of {source}; resume with the raw dir and options of the first run, or use another --root"
-            )
+        return None if ok else f"{job.describe()} of {source}"
+
+    schema.check_resumed_records(
+        root, expected, num_episodes, hint="resume with the raw dir and options of the first run, or use another --root"
+    )
 
 
 class FrameReader:

@@ -16,6 +16,7 @@ Both files are written by :class:`lerobot_spil.datasets.writer.SpilDatasetWriter
 
 import json
 import os
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -192,3 +193,39 @@ def load_play_records(root: str | Path, num_episodes: int | None = None) -> list
 def truncate_play_records(root: str | Path, num_episodes: int) -> None:
     """Keep only play records of saved episodes."""
     _truncate_records(play_records_path(root), PlayEpisodeRecord, num_episodes)
+
+
+def load_episode_records(root: str | Path) -> dict[int, PlayEpisodeRecord | LanguageEpisodeRecord]:
+    """Every record of a dataset (play and language), by episode index."""
+    records: dict[int, PlayEpisodeRecord | LanguageEpisodeRecord] = {
+        r.episode_index: r for r in load_play_records(root)
+    }
+    records.update({r.episode_index: r for r in load_language_records(root)})
+    return records
+
+
+def check_resumed_records(
+    root: str | Path,
+    expected: Callable[[int, PlayEpisodeRecord | LanguageEpisodeRecord | None], str | None],
+    num_episodes: int | None = None,
+    hint: str = "resume with the options of the first run, or use another --root",
+) -> None:
+    """Refuse to continue a dataset that another run, with other options or another command, wrote.
+
+    Both writing commands regenerate episode ``i`` from their inputs and options alone, so a resumed run must
+    find in ``root`` exactly the episodes it would have written itself. ``expected(i, record)`` returns None
+    when the stored record of episode ``i`` (None if there is none) is what this run writes as episode ``i``,
+    else a description of what this run would write there. The first ``num_episodes`` episodes are compared
+    (default: every episode that has a record).
+    """
+    records = load_episode_records(root)
+    if num_episodes is None:
+        num_episodes = max(records, default=-1) + 1
+    for index in range(num_episodes):
+        record = records.get(index)
+        want = expected(index, record)
+        if want is not None:
+            raise ValueError(
+                f"{root}: cannot resume: episode {index} is {record}, but this run's episode {index} would be "
+                f"{want}; {hint}"
+            )
