@@ -40,13 +40,15 @@ def expected_frame(i: int) -> dict[str, np.ndarray]:
     gy, gx = np.mgrid[0:84, 0:84]
     gripper = np.stack([128 + 100 * np.cos(gx / 11.0 - phase + 2 * c) * np.sin(gy / 17.0) for c in range(3)], -1)
     t = np.float64(i - 358000)
+    rel_actions, actions = np.sin(t / 5.0 + np.arange(7)), 0.01 * t + np.arange(7) / 3.0
+    rel_actions[6] = actions[6] = 1.0 if rel_actions[6] > 0 else -1.0  # CALVIN's gripper actions are ±1
     return {
         "rgb_static": static.round().astype(np.uint8),
         "rgb_gripper": gripper.round().astype(np.uint8),
         "robot_obs": 0.001 * t + np.arange(15) / 7.0,
         "scene_obs": -0.002 * t + np.arange(24) / 11.0,
-        "rel_actions": np.clip(np.sin(t / 5.0 + np.arange(7)), -1, 1),
-        "actions": 0.01 * t + np.arange(7) / 3.0,
+        "rel_actions": rel_actions,
+        "actions": actions,
     }
 
 

@@ -1,12 +1,14 @@
 """Bad inputs and faults a new user meets, each kept as a probe: datasets that cannot be silently mixed or
 poisoned, and errors that say what was wrong, where, and what to do (one line, non-zero exit, no traceback)."""
 
+import json
 import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
-from _calvin_raw_factory import make_calvin_split
+from _calvin_raw_factory import expected_frame, make_calvin_split, write_frame
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_spil.datasets import collect, convert_calvin, schema
 
@@ -114,3 +116,51 @@ def test_collect_resume_with_videos_into_png_dataset_is_one_line(collected, tmp_
     assert collect.main(argv) == 1
     err = capsys.readouterr().err
     assert "Traceback" not in err and "observation.images.static" in err and "use_videos=True" in err, err
+
+
+# ── the converter stores only actions the schema promises ──────────────────────────────────────────────────────
+
+
+def small_split(tmp_path: Path):
+    return make_calvin_split(tmp_path / "task_D_D" / "training", SMALL_SEGMENTS, SMALL_ANNOTATIONS, extra_keys=False)
+
+
+@pytest.mark.parametrize(
+    "key, index, value, says",
+    [
+        ("rel_actions", 2, 7.0, "rel_actions[2] is 7.0, expected a value in [-1, 1]"),
+        ("rel_actions", 6, 0.5, "rel_actions[6] (gripper) is 0.5, expected -1 (close) or 1 (open)"),
+        ("actions", 6, 0.0, "actions[6] (gripper) is 0.0, expected -1 (close) or 1 (open)"),
+    ],
+)
+def test_convert_refuses_actions_outside_the_schema_and_keeps_what_it_wrote(tmp_path, capsys, key, index, value, says):
+    raw = small_split(tmp_path)
+    bad = expected_frame(5011)[key].copy()
+    bad[index] = value
+    write_frame(raw.path / "episode_0005011.npz", 5011, extra_keys=False, **{key: bad})
+    root = tmp_path / "ds"
+    rc, err = convert_cli(raw.path, root, capsys)
+    assert rc == 1 and f"episode_0005011.npz (frame 5011): {says}" in err and "--clip-actions" in err, err
+    ds = LeRobotDataset(REPO, root=root)  # the play episode before the bad frame is kept, whole; the open one dropped
+    assert (ds.num_episodes, ds.num_frames) == (1, 4)
+
+    # --clip-actions, here on --resume, completes the same dataset with the value clipped (or its sign taken)
+    rc, err = convert_cli(raw.path, root, capsys, "--resume", "--clip-actions")
+    assert rc == 0, err
+    ds = LeRobotDataset(REPO, root=root)
+    assert ds.num_episodes == len(SMALL_SEGMENTS) + len(SMALL_ANNOTATIONS)
+    row = 4 + 1  # frame 5011: the second frame of the second play episode
+    stored = ds[row][schema.ACTION if key == "rel_actions" else schema.ABS_ACTION].numpy()
+    assert stored[index] == (1.0 if value > 0 else -1.0)
+    stats = json.loads((root / "meta" / "stats.json").read_text())
+    assert max(stats[schema.ACTION]["max"]) <= 1.0 and min(stats[schema.ACTION]["min"]) >= -1.0
+
+
+@pytest.mark.parametrize("content", [b"not a numpy file at all", b"\x93NUMPY garbage", b"\x80\x04garbage"])
+def test_convert_names_a_garbage_language_file(tmp_path, capsys, content):
+    raw = small_split(tmp_path)
+    (raw.path / "lang_annotations" / "auto_lang_ann.npy").write_bytes(content)
+    rc, err = convert_cli(raw.path, tmp_path / "ds", capsys)
+    assert rc == 1 and "Traceback" not in err
+    assert "lang_annotations/auto_lang_ann.npy: expected a dict with language.ann, language.task and info.indx" in err
+    assert not (tmp_path / "ds").exists()  # index files are read before anything is written

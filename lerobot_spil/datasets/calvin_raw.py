@@ -14,6 +14,7 @@ Layout (facts: ``mees/calvin`` ``dataset/README.md`` and HULC's ``DiskDataset``)
 Every check raises :class:`CalvinFormatError` naming the file or entry and what was expected.
 """
 
+import pickle
 import re
 import zipfile
 import zlib
@@ -99,6 +100,37 @@ def check_frame(name: str, data: dict) -> dict[str, np.ndarray]:
                 raise CalvinFormatError(f"{name}: key {key!r} holds non-finite values {value.tolist()}")
         out[key] = value
     return out
+
+
+def check_actions(name: str, frame_id: int, data: dict[str, np.ndarray], clip: bool = False) -> bool:
+    """The schema's action ranges: ``rel_actions[:6]`` in [-1, 1], the gripper of ``rel_actions`` and ``actions`` ±1.
+
+    A value outside them would be stored as it is and skew the dataset's normalisation statistics, so it is a
+    :class:`CalvinFormatError` naming the file, the frame and the value; with ``clip``, ``rel_actions[:6]`` are
+    clipped to [-1, 1] and each gripper value becomes +1 (open) when > 0, else -1, in ``data``. Returns whether a
+    value was clipped. Expects the finite arrays of :func:`check_frame`.
+    """
+    rel, grippers = data["rel_actions"], (("rel_actions", data["rel_actions"]), ("actions", data["actions"]))
+    outside = np.flatnonzero(np.abs(rel[:6]) > 1.0)
+    bad_gripper = [(key, value[6]) for key, value in grippers if value[6] not in (-1.0, 1.0)]
+    if not clip:
+        if len(outside):
+            i = int(outside[0])
+            raise CalvinFormatError(
+                f"{name} (frame {frame_id}): rel_actions[{i}] is {float(rel[i])}, expected a value in [-1, 1]; pass "
+                "--clip-actions to clip such values"
+            )
+        if bad_gripper:
+            key, value = bad_gripper[0]
+            raise CalvinFormatError(
+                f"{name} (frame {frame_id}): {key}[6] (gripper) is {float(value)}, expected -1 (close) or 1 (open); "
+                "pass --clip-actions to take its sign"
+            )
+        return False
+    np.clip(rel[:6], -1.0, 1.0, out=rel[:6])
+    for _, value in grippers:
+        value[6] = 1.0 if value[6] > 0 else -1.0
+    return bool(len(outside) or bad_gripper)
 
 
 def load_frame(path: Path) -> dict[str, np.ndarray]:
@@ -188,7 +220,7 @@ class CalvinSplit:
             raise CalvinFormatError(f"{path}: file is missing")
         try:
             value = np.load(path, allow_pickle=pickled)
-        except (ValueError, OSError, EOFError) as e:
+        except (ValueError, OSError, EOFError, pickle.UnpicklingError) as e:
             raise CalvinFormatError(f"{path}: cannot be read ({e})") from e
         return value
 
@@ -251,7 +283,7 @@ class CalvinSplit:
         try:
             raw = np.load(path, allow_pickle=True).item()
             anns, tasks, indx = raw["language"]["ann"], raw["language"]["task"], raw["info"]["indx"]
-        except (ValueError, OSError, EOFError, KeyError, TypeError, AttributeError) as e:
+        except (ValueError, OSError, EOFError, KeyError, TypeError, AttributeError, pickle.UnpicklingError) as e:
             raise CalvinFormatError(
                 f"{name}: expected a dict with language.ann, language.task and info.indx ({type(e).__name__}: {e})"
             ) from e

@@ -3,7 +3,8 @@
 Each segment of ``ep_start_end_ids.npy`` (cut where ``scene_info.npy`` changes scene) becomes a play episode,
 then each entry of ``auto_lang_ann.npy`` becomes a language episode (its frames copied, ``task`` = its
 sentence; overlapping annotations are all kept). Images, ``robot_obs``, ``scene_obs``, ``rel_actions`` and
-``actions`` are carried over unchanged (as float32; cameras re-encoded as MP4 or PNG). Provenance is in
+``actions`` are carried over unchanged (as float32; cameras re-encoded as MP4 or PNG); relative actions outside
+[-1, 1] and gripper actions other than ±1 are refused, or clipped with ``--clip-actions``. Provenance is in
 ``meta/spil_play_episodes.jsonl`` / ``meta/spil_language_episodes.jsonl`` (scene, source frame ids, task id,
 annotation index), the split's ``statistics.yaml`` is kept as ``meta/calvin_statistics.yaml``.
 
@@ -176,6 +177,7 @@ def convert_calvin(
     workers: int = 2,
     max_play_frames: int | None = None,
     scene: str | None = None,
+    clip_actions: bool = False,
     checkpoint_every: int = 200,
     image_writer_threads: int = 0,
     progress: bool = True,
@@ -192,6 +194,8 @@ def convert_calvin(
         workers: threads decoding npz files ahead of the writer (0: in the writing thread).
         max_play_frames: cut play segments into episodes of at most this many frames (None: whole segments).
         scene: scene letter recorded for splits without ``scene_info.npy`` (CALVIN validation splits are "D").
+        clip_actions: clip ``rel_actions`` outside [-1, 1] and take the sign of gripper actions other than ±1,
+            instead of refusing them (see :func:`calvin_raw.check_actions`).
         checkpoint_every: episodes between two finalizations (bounds what a hard kill loses).
         image_writer_threads: LeRobot's asynchronous PNG writer threads.
         push_to_hub / private: upload the finished dataset with a card naming the CALVIN split.
@@ -218,6 +222,7 @@ def convert_calvin(
         image_writer_threads=image_writer_threads,
     )
     reader = None
+    clipped: set[int] = set()  # frame ids whose actions --clip-actions changed
     try:
         with writer:
             done = writer.num_episodes
@@ -241,13 +246,18 @@ def convert_calvin(
                             ann.task_id, ann.instruction, source, job.start, job.end, job.scene, ann.index
                         )
                     for _ in range(job.num_frames):
-                        _, data = next(stream)
+                        frame_id, data = next(stream)
+                        if calvin_raw.check_actions(calvin_raw.frame_filename(frame_id), frame_id, data, clip_actions):
+                            clipped.add(frame_id)
                         writer.add_frame(to_schema_frame(data))
                         bar.update(1)
                     writer.end_episode()
     finally:
         if reader is not None:
             reader.close()
+        if clipped:
+            logger.warning("--clip-actions: clipped the actions of %d frames (first %s)", len(clipped),
+                           calvin_raw.frame_filename(min(clipped)))  # fmt: skip
     if push_to_hub:
         push_dataset_to_hub(repo_id, writer.root, card_facts(split), private=private)
     return writer
@@ -287,6 +297,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-play-frames", type=int, default=None,
                    help="cut play segments into episodes of at most this many frames (default: whole)")  # fmt: skip
     p.add_argument("--scene", default=None, help="scene letter for splits without scene_info.npy (validation: D)")
+    p.add_argument("--clip-actions", action="store_true",
+                   help="clip rel_actions outside [-1, 1], take the sign of gripper actions other than ±1 "
+                   "(default: refuse them)")  # fmt: skip
     p.add_argument("--checkpoint-every", type=int, default=200, help="episodes between finalizations")
     p.add_argument("--push-to-hub", action="store_true", help="upload with LeRobot's push_to_hub and a dataset card")
     p.add_argument("--private", action="store_true", help="with --push-to-hub: create a private repository")
@@ -311,6 +324,7 @@ def main(argv: list[str] | None = None) -> int:
             workers=args.workers,
             max_play_frames=args.max_play_frames,
             scene=args.scene,
+            clip_actions=args.clip_actions,
             checkpoint_every=args.checkpoint_every,
             image_writer_threads=args.image_writer_threads,
             push_to_hub=args.push_to_hub,
