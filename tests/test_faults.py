@@ -164,3 +164,48 @@ def test_convert_names_a_garbage_language_file(tmp_path, capsys, content):
     assert rc == 1 and "Traceback" not in err
     assert "lang_annotations/auto_lang_ann.npy: expected a dict with language.ann, language.task and info.indx" in err
     assert not (tmp_path / "ds").exists()  # index files are read before anything is written
+
+
+# ── files and values that name themselves when they are wrong ──────────────────────────────────────────────────
+
+
+def test_truncated_stage1_weights_name_the_file(tmp_path):
+    from _spil_helpers import save_prior, tiny_spil_config
+
+    from lerobot_spil.policies.spil.modeling_spil import load_skill_prior
+
+    folder = save_prior(tmp_path / "prior")
+    weights = folder / "model.safetensors"
+    load_skill_prior(tiny_spil_config(folder))  # the intact checkpoint loads
+    weights.write_bytes(weights.read_bytes()[: weights.stat().st_size // 2])
+    with pytest.raises(ValueError, match="cannot be read as safetensors") as info:
+        load_skill_prior(tiny_spil_config(folder))
+    assert str(weights) in str(info.value) and "truncated or corrupt" in str(info.value)
+
+
+@pytest.mark.parametrize("bad", ["abc", None, [0.1, 0.2]])
+def test_robot_action_that_is_not_a_number_names_its_key(tmp_path, bad):
+    from lerobot.robots import make_robot_from_config
+
+    from lerobot_spil.robots import CalvinSimRobotConfig, FrankaEEConfig, UnsafeActionError
+    from lerobot_spil.robots.robot_features import REL_ACTION_KEYS
+
+    action = {k: 0.0 for k in REL_ACTION_KEYS} | {"gripper.vel": 1.0, "y.vel": bad}
+    says = f"action 'y.vel' is {bad!r} ({type(bad).__name__}), expected a number"
+    arm = make_robot_from_config(FrankaEEConfig(client_factory="lerobot_spil.robots.fake_ee_arm_client:FakeEEArmClient",
+                                                calibration_dir=tmp_path / "arm"))  # fmt: skip
+    arm.connect()
+    with pytest.raises(UnsafeActionError) as info:
+        arm.send_action(action)
+    assert says in str(info.value) and arm.client.commands == []
+    arm.disconnect()
+
+    twin = make_robot_from_config(CalvinSimRobotConfig(calibration_dir=tmp_path / "twin"))
+    twin.connect()
+    with pytest.raises(ValueError) as info:
+        twin.send_action(action)
+    assert says in str(info.value) and twin.steps == 0
+    # LeRobot's return to the initial position sends state keys: the same check
+    with pytest.raises(ValueError, match="action 'tcp_x.pos' is"):
+        twin.send_action({"tcp_x.pos": bad, "tcp_y.pos": 0.0, "tcp_z.pos": 0.5})
+    twin.disconnect()

@@ -42,7 +42,7 @@ from lerobot.processor import (
 from lerobot.processor.converters import robot_action_observation_to_transition, transition_to_robot_action
 from scipy.spatial.transform import Rotation
 
-from lerobot_spil.robots.robot_features import REL_ACTION_KEYS
+from lerobot_spil.robots.robot_features import REL_ACTION_KEYS, action_value
 
 logger = logging.getLogger(__name__)
 
@@ -121,7 +121,7 @@ class ValidateRelativeActionStep(RobotActionProcessorStep):
         missing = [k for k in REL_ACTION_KEYS if k not in action]
         if missing:
             raise UnsafeActionError(f"relative action lacks {missing}; got {sorted(action)}")
-        values = np.array([float(action[k]) for k in REL_ACTION_KEYS])
+        values = np.array([action_value(action, k, UnsafeActionError) for k in REL_ACTION_KEYS])
         if not np.all(np.isfinite(values)):
             bad = {k: v for k, v in zip(REL_ACTION_KEYS, values.tolist()) if not np.isfinite(v)}
             raise UnsafeActionError(f"relative action has non-finite values {bad}; nothing was sent")

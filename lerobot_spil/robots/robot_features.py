@@ -14,6 +14,9 @@ every ``float`` feature whose key ends in ``.pos`` or ``.vel`` goes, in dict ord
 - cameras ``static`` and ``gripper`` give ``observation.images.static`` / ``observation.images.gripper``.
 """
 
+from collections.abc import Mapping
+from typing import Any
+
 import numpy as np
 
 from lerobot_spil.datasets.schema import ACTION_DIM, ACTION_NAMES, ROBOT_OBS_DIM, ROBOT_OBS_NAMES
@@ -39,6 +42,18 @@ def robot_obs_to_features(robot_obs: np.ndarray) -> dict[str, float]:
     return {key: float(v) for key, v in zip(STATE_KEYS, robot_obs, strict=True)}
 
 
+def action_value(action: Mapping[str, Any], key: str, error: type[ValueError] = ValueError) -> float:
+    """``action[key]`` as a float, or ``error`` naming the key and the value when it is not a number (a string
+    such as ``"abc"``, ``None``, a vector): a plain ``float()`` would not say which key was wrong."""
+    value = action[key]
+    if value is not None and not isinstance(value, str | bytes):
+        try:
+            return float(value)
+        except (TypeError, ValueError):
+            pass
+    raise error(f"action {key!r} is {value!r} ({type(value).__name__}), expected a number; nothing was sent")
+
+
 def rel_action_from_features(action: dict[str, float]) -> np.ndarray:
     """The robot's action dict (``x.vel`` … ``gripper.vel``) -> 7-D CALVIN relative action."""
     missing = [k for k in REL_ACTION_KEYS if k not in action]
@@ -46,7 +61,7 @@ def rel_action_from_features(action: dict[str, float]) -> np.ndarray:
         raise ValueError(
             f"relative action is missing keys {missing}; got {sorted(action)}, expected {REL_ACTION_KEYS}"
         )
-    return np.array([float(action[k]) for k in REL_ACTION_KEYS], dtype=np.float64)
+    return np.array([action_value(action, k) for k in REL_ACTION_KEYS], dtype=np.float64)
 
 
 def rel_action_to_features(action: np.ndarray) -> dict[str, float]:
@@ -76,10 +91,10 @@ def state_target_to_rel_action(
     both ends. The gripper follows the sign of ``gripper_action.pos`` (>0 open). The result goes through
     the same clipping and safety limits as a policy action.
     """
-    delta = np.array([action["tcp_x.pos"], action["tcp_y.pos"], action["tcp_z.pos"]]) - np.asarray(
+    delta = np.array([action_value(action, k) for k in ("tcp_x.pos", "tcp_y.pos", "tcp_z.pos")]) - np.asarray(
         tcp_position
     )
-    gripper = 1.0 if float(action.get("gripper_action.pos", 1.0)) > 0 else -1.0
+    gripper = 1.0 if "gripper_action.pos" not in action or action_value(action, "gripper_action.pos") > 0 else -1.0
     rel = np.zeros(ACTION_DIM)
     rel[:3] = np.clip(delta / pos_step_m, -1.0, 1.0)
     rel[6] = gripper

@@ -129,7 +129,15 @@ def load_skill_prior(config: SPILConfig) -> tuple[SkillPriorConfig, SkillGenerat
     weights_file = folder / "model.safetensors"
     if not weights_file.is_file():
         raise FileNotFoundError(f"{weights_file}: missing; the stage-1 checkpoint has no weights")
-    state = load_file(str(weights_file))
+    from safetensors import SafetensorError
+
+    try:
+        state = load_file(str(weights_file))
+    except (SafetensorError, OSError) as e:
+        raise ValueError(
+            f"{weights_file}: cannot be read as safetensors ({e}); expected the weights of the stage-1 checkpoint "
+            "(the file is truncated or corrupt: copy it again, or retrain stage 1)"
+        ) from e
     generator, locator = SkillGenerator(prior_cfg), BaseSkillLocator(prior_cfg)
     for module, prefix in ((generator, "model.generator."), (locator, "model.locator.")):
         sub = {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
