@@ -209,3 +209,19 @@ def test_robot_action_that_is_not_a_number_names_its_key(tmp_path, bad):
     with pytest.raises(ValueError, match="action 'tcp_x.pos' is"):
         twin.send_action({"tcp_x.pos": bad, "tcp_y.pos": 0.0, "tcp_z.pos": 0.5})
     twin.disconnect()
+
+
+def test_unknown_env_task_names_the_option_and_the_closest_tasks():
+    """``--env.task`` is parsed by LeRobot's lerobot-eval (draccus): our config's message is what reaches the user."""
+    import draccus
+    from lerobot.configs.eval import EvalPipelineConfig
+    from lerobot.envs.factory import make_env_config
+
+    with pytest.raises(ValueError) as info:
+        make_env_config("calvin_d", task="open_drawr")
+    message = str(info.value)
+    assert message.startswith("--env.task: unknown CALVIN task/protocol 'open_drawr'; expected 'lh_mtlc'")
+    assert "turn_on_led" in message and message.endswith("did you mean 'open_drawer' or 'close_drawer'?")
+    with pytest.raises(draccus.utils.ParsingError) as info:
+        draccus.parse(EvalPipelineConfig, args=["--env.type=calvin_d", "--env.task=not_a_task"])
+    assert str(info.value.__cause__).startswith("--env.task: unknown CALVIN task/protocol 'not_a_task'")

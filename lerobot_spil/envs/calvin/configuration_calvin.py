@@ -75,7 +75,10 @@ class CalvinEnvConfig(EnvConfig):
     preset_scene: ClassVar[str | None] = None
 
     def __post_init__(self):
-        self.task = check_protocol(LH_MTLC if self.task is None else self.task)
+        try:
+            self.task = check_protocol(LH_MTLC if self.task is None else self.task)
+        except ValueError as e:
+            raise ValueError(f"--env.task: {e}") from None  # the option's name: draccus shows only this message
         self.scene = check_scene(self.scene)
         if self.preset_scene is not None and self.scene != self.preset_scene:
             raise ValueError(

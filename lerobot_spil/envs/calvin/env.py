@@ -21,6 +21,7 @@ LIBERO env does.
 
 from __future__ import annotations
 
+import difflib
 from collections.abc import Sequence
 from typing import Any
 
@@ -53,11 +54,12 @@ SETUP_ATTEMPTS = 5  # single-task starts tried when the expert fails to set a pr
 
 
 def check_protocol(task: str) -> str:
-    """``lh_mtlc`` or one of the 34 task names, else a ValueError listing the valid choices."""
+    """``lh_mtlc`` or one of the 34 task names, else a ValueError listing the valid choices (closest last)."""
     if task not in PROTOCOLS:
+        close = difflib.get_close_matches(str(task), PROTOCOLS, n=2)
         raise ValueError(
             f"unknown CALVIN task/protocol {task!r}; expected {LH_MTLC!r} (5-task chains) or one task of: "
-            f"{', '.join(TASK_NAMES)}"
+            f"{', '.join(TASK_NAMES)}" + (f"; did you mean {' or '.join(map(repr, close))}?" if close else "")
         )
     return task
 
