@@ -11,6 +11,7 @@ from _calvin_raw_factory import expected_frame, make_calvin_split, write_frame
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_spil.datasets import collect, convert_calvin, schema
+from lerobot_spil.datasets.writer import DatasetCardFacts, SpilDatasetWriter, interrupted_write, push_dataset_to_hub
 
 REPO = "local/faults"
 SMALL_SEGMENTS = ((5000, 5003), (5010, 5012), (5020, 5024))
@@ -225,3 +226,93 @@ def test_unknown_env_task_names_the_option_and_the_closest_tasks():
     with pytest.raises(draccus.utils.ParsingError) as info:
         draccus.parse(EvalPipelineConfig, args=["--env.type=calvin_d", "--env.task=not_a_task"])
     assert str(info.value.__cause__).startswith("--env.task: unknown CALVIN task/protocol 'not_a_task'")
+
+
+# ── a dataset left by a hard kill: our commands say so, and that --resume repairs it ───────────────────────────
+
+
+def record_hard_kill(monkeypatch, after_episode: int, dest: Path) -> None:
+    """While the next writing command runs, copy its dataset to ``dest`` right after episode ``after_episode`` is
+    saved: the folder as a SIGKILL at that moment leaves it (files LeRobot has not finalized, no footer)."""
+    original = SpilDatasetWriter.end_episode
+
+    def end_episode(self):
+        index = original(self)
+        if index == after_episode:
+            shutil.copytree(self.root, dest)
+        return index
+
+    monkeypatch.setattr(SpilDatasetWriter, "end_episode", end_episode)
+
+
+@pytest.fixture(scope="module")
+def killed_conversion(raw_split, tmp_path_factory):
+    """A conversion killed after its 3rd episode, one episode past its checkpoint of 2."""
+    tmp = tmp_path_factory.mktemp("killed_conversion")
+    with pytest.MonkeyPatch.context() as monkeypatch:
+        record_hard_kill(monkeypatch, 2, tmp / "killed")
+        assert convert_calvin.main(["--raw-dir", str(raw_split.path), "--repo-id", REPO, "--root", str(tmp / "ds"),
+                                    "--no-use-videos", "--workers", "0", "--checkpoint-every", "2"]) == 0  # fmt: skip
+    return tmp / "killed"
+
+
+def test_a_killed_dataset_fails_in_lerobot(killed_conversion):
+    """The state the probes below start from: LeRobot cannot open it."""
+    with pytest.raises(Exception, match="Parquet magic bytes not found|An error occurred while generating"):
+        LeRobotDataset(REPO, root=killed_conversion)
+    assert "no parquet footer" in interrupted_write(killed_conversion)
+    assert interrupted_write(killed_conversion.parent / "ds") is None  # the run that finished
+
+
+def test_convert_without_resume_says_interrupted_then_resume_repairs(killed_conversion, raw_split, tmp_path, capsys):
+    root = fresh_copy(killed_conversion, tmp_path)
+    rc, err = convert_cli(raw_split.path, root, capsys)
+    assert rc == 1 and "Traceback" not in err
+    (line,) = err.strip().splitlines()
+    assert f"{root} was left by an interrupted run" in line and "rerun the command that wrote it with --resume" in line
+    assert "last checkpoint (2 episodes)" in line
+    rc, err = convert_cli(raw_split.path, root, capsys, "--resume")
+    assert rc == 0, err
+    ds = LeRobotDataset(REPO, root=root)
+    assert ds.num_episodes == len(SMALL_SEGMENTS) + len(SMALL_ANNOTATIONS)
+    assert interrupted_write(root) is None
+
+
+def test_collect_without_resume_says_interrupted_then_resume_repairs(monkeypatch, tmp_path, capsys):
+    killed = tmp_path / "killed"
+    record_hard_kill(monkeypatch, 2, killed)
+    assert collect_cli(tmp_path / "play", capsys, "--checkpoint-every", "2", frames=30)[0] == 0
+    monkeypatch.undo()
+    rc, _, err = collect_cli(killed, capsys, frames=30)
+    assert rc == 1 and "Traceback" not in err
+    (line,) = err.strip().splitlines()
+    assert "was left by an interrupted run" in line and "with --resume" in line, line
+    rc, _, err = collect_cli(killed, capsys, "--resume", frames=30)
+    assert rc == 0, err
+    assert LeRobotDataset(REPO, root=killed).num_frames == 30
+    np.testing.assert_array_equal(  # the repaired dataset holds what the uninterrupted run wrote
+        LeRobotDataset(REPO, root=killed).hf_dataset.with_format("numpy")[schema.STATE],
+        LeRobotDataset(REPO, root=tmp_path / "play").hf_dataset.with_format("numpy")[schema.STATE],
+    )
+
+
+def test_viz_skills_and_hub_push_say_interrupted(killed_conversion, tmp_path, capsys):
+    from _spil_helpers import save_prior
+
+    from lerobot_spil.policies.skill_prior.viz_skills import main as viz_main
+
+    prior = save_prior(tmp_path / "prior")
+    assert viz_main([f"--policy.path={prior}", f"--dataset.root={killed_conversion}", "--method=pca",
+                     f"--output={tmp_path / 'space.png'}"]) == 1  # fmt: skip
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and "was left by an interrupted run" in err and "--resume" in err
+    assert not (tmp_path / "space.png").exists()
+    with pytest.raises(RuntimeError, match="was left by an interrupted run"):
+        push_dataset_to_hub(REPO, killed_conversion, DatasetCardFacts(source="test"))  # before any upload
+
+
+def test_viz_skills_names_missing_inputs(tmp_path, capsys):
+    from lerobot_spil.policies.skill_prior.viz_skills import main as viz_main
+
+    assert viz_main([f"--policy.path={tmp_path}", f"--dataset.root={tmp_path / 'none'}"]) == 1
+    assert f"--dataset.root={tmp_path / 'none'}: no meta/info.json" in capsys.readouterr().err

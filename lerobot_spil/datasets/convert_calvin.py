@@ -336,7 +336,7 @@ def main(argv: list[str] | None = None) -> int:
         return e.exit_code
     except (CalvinFormatError, FileExistsError, ValueError, RuntimeError) as e:
         print(f"error: {e}", file=sys.stderr)
-        if (args.root / "meta" / "info.json").exists():
+        if not isinstance(e, FileExistsError) and (args.root / "meta" / "info.json").exists():  # it says what to do
             print(f"{args.root} holds every episode finished before the error; fix the input and rerun with --resume",
                   file=sys.stderr)  # fmt: skip
         return 1

@@ -175,6 +175,45 @@ def _latest_checkpoint(root: Path) -> Path | None:
     return max(done, key=lambda p: int(p.name)) if done else None
 
 
+def _has_parquet_footer(path: Path) -> bool:
+    """A parquet file ends with its footer and the magic bytes ``PAR1``, written when its writer is closed."""
+    if path.stat().st_size < 12:  # header magic + footer length + footer magic
+        return False
+    with open(path, "rb") as f:
+        f.seek(-4, os.SEEK_END)
+        return f.read(4) == b"PAR1"
+
+
+def interrupted_write(root: str | Path) -> str | None:
+    """What to tell a user whose dataset was left by a run that stopped without finalizing it; None if it was.
+
+    LeRobot writes the footer of a parquet file only when it finalizes the dataset (see the module doc), so a run
+    killed hard (or one still writing) leaves files LeRobot cannot open ("Parquet magic bytes not found"). A
+    dataset of this writer is repaired by ``--resume``, which rolls it back to its last checkpoint. Cheap: reads
+    the last 4 bytes of each data and episode-metadata file.
+    """
+    root = Path(root)
+    unfinished = [
+        path.relative_to(root).as_posix()
+        for sub in ("data", "meta/episodes")
+        for path in sorted((root / sub).rglob("*.parquet"))
+        if not _has_parquet_footer(path)
+    ]
+    if not unfinished:
+        return None
+    checkpoint = _latest_checkpoint(root)
+    if checkpoint is None:
+        return (
+            f"{root}: {unfinished[0]} has no parquet footer: the run that wrote this dataset stopped before "
+            f"finalizing it, and it has no {CHECKPOINT_DIR} to roll back to; write it again"
+        )
+    return (
+        f"{root} was left by an interrupted run ({unfinished[0]} has no parquet footer: the run was killed, or is "
+        f"still writing); rerun the command that wrote it with --resume: it rolls the dataset back to its last "
+        f"checkpoint ({checkpoint.name} episodes) and continues"
+    )
+
+
 def _write_json_atomic(path: Path, obj) -> None:
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "w", encoding="utf-8") as f:
@@ -266,7 +305,8 @@ class SpilDatasetWriter:
                 raise FileNotFoundError(f"{self.root}: cannot resume, it is not a dataset (no meta/info.json)")
             if self.root.exists() and any(self.root.iterdir()):
                 raise FileExistsError(
-                    f"{self.root} exists and is not an empty dataset folder; pass resume=True (--resume) to "
+                    interrupted_write(self.root)
+                    or f"{self.root} exists and is not an empty dataset folder; pass resume=True (--resume) to "
                     "continue it, or choose another root"
                 )
             if self.root.exists():
@@ -692,8 +732,16 @@ def dataset_card_description(facts: DatasetCardFacts, repo_id: str) -> str:
     return "\n".join(lines).strip()
 
 
+def check_finalized(root: str | Path) -> None:
+    """Raise a RuntimeError with :func:`interrupted_write`'s advice before LeRobot fails on an unfinalized dataset."""
+    problem = interrupted_write(root)
+    if problem is not None:
+        raise RuntimeError(problem)
+
+
 def build_dataset_card(repo_id: str, root: str | Path, facts: DatasetCardFacts):
     """LeRobot's dataset card (``create_lerobot_dataset_card``) filled with the schema summary and ``facts``."""
+    check_finalized(root)
     meta = LeRobotDataset(repo_id, root=root).meta
     return create_lerobot_dataset_card(
         tags=["spil", "calvin", *facts.tags],
@@ -711,6 +759,7 @@ def push_dataset_to_hub(
     repo_id: str, root: str | Path, facts: DatasetCardFacts, private: bool | None = None, **kwargs
 ) -> None:
     """Upload a finished dataset with ``LeRobotDataset.push_to_hub`` (files, card, version tag)."""
+    check_finalized(root)
     dataset = LeRobotDataset(repo_id, root=root)
     dataset.push_to_hub(
         tags=["spil", "calvin", *facts.tags],

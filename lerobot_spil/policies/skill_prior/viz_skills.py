@@ -10,6 +10,7 @@ by their base-skill label (eq. 1, the checkpoint's labelling settings)::
 
 import argparse
 import logging
+import sys
 from pathlib import Path
 
 import matplotlib
@@ -23,6 +24,7 @@ from sklearn.decomposition import PCA  # noqa: E402
 from sklearn.manifold import TSNE  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
+from lerobot_spil.datasets.writer import check_finalized  # noqa: E402
 from lerobot_spil.skills import BASE_SKILLS  # noqa: E402
 
 from .modeling_skill_prior import SkillPriorPolicy  # noqa: E402
@@ -114,10 +116,19 @@ def visualize_skills(argv: list[str] | None = None) -> Path:
     args = parse_args(argv)
     if args.tsne_iterations < 250:
         raise SystemExit(f"--tsne_iterations must be >= 250 (scikit-learn's minimum), got {args.tsne_iterations}")
+    root = Path(args.dataset_root)
+    if not (root / "meta" / "info.json").is_file():
+        raise FileNotFoundError(f"--dataset.root={root}: no meta/info.json; expected a local LeRobotDataset folder")
+    check_finalized(root)  # a dataset left by a killed writer: say so, and that --resume repairs it
+    policy_path = Path(args.policy_path).expanduser()
+    if (policy_path.is_absolute() or policy_path.exists()) and not (policy_path / "config.json").is_file():
+        raise FileNotFoundError(
+            f"--policy.path={args.policy_path}: no config.json; expected a spil_skill_prior checkpoint folder "
+            "(…/checkpoints/last/pretrained_model) or a Hub id"
+        )
     torch.manual_seed(args.seed)
     policy = SkillPriorPolicy.from_pretrained(args.policy_path)
     policy.to(args.device).eval()
-    root = Path(args.dataset_root)
     repo_id = args.dataset_repo_id or f"local/{root.name}"
     dataset = LeRobotDataset(repo_id, root=root)
     mu, labels = encode_dataset(
@@ -138,7 +149,11 @@ def visualize_skills(argv: list[str] | None = None) -> Path:
 def main(argv: list[str] | None = None) -> int:
     """Console entry point ``lerobot-spil-viz-skills`` (exit status 0 on success)."""
     logging.basicConfig(level=logging.INFO)
-    visualize_skills(argv)
+    try:
+        visualize_skills(argv)
+    except (OSError, ValueError, RuntimeError) as e:  # missing or unfinished inputs: one line, no traceback
+        print(f"lerobot-spil-viz-skills: error: {e}", file=sys.stderr)
+        return 1
     return 0
 
 
