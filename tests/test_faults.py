@@ -316,3 +316,34 @@ def test_viz_skills_names_missing_inputs(tmp_path, capsys):
 
     assert viz_main([f"--policy.path={tmp_path}", f"--dataset.root={tmp_path / 'none'}"]) == 1
     assert f"--dataset.root={tmp_path / 'none'}: no meta/info.json" in capsys.readouterr().err
+
+
+# ── our other commands: one line, non-zero exit ──────────────────────────────────────────────────────────────
+
+
+def test_convert_resume_with_videos_into_png_dataset_is_one_line(raw_split, tmp_path, capsys):
+    root = tmp_path / "ds"
+    assert convert_cli(raw_split.path, root, capsys, "--no-language")[0] == 0
+    rc = convert_calvin.main(["--raw-dir", str(raw_split.path), "--repo-id", REPO, "--root", str(root), "--resume",
+                              "--no-language"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert rc == 1 and "Traceback" not in err and "feature 'observation.images.static' is ('image'" in err, err
+
+
+def test_report_and_expert_table_name_an_unwritable_output(tmp_path, capsys):
+    from lerobot_spil.envs.calvin import expert_table, report
+
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    run = tmp_path / "eval"
+    run.mkdir()
+    (run / "eval_info.json").write_text(json.dumps({"per_task": [{"task_group": "lh_mtlc",
+                                                                  "metrics": {"sum_rewards": [1, 5]}}]}))  # fmt: skip
+    assert report.main([str(run), "--out", str(blocker / "sub")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"lerobot-spil-report: error: cannot write the report into {blocker / 'sub'}"), err
+    # the expert table refuses before it runs any episode
+    with pytest.raises(SystemExit) as info:
+        expert_table.main(["--episodes", "1", "--scenes", "D", "--tasks", "open_drawer",
+                           "--output", str(blocker / "sub" / "table.md")])  # fmt: skip
+    assert info.value.code == 2 and str(blocker / "sub") in capsys.readouterr().err

@@ -214,13 +214,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         scenes = [check_scene(s) for s in args.scenes.split(",")]
         tasks = list(TASK_NAMES) if args.tasks == "all" else check_task_names(args.tasks.split(","))
         config = ExpertConfig(action_noise=args.noise, path_variation=args.path_variation)
-    except ValueError as e:
+        if args.output is not None:  # before the episodes run, not after: an unwritable --output loses nothing
+            args.output.parent.mkdir(parents=True, exist_ok=True)
+    except (ValueError, OSError) as e:
         parser.error(str(e))
     table = success_table(tasks, scenes, args.episodes, args.seed, config, workers=args.workers)
     text = format_table(table, scenes, args.episodes)
     print(text)
     if args.output is not None:
-        args.output.parent.mkdir(parents=True, exist_ok=True)
         args.output.write_text(text + "\n", encoding="utf-8")
         args.output.with_suffix(".json").write_text(json.dumps(table, indent=1), encoding="utf-8")
     return 0

@@ -207,9 +207,13 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     first = Path(args.eval_dirs[0] if args.eval_dirs else parse_row_spec(args.row[0])[1][0])
     out = Path(args.out) if args.out else (first if first.is_dir() else first.parent)
-    out.mkdir(parents=True, exist_ok=True)
-    _write_atomic(out / "calvin_report.json", json.dumps(row, indent=2) + "\n")
-    _write_atomic(out / "calvin_report.md", row["markdown"])
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        _write_atomic(out / "calvin_report.json", json.dumps(row, indent=2) + "\n")
+        _write_atomic(out / "calvin_report.md", row["markdown"])
+    except OSError as e:
+        print(f"lerobot-spil-report: error: cannot write the report into {out} ({e})", file=sys.stderr)
+        return 2
     if args.single_task:
         print("Single-task evaluation, success per task:")
     else:
