@@ -10,7 +10,8 @@ as its own language episode with its ``LanguageEpisodeRecord`` (``datasets/schem
 ``SpilDatasetWriter``.
 
 Reproducible: play episode ``k`` depends only on ``(--seed, k)`` and the scene, so ``--resume`` continues an
-interrupted run with the episodes an uninterrupted run would have written. Stopping it (Ctrl-C, SIGTERM)
+interrupted run with the episodes an uninterrupted run would have written; it refuses a dataset holding other
+episodes (another ``--scene`` or ``--seed``, or another command's), before touching it. Stopping it (Ctrl-C, SIGTERM)
 leaves a dataset that loads and holds every finished episode; a hard kill loses at most the episodes after the
 writer's last checkpoint (``--checkpoint-every``), and ``--resume`` rolls back to it.
 
