@@ -15,5 +15,8 @@ if os.environ["MUJOCO_GL"] in ("egl", "osmesa"):
     os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 
 from lerobot_spil import envs, policies, robots  # noqa: E402, F401
+from lerobot_spil.datasets import fast_frames  # noqa: E402
+
+fast_frames.install()  # camera-free datasets of this schema: in-memory window reads (see fast_frames.py)
 
 __version__ = "0.1.0"

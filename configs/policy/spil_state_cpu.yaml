@@ -1,0 +1,27 @@
+# SPIL in CALVIN's state setting on a 2-core CPU (examples/table1_state_cpu.sh): a dataset without cameras
+# (lerobot-spil-collect --no-cameras) selects the state-observation encoder by itself. The paper's windows
+# (32, truncated to >= 20) and Algorithm 2's balanced batches at half the original's count, with the 2048-wide
+# layers narrowed to 512 so that a step takes well under a second on the CPU.
+#   lerobot-train --config_path=configs/policy/spil_state_cpu.yaml --policy.skill_prior_path=... --dataset.repo_id=... --dataset.root=...
+policy:
+  type: spil
+  goal_hidden_dim: 512
+  plan_transformer_feedforward: 512
+  plan_sequence_features: 512
+  plan_proposal_hidden_dim: 512
+  skill_selector_hidden_dim: 512
+  base_skill_selector_hidden_dim: 256
+  language_encoder_hidden_dim: 512
+  language_encoder_dim: 128
+  optimizer_lr: 0.0003      # narrower nets and a few thousand steps (paper: 1e-4 for ~30 GPU epochs)
+  play_batch_size: 16       # Algorithm 2: 16 play + 16 language windows a step (original: 32 + 32)
+  language_batch_size: 16
+  device: cpu
+batch_size: 32              # = play_batch_size + language_batch_size
+steps: 6000
+save_freq: 1000
+log_freq: 100
+num_workers: 1              # windows for the next step load while this one trains
+seed: 0
+wandb:
+  enable: false

@@ -1,0 +1,89 @@
+#!/usr/bin/env bash
+# Table I on a CPU, in CALVIN's state-observation setting (robot_obs + scene_obs, no cameras):
+#   collect scene-D play without cameras -> stage 1 (skill prior, eq. 2) -> SPIL, SPIL w/o base skills and HULC
+#   on the same data with the same number of windows seen -> lerobot-eval on CALVIN's 1000 official chains
+#   (--env.obs_type=state) -> the Table I block (lerobot-spil-report --row ...).
+# Every stage resumes: a finished stage is skipped (its checkpoint / eval_info.json exists), an interrupted
+# training continues from its last checkpoint (lerobot-train --resume), the collector from its last episode.
+#   bash examples/table1_state_cpu.sh            (or: make table1-cpu)
+# Knobs (environment): TABLE1_OUT, TABLE1_FRAMES, TABLE1_PRIOR_STEPS, TABLE1_STEPS, TABLE1_CHAINS, TABLE1_SEEDS
+# ("0 1 2" for mean (std) over seeds), TABLE1_METHODS (subset of "spil spil_no_base hulc"), TABLE1_EVAL_BATCH.
+set -euo pipefail
+OUT=${TABLE1_OUT:-outputs/table1_state}
+FRAMES=${TABLE1_FRAMES:-100000}
+PRIOR_STEPS=${TABLE1_PRIOR_STEPS:-3000}
+STEPS=${TABLE1_STEPS:-6000}
+SAVE_FREQ=${TABLE1_SAVE_FREQ:-1000}
+CHAINS=${TABLE1_CHAINS:-1000}
+SEEDS=${TABLE1_SEEDS:-0}
+METHODS=${TABLE1_METHODS:-spil spil_no_base hulc}
+EVAL_BATCH=${TABLE1_EVAL_BATCH:-4}
+DATA=$OUT/data/calvin_d_state
+REPO=local/calvin_d_state
+export OMP_NUM_THREADS=${OMP_NUM_THREADS:-2}
+SECONDS=0
+mkdir -p "$OUT"
+stamp() { echo "   [$1 done at ${SECONDS}s]"; }
+
+# lerobot-train that resumes an interrupted run and skips a finished one (its last checkpoint has `steps` steps).
+train() {  # train <output dir> <steps> <lerobot-train args...>
+  local dir=$1 steps=$2; shift 2
+  local last=$dir/checkpoints/last
+  if [[ -f $last/training_state/training_step.json ]] && \
+     python -c "import json,sys; sys.exit(json.load(open('$last/training_state/training_step.json'))['step'] < $steps)"; then
+    echo "   $dir: already trained ($steps steps)"; return
+  fi
+  if [[ -d $last ]]; then
+    lerobot-train --config_path="$last/pretrained_model/train_config.json" --resume=true --steps="$steps"
+  else
+    lerobot-train "$@" --steps="$steps" --save_freq="$SAVE_FREQ" --output_dir="$dir"
+  fi
+}
+
+echo "== 1/4 collect $FRAMES frames of scripted play in scene D, no cameras"
+lerobot-spil-collect --scene D --frames "$FRAMES" --no-cameras --repo-id "$REPO" --root "$DATA" \
+  --lang-fraction 0.01 --seed 0 $( [[ -d $DATA ]] && echo --resume )
+stamp collect
+
+echo "== 2/4 stage 1: skill prior (eq. 2) on the play frames"
+train "$OUT/prior" "$PRIOR_STEPS" --config_path=configs/policy/skill_prior_state_cpu.yaml \
+  --dataset.repo_id="$REPO" --dataset.root="$DATA" --job_name=table1_prior
+PRIOR=$OUT/prior/checkpoints/last/pretrained_model
+stamp "stage 1"
+
+echo "== 3/4 stage 2: ${METHODS} x seeds ${SEEDS}, $STEPS steps each"
+for seed in $SEEDS; do
+  for method in $METHODS; do
+    case $method in
+      spil) args=(--config_path=configs/policy/spil_state_cpu.yaml --policy.skill_prior_path="$PRIOR") ;;
+      spil_no_base) args=(--config_path=configs/policy/spil_state_cpu.yaml --policy.skill_prior_path="$PRIOR"
+                          --policy.use_base_skills=false) ;;
+      hulc) args=(--config_path=configs/policy/hulc_state_cpu.yaml) ;;
+      *) echo "unknown method $method (expected spil, spil_no_base, hulc)" >&2; exit 2 ;;
+    esac
+    train "$OUT/$method/seed$seed" "$STEPS" "${args[@]}" --dataset.repo_id="$REPO" --dataset.root="$DATA" \
+      --seed="$seed" --job_name="table1_${method}_s$seed"
+    stamp "$method seed $seed"
+  done
+done
+
+echo "== 4/4 lerobot-eval: $CHAINS LH-MTLC chains each (--env.obs_type=state)"
+rows=()
+for method in $METHODS; do
+  dirs=()
+  for seed in $SEEDS; do
+    eval_dir=$OUT/eval/$method/seed$seed
+    if [[ ! -f $eval_dir/eval_info.json ]]; then
+      rm -rf "$eval_dir"
+      lerobot-eval --policy.path="$OUT/$method/seed$seed/checkpoints/last/pretrained_model" --env.type=calvin_d \
+        --env.obs_type=state --eval.n_episodes="$CHAINS" --eval.batch_size="$EVAL_BATCH" \
+        --eval.use_async_envs=false --policy.device=cpu --output_dir="$eval_dir"
+      stamp "eval $method seed $seed"
+    fi
+    dirs+=("$eval_dir")
+  done
+  case $method in spil) name="SPIL" ;; spil_no_base) name="SPIL w/o base skills" ;; hulc) name="HULC" ;; esac
+  rows+=(--row "$name=$(IFS=,; echo "${dirs[*]}")")
+done
+lerobot-spil-report "${rows[@]}" --split "D -> D (state)" --out "$OUT"
+echo "total: ${SECONDS}s"
