@@ -13,7 +13,7 @@ batch_size: 128
 steps: 3000
 save_freq: 1000
 log_freq: 250
-num_workers: 1
+num_workers: 0              # in-process: camera-free windows are read from memory (datasets/fast_frames.py)
 seed: 0
 wandb:
   enable: false

@@ -35,8 +35,8 @@ class _Columns:
     def __init__(self, reader: DatasetReader):
         hf = reader.hf_dataset
         self.source = hf
-        numpy_view = hf.with_format("numpy")
-        self.columns = {name: np.asarray(numpy_view[name]) for name in hf.column_names}
+        # One batched Arrow -> NumPy conversion of every row (iterating a column would format row by row).
+        self.columns = {name: np.asarray(col) for name, col in hf.with_format("numpy")[:].items()}
         episodes = reader._meta.episodes
         self.ep_from = np.asarray(episodes["dataset_from_index"], dtype=np.int64)
         self.ep_to = np.asarray(episodes["dataset_to_index"], dtype=np.int64)
