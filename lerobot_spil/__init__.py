@@ -1,7 +1,7 @@
 """lerobot-spil: SPIL policies and a MuJoCo CALVIN benchmark as a LeRobot plugin.
 
 Importing this package registers, in LeRobot's own registries:
-- policies ``spil_skill_prior`` (stage 1) and ``spil`` (stage 2),
+- policies ``spil_skill_prior`` (stage 1), ``spil`` (stage 2) and ``hulc`` (the Table-I baseline),
 - envs ``calvin`` and ``calvin_a`` … ``calvin_d``,
 - robots ``calvin_sim`` and ``spil_franka_ee``.
 """

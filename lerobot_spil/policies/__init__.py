@@ -1,3 +1,3 @@
-"""SPIL's two policies; importing registers their configs with LeRobot."""
+"""SPIL's two policies and the HULC baseline; importing registers their configs with LeRobot."""
 
-from lerobot_spil.policies import skill_prior, spil  # noqa: F401
+from lerobot_spil.policies import hulc, skill_prior, spil  # noqa: F401

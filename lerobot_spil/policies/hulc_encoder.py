@@ -17,13 +17,16 @@ keys (``static_encoder.*``, ``plan_recognition.*``…) are the same in both poli
 
 import logging
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import torch
 import torch.nn.functional as F  # noqa: N812
 from torch import Tensor, nn
 from torch.distributions import Independent, OneHotCategoricalStraightThrough, kl_divergence
 
-from lerobot_spil.datasets.schema import ENV_STATE, STATE
+from lerobot_spil.datasets.schema import ACTION, ENV_STATE, NO_INSTRUCTION, STATE
+from lerobot_spil.language import OBS_LANGUAGE_EMBEDDING
 from lerobot_spil.policies.configuration_hulc_encoder import IMAGE_SETTING, HULCEncoderConfig
 from lerobot_spil.policies.layers import make_mlp
 from lerobot_spil.policies.spil.encoders import (
@@ -149,7 +152,9 @@ class HULCEncoder(nn.Module):
     """HULC's f_Φ: the perceptual encoder of the configured observation setting, the language and visual goal
     encoders, plan recognition and proposal, and the vision–language projection.
 
-    A base class: ``SPIL`` and ``HULC`` derive from it and add their action generation."""
+    A base class: ``SPIL`` and ``HULC`` derive from it and add their action generation. Besides the networks it
+    holds what both policies' losses do alike: the window masks, the goals and plans of a batch of windows, the
+    contrastive windows, and the training random stream."""
 
     def __init__(self, config: HULCEncoderConfig):
         super().__init__()
@@ -170,6 +175,11 @@ class HULCEncoder(nn.Module):
         self.plan_recognition = PlanRecognitionNetwork(config)
         self.plan_proposal = PlanProposalNetwork(config)
         self.vision_language = VisionLanguageProjection(config)
+        # Training randomness (truncation, shifts, plan samples, dropout) is drawn from a stream seeded by
+        # (rng_seed, training_forwards), both saved in the weights: a resumed run continues it exactly, however
+        # the trainer's own RNG was consumed in between (e.g. by a new DataLoader iterator).
+        self.register_buffer("rng_seed", torch.tensor(torch.initial_seed() % (2**31), dtype=torch.int64))
+        self.register_buffer("training_forwards", torch.zeros((), dtype=torch.int64))
 
     def set_dataset_stats(self, dataset_stats: dict | None, warn: bool = True) -> None:
         """Normalise the state inputs with lerobot-train's dataset statistics (``mean``/``std`` per key); the
@@ -262,3 +272,109 @@ class HULCEncoder(nn.Module):
         frames = {key: batch[key].flatten(0, 1) for key in self.config.perception_keys}
         emb_real = self.encode_observations(frames, flat, augment=augment)
         return emb_real.new_zeros(b * t, emb_real.shape[-1]).index_copy(0, flat, emb_real).view(b, t, -1)
+
+    # ------------------------------------------------------------------------------------ training batches
+
+    @contextmanager
+    def training_rng(self) -> Iterator[None]:
+        """Run one training forward on its own random stream, seeded by (rng_seed, training_forwards, rank)."""
+        rank = torch.distributed.get_rank() if torch.distributed.is_initialized() else 0
+        seed = (int(self.rng_seed) * 1_000_003 + int(self.training_forwards) * 7_919 + rank) % (2**63)
+        self.training_forwards += 1
+        device = self.rng_seed.device
+        with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
+            torch.manual_seed(seed)
+            yield
+
+    def window_mask(self, batch: dict[str, Tensor], batch_size: int, window: int, device) -> Tensor:
+        """(B, T) frames that take part: inside the episode and, in training, inside a random truncation."""
+        valid = torch.ones(batch_size, window, dtype=torch.bool, device=device)
+        for key in (f"{ACTION}_is_pad", f"{STATE}_is_pad"):
+            if key in batch:
+                valid &= ~batch[key].bool()
+        if self.training and self.config.min_window_size < window:
+            lengths = torch.randint(self.config.min_window_size, window + 1, (batch_size, 1), device=device)
+            valid &= torch.arange(window, device=device) < lengths
+        valid[:, 0] = True  # a window has at least its first frame
+        return valid
+
+    def tasks_of(self, batch: dict, batch_size: int) -> list[str]:
+        """The instruction of each window or observation (``NO_INSTRUCTION`` for play)."""
+        tasks = batch.get("task")
+        if tasks is None:
+            raise ValueError(
+                f"{self.config.type} needs batch['task'] (the instruction, or {NO_INSTRUCTION!r} for play); the batch "
+                f"has keys {sorted(batch)}"
+            )
+        tasks = [tasks] * batch_size if isinstance(tasks, str) else list(tasks)
+        if len(tasks) != batch_size:
+            raise ValueError(f"batch['task'] has {len(tasks)} entries for a batch of {batch_size}")
+        return tasks
+
+    def sentence_embeddings(self, batch: dict) -> Tensor:
+        """The instructions' sentence embeddings, written by the preprocessor's language step."""
+        if OBS_LANGUAGE_EMBEDDING not in batch:
+            raise ValueError(
+                f"batch has no {OBS_LANGUAGE_EMBEDDING!r}: run the {self.config.type} preprocessor (its "
+                "'spil_language_embedding' step embeds batch['task']), e.g. via lerobot's make_pre_post_processors"
+            )
+        return batch[OBS_LANGUAGE_EMBEDDING]
+
+    def latent_goals(
+        self, emb: Tensor, valid: Tensor, is_lang: Tensor, sentence: Tensor | None
+    ) -> tuple[Tensor, Tensor | None]:
+        """(goal (B, latent_goal_dim), language goals of the language windows or None): the instruction for
+        language windows, the window's last real frame for play windows."""
+        last = valid.long().cumsum(1).argmax(1)
+        goal = emb.new_zeros(len(emb), self.config.latent_goal_dim)
+        lang_goal = None
+        if sentence is not None and bool(is_lang.any()):
+            lang_goal = self.language_goal_encoder(sentence[is_lang].to(emb.dtype))
+            goal = goal.index_put((is_lang.nonzero().squeeze(1),), lang_goal)
+        if bool((~is_lang).any()):
+            play = (~is_lang).nonzero().squeeze(1)
+            goal = goal.index_put((play,), self.visual_goal_encoder(emb[play, last[play]]))
+        return goal, lang_goal
+
+    def latent_plans(self, emb: Tensor, valid: Tensor, goal: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """(plan (B, categoricals·classes), balanced plan KL, plan recognition's sequence feature (B, F)).
+
+        The plan comes from plan recognition over the window: sampled straight-through in training, its mode in
+        evaluation (so evaluation losses are deterministic); the KL pulls plan proposal (first frame + goal)
+        towards it."""
+        cfg = self.config
+        rec_logits, seq_feat = self.plan_recognition(emb, valid)
+        recognition = plan_distribution(rec_logits, cfg.plan_categoricals, cfg.plan_classes)
+        proposal = plan_distribution(self.plan_proposal(emb[:, 0], goal), cfg.plan_categoricals, cfg.plan_classes)
+        plan = recognition.rsample() if self.training else plan_mode(recognition, cfg.plan_classes)
+        return plan.flatten(1), balanced_kl(recognition, proposal, cfg.kl_balancing_mix), seq_feat
+
+    def propose_plan(self, emb: Tensor, goal: Tensor) -> Tensor:
+        """Inference: a plan (B, categoricals·classes) from plan proposal, sampled or its mode (``plan_sampling``)."""
+        cfg = self.config
+        proposal = plan_distribution(self.plan_proposal(emb, goal), cfg.plan_categoricals, cfg.plan_classes)
+        plan = proposal.sample() if cfg.plan_sampling == "sample" else plan_mode(proposal, cfg.plan_classes)
+        return plan.flatten(1).to(emb.dtype)
+
+    def clip_windows(self, batch: dict, is_lang: Tensor, batch_size: int, window: int) -> Tensor:
+        """Which language windows (a mask over them) join the contrastive loss: with ``clip_last_windows`` = N,
+        those starting among the last N starts of their episode, i.e. holding ≤ min_window_size + N − 1 real
+        frames (the rest of the window is padding past the episode end)."""
+        n = self.config.clip_last_windows
+        if n == 0:
+            return torch.ones(int(is_lang.sum()), dtype=torch.bool, device=is_lang.device)
+        pad = batch.get(f"{ACTION}_is_pad")
+        real = torch.full((batch_size,), window, device=is_lang.device) if pad is None else (~pad.bool()).sum(1)
+        return (real <= self.config.min_window_size + n - 1)[is_lang]
+
+    def language_only_modules(self) -> list[nn.Module]:
+        """Modules that only language windows train."""
+        return [self.language_goal_encoder, self.vision_language]
+
+    def unused_parameters(self, has_language: bool, all_language: bool) -> Tensor | float:
+        """0 · (sum of the parameters this batch did not use), to add to the loss: DDP's reducer then sees every
+        parameter on every rank (batches without language windows, or without play windows)."""
+        unused = list(self.language_only_modules()) if not has_language else []
+        if all_language:
+            unused.append(self.visual_goal_encoder)
+        return 0.0 * sum(p.sum() for m in unused for p in m.parameters()) if unused else 0.0

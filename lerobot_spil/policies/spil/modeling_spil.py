@@ -248,11 +248,6 @@ class SPIL(HULCEncoder):
         self.base_skill_selector = BaseSkillSelector(config) if config.use_base_skills else None
         self.skill_generator = generator.requires_grad_(False).eval()
         self.base_skill_locator = locator.requires_grad_(False).eval()
-        # Training randomness (truncation, shifts, plan samples, dropout) is drawn from a stream seeded by
-        # (rng_seed, training_forwards), both saved in the weights: a resumed run continues it exactly, however
-        # the trainer's own RNG was consumed in between (e.g. by a new DataLoader iterator).
-        self.register_buffer("rng_seed", torch.tensor(torch.initial_seed() % (2**31), dtype=torch.int64))
-        self.register_buffer("training_forwards", torch.zeros((), dtype=torch.int64))
 
     def train(self, mode: bool = True) -> "SPIL":
         super().train(mode)
@@ -261,8 +256,7 @@ class SPIL(HULCEncoder):
         return self
 
     def language_only_modules(self) -> list[nn.Module]:
-        mods = [self.language_goal_encoder, self.vision_language]
-        return mods + ([self.base_skill_selector] if self.base_skill_selector is not None else [])
+        return super().language_only_modules() + ([self.base_skill_selector] if self.base_skill_selector is not None else [])
 
     def decode_skills(self, z: Tensor) -> Tensor:
         """Frozen f_θ: z (…, N_z) → actions (…, N_h, 7) in the prior's frame (gradients flow to z only)."""

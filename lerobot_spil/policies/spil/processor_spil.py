@@ -7,12 +7,11 @@ from lerobot.processor import PolicyAction, PolicyProcessorPipeline
 from lerobot.processor.factory import make_default_policy_processor_steps, make_policy_processor_pipelines
 
 from lerobot_spil.language import LanguageEmbeddingStep
-
-from .configuration_spil import SPILConfig
+from lerobot_spil.policies.configuration_hulc_encoder import HULCEncoderConfig
 
 
 def make_spil_pre_post_processors(
-    config: SPILConfig,
+    config: HULCEncoderConfig,
     dataset_stats: dict[str, dict[str, torch.Tensor]] | None = None,
 ) -> tuple[
     PolicyProcessorPipeline[dict[str, Any], dict[str, Any]],
@@ -22,7 +21,8 @@ def make_spil_pre_post_processors(
 
     The standard steps keep their registry names, so lerobot-eval's and lerobot-train's overrides
     (``device_processor``, ``rename_observations_processor``, ``normalizer_processor``…) apply. SPIL keeps
-    images, robot_obs and actions raw (IDENTITY), so the normaliser passes them through unchanged.
+    images, robot_obs and actions raw (IDENTITY), so the normaliser passes them through unchanged. ``hulc``
+    uses the same pipeline.
     """
     s = make_default_policy_processor_steps(config, dataset_stats, normalizer_device=config.device)
     language = LanguageEmbeddingStep(model_name_or_path=config.sentence_model, embedding_dim=config.language_embedding_dim)

@@ -1,0 +1,292 @@
+"""HULC (Mees, Hermann, Burgard 2022; lukashermann/hulc) as a LeRobot policy: the baseline of SPIL's Table I.
+
+Networks (HULC's names in brackets):
+
+- f_Φ, shared with ``spil`` (``lerobot_spil.policies.hulc_encoder``): the perceptual encoder (the two CNNs, or
+  the state setting's MLP over robot_obs + scene_obs), the language and visual goal encoders, plan recognition
+  and plan proposal with the discrete plan (``Distribution``, discrete), the vision–language projection
+  (``ProjVisLang``);
+- ``ActionDecoder`` (``LogisticDecoderRNN``): a recurrent net over [plan; perceptual embedding; latent goal] at
+  every step, giving a discretised logistic mixture over the 6 pose dims of the action and two gripper logits.
+
+Loss (``Hulc.training_step``): L = NLL_logistic + α_gripper·CE_gripper + β·KL_plan + β_clip·L_clip, the actions
+in the gripper frame of each step (``gripper_control``). Inference (``Hulc.step``): a plan from plan proposal
+every ``replan_every`` steps (the decoder's hidden state cleared), one sampled action per step.
+
+``HULCPolicy`` is the LeRobot wrapper: ``forward`` returns the loss, ``select_action`` one world-frame action per
+step, with the plan, goal, hidden state and step count kept per sub-env of a lerobot-eval batch.
+"""
+
+import contextvars
+import logging
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F  # noqa: N812
+from lerobot.policies.pretrained import PreTrainedPolicy
+from torch import Tensor, nn
+
+from lerobot_spil.action_frames import frame_to_world, world_to_frame
+from lerobot_spil.datasets.schema import ACTION, NO_INSTRUCTION, STATE
+from lerobot_spil.policies.configuration_hulc_encoder import IMAGE_SETTING
+from lerobot_spil.policies.hulc_encoder import HULCEncoder, masked_mean
+from lerobot_spil.policies.layers import make_rnn
+
+from .configuration_hulc import HULCConfig
+
+logger = logging.getLogger(__name__)
+
+POSE_DIMS = 6  # translation 3 + rotation 3: the logistic mixture's dims; the 7th (gripper) is a class
+ACTION_LOW, ACTION_HIGH = -1.0, 1.0  # CALVIN rel_actions lie in [-1, 1] (HULC's act_min_bound / act_max_bound)
+# Uniform draws stay inside (ε, 1 − ε), as the original sampler, so no logit is infinite.
+_UNIFORM_EPS = 1e-5
+# Set while HULCPolicy.from_pretrained builds a policy: the state statistics then come from the checkpoint.
+_BUILDING_FROM_CHECKPOINT = contextvars.ContextVar("hulc_building_from_checkpoint", default=False)
+
+
+def logistic_mixture_log_prob(
+    x: Tensor, logit_probs: Tensor, log_scales: Tensor, means: Tensor, bins: int,
+    low: float = ACTION_LOW, high: float = ACTION_HIGH,
+) -> Tensor:  # fmt: skip
+    """log p(x) (…, D) of values x (…, D) under a discretised mixture of logistics per dim, with mixture weights
+    (logits), log scales and means (…, D, K) (HULC's ``_logistic_loss``, from PixelCNN++).
+
+    [low, high] is cut into ``bins`` bins of width 2·h, h = (high − low) / 2 / (bins − 1): a value's probability
+    is the mass of its bin, CDF(x + h) − CDF(x − h); the lowest and highest bins also hold all mass beyond the
+    bounds; where a bin's mass underflows, the density at its centre times the bin width stands in for it."""
+    x = x.unsqueeze(-1)
+    centered = x - means
+    inv_scale = torch.exp(-log_scales)
+    half_bin = (high - low) / 2 / (bins - 1)
+    plus_in = inv_scale * (centered + half_bin)
+    min_in = inv_scale * (centered - half_bin)
+    cdf_delta = torch.sigmoid(plus_in) - torch.sigmoid(min_in)
+    log_cdf_plus = plus_in - F.softplus(plus_in)  # log CDF(x + h): the lowest bin
+    log_one_minus_cdf_min = -F.softplus(min_in)  # log (1 − CDF(x − h)): the highest bin
+    mid_in = inv_scale * centered
+    log_pdf_mid = mid_in - log_scales - 2.0 * F.softplus(mid_in)
+    log_bin = torch.where(
+        cdf_delta > 1e-5, torch.log(cdf_delta.clamp_min(1e-12)), log_pdf_mid - math.log((bins - 1) / 2)
+    )
+    log_probs = torch.where(x < low + 1e-3, log_cdf_plus, torch.where(x > high - 1e-3, log_one_minus_cdf_min, log_bin))
+    return torch.logsumexp(log_probs + F.log_softmax(logit_probs, dim=-1), dim=-1)
+
+
+def sample_logistic_mixture(
+    logit_probs: Tensor, log_scales: Tensor, means: Tensor, low: float = ACTION_LOW, high: float = ACTION_HIGH
+) -> Tensor:
+    """One sample (…, D) per dim of a mixture of logistics (…, D, K) (HULC's ``_sample``): the component by the
+    Gumbel-max trick, the value by inverting the logistic CDF; clamped to [low, high], where the discretised
+    distribution's edge bins hold all the mass beyond the bounds."""
+    u = torch.empty_like(means).uniform_(_UNIFORM_EPS, 1 - _UNIFORM_EPS)
+    component = (logit_probs - torch.log(-torch.log(u))).argmax(-1, keepdim=True)
+    mean = means.gather(-1, component).squeeze(-1)
+    scale = log_scales.gather(-1, component).squeeze(-1).exp()
+    v = torch.empty_like(mean).uniform_(_UNIFORM_EPS, 1 - _UNIFORM_EPS)
+    return (mean + scale * (torch.log(v) - torch.log1p(-v))).clamp(low, high)
+
+
+class ActionDecoder(nn.Module):
+    """HULC's ``LogisticDecoderRNN``: a recurrent net over [plan; perceptual embedding; latent goal] at every step
+    → per pose dim a mixture of ``n_mixtures`` logistics (weights, means, log scales), and two gripper logits
+    (close, open)."""
+
+    def __init__(self, config: HULCConfig, perceptual_features: int):
+        super().__init__()
+        plan_features = config.plan_categoricals * config.plan_classes
+        in_features = plan_features + perceptual_features + config.latent_goal_dim
+        self.n_mixtures, self.log_scale_min = config.n_mixtures, config.log_scale_min
+        self.rnn = make_rnn(config.decoder_rnn_type, in_features, config.decoder_hidden_dim, config.decoder_layers)
+        out = POSE_DIMS * config.n_mixtures
+        self.prob_fc = nn.Linear(config.decoder_hidden_dim, out)
+        self.mean_fc = nn.Linear(config.decoder_hidden_dim, out)
+        self.log_scale_fc = nn.Linear(config.decoder_hidden_dim, out)
+        self.gripper_fc = nn.Linear(config.decoder_hidden_dim, 2)
+
+    def forward(
+        self, plan: Tensor, emb: Tensor, goal: Tensor, hidden=None
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor, object]:
+        """plan (B, P), emb (B, T, E), goal (B, G), hidden state or None (zeros) → mixture logits, log scales
+        (clamped at log_scale_min), means (B, T, 6, K), gripper logits (B, T, 2), the new hidden state."""
+        b, t = emb.shape[:2]
+        x = torch.cat([plan[:, None].expand(-1, t, -1), emb, goal[:, None].expand(-1, t, -1)], dim=-1)
+        x, hidden = self.rnn(x, hidden)
+        shape = (b, t, POSE_DIMS, self.n_mixtures)
+        log_scales = self.log_scale_fc(x).clamp_min(self.log_scale_min).view(shape)
+        return self.prob_fc(x).view(shape), log_scales, self.mean_fc(x).view(shape), self.gripper_fc(x), hidden
+
+
+def _zero_rows(hidden, rows: Tensor):
+    """A recurrent hidden state (layers, B, H), or an LSTM's (h, c), with the sub-envs ``rows`` reset to zeros."""
+    if hidden is None:
+        return None
+    if isinstance(hidden, tuple):
+        return tuple(_zero_rows(h, rows) for h in hidden)
+    return hidden.index_fill(1, rows, 0.0)
+
+
+class HULC(HULCEncoder):
+    """HULC's networks: f_Φ (the base class) and the per-step action decoder."""
+
+    def __init__(self, config: HULCConfig):
+        super().__init__(config)
+        if config.observation_setting == IMAGE_SETTING and config.decoder_perception == "gripper":
+            self.decoder_perception = slice(config.visual_features, 2 * config.visual_features)
+        else:
+            self.decoder_perception = slice(0, config.perceptual_dim)
+        width = self.decoder_perception.stop - self.decoder_perception.start
+        self.action_decoder = ActionDecoder(config, width)
+
+    def compute_loss(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
+        """HULC's loss on a batch of windows (play and language); the batch is not modified."""
+        cfg = self.config
+        b, t = self.window_shape(batch)
+        device = batch[ACTION].device
+        valid = self.window_mask(batch, b, t, device)
+        is_lang = torch.tensor([task != NO_INSTRUCTION for task in self.tasks_of(batch, b)], device=device)
+        emb = self.encode_windows(batch, valid, augment=self.training)
+        sentence = self.sentence_embeddings(batch) if bool(is_lang.any()) else None
+        goal, lang_goal = self.latent_goals(emb, valid, is_lang, sentence)
+        plan, plan_kl, seq_feat = self.latent_plans(emb, valid, goal)
+        logit_probs, log_scales, means, gripper_logits, _ = self.action_decoder(
+            plan.to(emb.dtype), emb[..., self.decoder_perception], goal
+        )
+        # Targets in the gripper frame of each step (HULC's gripper_control); the gripper stays ±1.
+        target = world_to_frame(batch[ACTION], batch[STATE], cfg.action_frame, cfg.euler_convention).float()
+        log_p = logistic_mixture_log_prob(
+            target[..., :POSE_DIMS], logit_probs.float(), log_scales.float(), means.float(), cfg.action_bins
+        )
+        pose_nll = masked_mean(-log_p.sum(-1), valid)  # summed over the 6 dims, mean over real steps
+        gripper_class = (target[..., 6] > 0).long()  # 0 = close (−1), 1 = open (+1)
+        gripper_ce = F.cross_entropy(gripper_logits.float().flatten(0, 1), gripper_class.flatten(), reduction="none")
+        gripper_ce = masked_mean(gripper_ce.view(b, t), valid)
+        clip_loss, clip_windows = plan_kl.new_zeros(()), 0
+        if lang_goal is not None:
+            # Contrastive loss on the language windows near their episode's end (HULC's use_for_aux_lang_loss).
+            for_clip = self.clip_windows(batch, is_lang, b, t)
+            clip_loss, clip_windows = self.vision_language(seq_feat[is_lang][for_clip], lang_goal[for_clip]), int(for_clip.sum())
+        action_loss = pose_nll + cfg.gripper_alpha * gripper_ce
+        # HULC: L = NLL_logistic + α_gripper·CE_gripper + β·KL_plan + β_clip·L_clip.
+        loss = action_loss + cfg.kl_beta * plan_kl + cfg.clip_beta * clip_loss
+        loss = loss + self.unused_parameters(lang_goal is not None, bool(is_lang.all()))
+        logs = {
+            "loss": loss.item(), "action_loss": action_loss.item(), "pose_nll": pose_nll.item(),
+            "gripper_loss": gripper_ce.item(), "plan_kl": plan_kl.item(), "language_windows": int(is_lang.sum()),
+        }  # fmt: skip
+        if lang_goal is not None:
+            logs["clip_loss"], logs["clip_windows"] = clip_loss.item(), clip_windows
+        return loss, logs
+
+    def decode_action(self, emb: Tensor, plan: Tensor, goal: Tensor, hidden) -> tuple[Tensor, object]:
+        """One step of the decoder for the current embeddings (B, E): a sampled action (B, 7) in the action frame
+        (pose in [-1, 1], gripper ±1) and the new hidden state."""
+        logit_probs, log_scales, means, gripper_logits, hidden = self.action_decoder(
+            plan, emb[:, None, self.decoder_perception], goal, hidden
+        )
+        pose = sample_logistic_mixture(logit_probs[:, 0].float(), log_scales[:, 0].float(), means[:, 0].float())
+        gripper = torch.where(gripper_logits[:, 0].argmax(-1) == 1, 1.0, -1.0).to(pose.dtype)
+        return torch.cat([pose, gripper[:, None]], dim=-1), hidden
+
+
+@dataclass
+class _Rollout:
+    """Inference state, one row per sub-env of the lerobot-eval batch."""
+
+    tasks: list[str | None]  # the instruction each sub-env is acting on
+    goal: Tensor  # (B, latent_goal_dim)
+    plan: Tensor  # (B, categoricals·classes)
+    steps: Tensor  # (B,) steps since each sub-env's last plan
+    hidden: object = None  # the decoder's hidden state, None = zeros
+
+
+class HULCPolicy(PreTrainedPolicy):
+    """HULC, trained with ``lerobot-train --policy.type=hulc`` and evaluated with ``lerobot-eval --policy.path=…``."""
+
+    config_class = HULCConfig
+    name = "hulc"
+
+    def __init__(self, config: HULCConfig, **kwargs):
+        super().__init__(config)
+        config.validate_features()
+        self.model = HULC(config)
+        # lerobot-train passes the dataset's statistics; a checkpoint brings its own buffers.
+        self.model.set_dataset_stats(kwargs.get("dataset_stats"), warn=not _BUILDING_FROM_CHECKPOINT.get())
+        self.reset()
+
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path, **kwargs) -> "HULCPolicy":
+        token = _BUILDING_FROM_CHECKPOINT.set(True)
+        try:
+            return super().from_pretrained(pretrained_name_or_path, **kwargs)
+        finally:
+            _BUILDING_FROM_CHECKPOINT.reset(token)
+
+    @classmethod
+    def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
+        """Like LeRobot's, but strict: a checkpoint that lacks weights (or holds others) is an error, not a log."""
+        return super()._load_as_safetensor(model, model_file, map_location, strict=True)
+
+    def get_optim_params(self) -> list[nn.Parameter]:
+        return [p for p in self.parameters() if p.requires_grad]
+
+    def reset(self) -> None:
+        """Forget every sub-env's plan, goal and decoder state (called by lerobot-eval at each episode start)."""
+        self._rollout: _Rollout | None = None
+
+    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
+        """HULC's loss of one batch of windows; the batch is not modified."""
+        if not self.training:
+            return self.model.compute_loss(batch)
+        with self.model.training_rng():
+            return self.model.compute_loss(batch)
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        """The next action of every sub-env, (B, 1, 7) world-frame rel actions (pose in [-1, 1], gripper ±1).
+
+        Stateful like the original rollout: a sub-env gets a new plan (and a cleared decoder state) when its
+        instruction changes and every ``replan_every`` steps after that; the others keep theirs."""
+        cfg, model = self.config, self.model
+        emb = model.encode_observations(model.current_frames(batch))
+        state = batch[STATE][:, -1] if batch[STATE].ndim == 3 else batch[STATE]
+        b = len(emb)
+        tasks = model.tasks_of(batch, b)
+        if NO_INSTRUCTION in tasks:
+            raise ValueError(
+                f"hulc acts on language instructions; got task {NO_INSTRUCTION!r} (play, no instruction) at inference"
+            )
+        r = self._rollout
+        if r is None or len(r.tasks) != b:
+            plan_dim = cfg.plan_categoricals * cfg.plan_classes
+            r = self._rollout = _Rollout(
+                tasks=[None] * b, goal=emb.new_zeros(b, cfg.latent_goal_dim), plan=emb.new_zeros(b, plan_dim),
+                steps=torch.zeros(b, dtype=torch.long, device=emb.device),
+            )  # fmt: skip
+        new_task = torch.tensor([t != old for t, old in zip(tasks, r.tasks, strict=True)], device=emb.device)
+        rows = (new_task | (r.steps >= cfg.replan_every)).nonzero().squeeze(1)
+        if len(rows):
+            goal = model.language_goal_encoder(model.sentence_embeddings(batch)[rows].to(emb.dtype))
+            r.goal = r.goal.index_copy(0, rows, goal.to(r.goal.dtype))
+            r.plan = r.plan.index_copy(0, rows, model.propose_plan(emb[rows], goal).to(r.plan.dtype))
+            r.hidden = _zero_rows(r.hidden, rows)
+            r.steps = r.steps.index_fill(0, rows, 0)
+            r.tasks = list(tasks)
+        action, r.hidden = model.decode_action(emb, r.plan, r.goal, r.hidden)
+        r.steps = r.steps + 1
+        # float32 actions even under autocast (--policy.use_amp); clamped as CALVIN's controller clips them.
+        world = frame_to_world(action[:, None], state[:, None], cfg.action_frame, cfg.euler_convention).float()
+        return torch.cat([world[..., :6].clamp(ACTION_LOW, ACTION_HIGH), action[:, None, 6:].float()], dim=-1)
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        """One world-frame rel action per sub-env, (B, 7)."""
+        return self.predict_action_chunk(batch)[:, 0]
+
+    def generate_model_card(self, dataset_repo_id, model_type, license, tags, cfg=None, dataset_meta=None):
+        """LeRobot's card plus the training data, HULC's settings and the CALVIN evaluation row."""
+        from lerobot_spil.policies.spil.hub import hulc_card_section
+
+        card = super().generate_model_card(dataset_repo_id, model_type, license, tags, cfg=cfg, dataset_meta=dataset_meta)
+        card.text = card.text + "\n" + hulc_card_section(self.config, dataset_repo_id, dataset_meta)
+        return card
