@@ -204,16 +204,16 @@ def test_each_sub_env_keeps_its_own_plan_goal_and_decoder_state():
     with mock.patch.object(policy.model, "propose_plan", side_effect=lambda e, g: replanned.append(len(e)) or propose(e, g)):
         for obs in steps:
             policy.select_action(obs)
-            hidden.append(policy._rollout.hidden.clone())
-            plans.append(policy._rollout.plan.clone())
+            hidden.append(policy._rollout.get("hidden").clone())
+            plans.append(policy._rollout.get("plan").clone())
     assert replanned == [2, 1, 1]  # both at step 0; sub-env 1 at its new instruction (step 3); sub-env 0 at step 5
-    assert policy._rollout.steps.tolist() == [2, 4]
+    assert policy._rollout.steps_since("plan").tolist() == [2, 4]
     for env in (0, 1):
         policy.reset()
         for s, obs in enumerate(steps):
             policy.select_action({k: v[env : env + 1] for k, v in obs.items()})
-            torch.testing.assert_close(policy._rollout.hidden[:, 0], hidden[s][:, env])
-            torch.testing.assert_close(policy._rollout.plan[0], plans[s][env])
+            torch.testing.assert_close(policy._rollout.get("hidden")[:, 0], hidden[s][:, env])
+            torch.testing.assert_close(policy._rollout.get("plan")[0], plans[s][env])
 
 
 def test_play_task_at_inference_is_an_error():
@@ -280,3 +280,14 @@ def test_model_card_names_hulc_the_setting_and_the_evaluation_row(tmp_path):
 def test_config_validation(overrides, message):
     with pytest.raises(ValueError, match=message):
         HULCConfig(**overrides)
+
+
+def test_non_finite_actions_name_the_step_and_sub_env():
+    from lerobot_spil.policies.rollout_state import NonFiniteOutputError
+
+    policy = make_hulc(state=True)
+    policy.eval()
+    with torch.no_grad():
+        policy.model.action_decoder.mean_fc.bias.fill_(float("nan"))
+    with pytest.raises(NonFiniteOutputError, match=r"hulc produced non-finite values .* rollout step 0 for sub-env 0"):
+        policy.select_action(state_observation(batch=2))

@@ -14,14 +14,14 @@ in the gripper frame of each step (``gripper_control``). Inference (``Hulc.step`
 every ``replan_every`` steps (the decoder's hidden state cleared), one sampled action per step.
 
 ``HULCPolicy`` is the LeRobot wrapper: ``forward`` returns the loss, ``select_action`` one world-frame action per
-step, with the plan, goal, hidden state and step count kept per sub-env of a lerobot-eval batch.
+step, with the plan, goal and decoder state kept per sub-env of a lerobot-eval batch (``RolloutState``).
 """
 
 import contextvars
 import logging
 import math
-from dataclasses import dataclass
 
+import numpy as np
 import torch
 import torch.nn.functional as F  # noqa: N812
 from lerobot.policies.pretrained import PreTrainedPolicy
@@ -32,6 +32,7 @@ from lerobot_spil.datasets.schema import ACTION, NO_INSTRUCTION, STATE
 from lerobot_spil.policies.configuration_hulc_encoder import IMAGE_SETTING
 from lerobot_spil.policies.hulc_encoder import HULCEncoder, masked_mean
 from lerobot_spil.policies.layers import make_rnn
+from lerobot_spil.policies.rollout_state import RolloutState
 
 from .configuration_hulc import HULCConfig
 
@@ -117,15 +118,6 @@ class ActionDecoder(nn.Module):
         return self.prob_fc(x).view(shape), log_scales, self.mean_fc(x).view(shape), self.gripper_fc(x), hidden
 
 
-def _zero_rows(hidden, rows: Tensor):
-    """A recurrent hidden state (layers, B, H), or an LSTM's (h, c), with the sub-envs ``rows`` reset to zeros."""
-    if hidden is None:
-        return None
-    if isinstance(hidden, tuple):
-        return tuple(_zero_rows(h, rows) for h in hidden)
-    return hidden.index_fill(1, rows, 0.0)
-
-
 class HULC(HULCEncoder):
     """HULC's networks: f_Φ (the base class) and the per-step action decoder."""
 
@@ -189,17 +181,6 @@ class HULC(HULCEncoder):
         return torch.cat([pose, gripper[:, None]], dim=-1), hidden
 
 
-@dataclass
-class _Rollout:
-    """Inference state, one row per sub-env of the lerobot-eval batch."""
-
-    tasks: list[str | None]  # the instruction each sub-env is acting on
-    goal: Tensor  # (B, latent_goal_dim)
-    plan: Tensor  # (B, categoricals·classes)
-    steps: Tensor  # (B,) steps since each sub-env's last plan
-    hidden: object = None  # the decoder's hidden state, None = zeros
-
-
 class HULCPolicy(PreTrainedPolicy):
     """HULC, trained with ``lerobot-train --policy.type=hulc`` and evaluated with ``lerobot-eval --policy.path=…``."""
 
@@ -231,8 +212,9 @@ class HULCPolicy(PreTrainedPolicy):
         return [p for p in self.parameters() if p.requires_grad]
 
     def reset(self) -> None:
-        """Forget every sub-env's plan, goal and decoder state (called by lerobot-eval at each episode start)."""
-        self._rollout: _Rollout | None = None
+        """Forget every sub-env's plan, goal and decoder state (lerobot-eval calls it at the start of each batch
+        of episodes)."""
+        self._rollout = RolloutState()
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         """HULC's loss of one batch of windows; the batch is not modified."""
@@ -247,36 +229,33 @@ class HULCPolicy(PreTrainedPolicy):
 
         Stateful like the original rollout: a sub-env gets a new plan (and a cleared decoder state) when its
         instruction changes and every ``replan_every`` steps after that; the others keep theirs."""
-        cfg, model = self.config, self.model
-        emb = model.encode_observations(model.current_frames(batch))
-        state = batch[STATE][:, -1] if batch[STATE].ndim == 3 else batch[STATE]
-        b = len(emb)
-        tasks = model.tasks_of(batch, b)
+        cfg, model, rollout = self.config, self.model, self._rollout
+        frames = model.current_frames(batch)
+        emb = model.encode_observations(frames)
+        tasks = model.tasks_of(batch, len(emb))
         if NO_INSTRUCTION in tasks:
             raise ValueError(
                 f"hulc acts on language instructions; got task {NO_INSTRUCTION!r} (play, no instruction) at inference"
             )
-        r = self._rollout
-        if r is None or len(r.tasks) != b:
-            plan_dim = cfg.plan_categoricals * cfg.plan_classes
-            r = self._rollout = _Rollout(
-                tasks=[None] * b, goal=emb.new_zeros(b, cfg.latent_goal_dim), plan=emb.new_zeros(b, plan_dim),
-                steps=torch.zeros(b, dtype=torch.long, device=emb.device),
-            )  # fmt: skip
-        new_task = torch.tensor([t != old for t, old in zip(tasks, r.tasks, strict=True)], device=emb.device)
-        rows = (new_task | (r.steps >= cfg.replan_every)).nonzero().squeeze(1)
-        if len(rows):
-            goal = model.language_goal_encoder(model.sentence_embeddings(batch)[rows].to(emb.dtype))
-            r.goal = r.goal.index_copy(0, rows, goal.to(r.goal.dtype))
-            r.plan = r.plan.index_copy(0, rows, model.propose_plan(emb[rows], goal).to(r.plan.dtype))
-            r.hidden = _zero_rows(r.hidden, rows)
-            r.steps = r.steps.index_fill(0, rows, 0)
-            r.tasks = list(tasks)
-        action, r.hidden = model.decode_action(emb, r.plan, r.goal, r.hidden)
-        r.steps = r.steps + 1
+        rollout.begin_step(tasks)  # forgets the state of sub-envs whose instruction changed
+        age = rollout.steps_since("plan")
+        replan = np.flatnonzero((age < 0) | (age >= cfg.replan_every))
+        if len(replan):
+            rows = torch.from_numpy(replan).to(emb.device)
+            goal = model.language_goal_encoder(model.sentence_embeddings(batch).index_select(0, rows).to(emb.dtype))
+            rollout.put("goal", goal, replan)
+            rollout.put("plan", model.propose_plan(emb.index_select(0, rows), goal), replan)
+            rollout.mark("plan", replan)
+            rollout.forget("hidden", replan)  # the decoder starts afresh with each plan (zeros)
+        action, hidden = model.decode_action(emb, rollout.get("plan"), rollout.get("goal"), rollout.get("hidden"))
+        rollout.put("hidden", hidden, batch_dim=1)  # (layers, B, H), or an LSTM's (h, c)
+        state = batch[STATE][:, -1] if batch[STATE].ndim == 3 else batch[STATE]
         # float32 actions even under autocast (--policy.use_amp); clamped as CALVIN's controller clips them.
         world = frame_to_world(action[:, None], state[:, None], cfg.action_frame, cfg.euler_convention).float()
-        return torch.cat([world[..., :6].clamp(ACTION_LOW, ACTION_HIGH), action[:, None, 6:].float()], dim=-1)
+        actions = torch.cat([world[..., :6].clamp(ACTION_LOW, ACTION_HIGH), action[:, None, 6:].float()], dim=-1)
+        rollout.check_finite(actions, "actions", None, self.name, lambda: {**frames, STATE: state})
+        rollout.end_step()
+        return actions
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
