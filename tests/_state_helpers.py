@@ -75,10 +75,12 @@ def state_stats(batch: dict) -> dict:
 
 
 def make_state_dataset(root: Path, repo_id: str = "local/state_synthetic", num_episodes: int = 4,
-                       episode_len: int = 40, language_fraction: float = 0.5, seed: int = 0) -> LeRobotDataset:
+                       episode_len: int = 40, language_fraction: float = 0.5, seed: int = 0,
+                       drop: tuple[str, ...] = ()) -> LeRobotDataset:  # fmt: skip
     """A finalized LeRobotDataset in the project schema without the camera features (CALVIN's state setting):
-    synthetic play episodes and language episodes (one base skill each, with its instruction)."""
-    features = {k: v for k, v in dataset_features(use_videos=False).items() if k not in (STATIC_IMAGE, GRIPPER_IMAGE)}
+    synthetic play episodes and language episodes (one base skill each, with its instruction). ``drop``: more
+    features to leave out (a broken dataset)."""
+    features = {k: v for k, v in dataset_features(use_videos=False, cameras=False).items() if k not in drop}
     dataset = LeRobotDataset.create(repo_id, FPS, features, root=root, robot_type="synthetic", use_videos=False)
     rng = np.random.default_rng(seed)
     num_language = int(round(num_episodes * language_fraction))
@@ -93,9 +95,8 @@ def make_state_dataset(root: Path, repo_id: str = "local/state_synthetic", num_e
         actions, robot_obs, abs_actions = synthetic_episode(rng, plan, 5)
         scene = scene_obs_of(actions)
         for t in range(episode_len):
-            no_image = np.zeros((1, 1, 3), dtype=np.uint8)  # make_frame's image slots, dropped below
-            frame = make_frame(no_image, no_image, robot_obs[t], scene[t], actions[t], abs_actions[t], task)
-            dataset.add_frame({k: v for k, v in frame.items() if k not in (STATIC_IMAGE, GRIPPER_IMAGE)})
+            frame = make_frame(None, None, robot_obs[t], scene[t], actions[t], abs_actions[t], task)
+            dataset.add_frame({k: v for k, v in frame.items() if k not in drop})
         dataset.save_episode()
         if language:
             record = LanguageEpisodeRecord(episode_index=episode, task_id=task_id, instruction=task,

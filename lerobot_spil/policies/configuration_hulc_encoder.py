@@ -252,7 +252,8 @@ class HULCEncoderConfig(PreTrainedConfig):
                     problems.append(
                         f"{name} found no camera feature in the inputs, so it runs in CALVIN's state setting, which "
                         f"needs {key!r} ({what}, {size} values); {got}. The inputs are {inputs}: a state-setting "
-                        f"dataset holds {STATE!r} and {ENV_STATE!r}; an image-setting one holds "
+                        f"dataset (lerobot-spil-collect --no-cameras) holds {STATE!r} and {ENV_STATE!r}; an "
+                        "image-setting one holds "
                         f"{self.static_image_key!r} and {self.gripper_image_key!r}"
                     )
             if self.state_features:

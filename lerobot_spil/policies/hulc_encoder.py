@@ -22,6 +22,7 @@ from contextlib import contextmanager
 
 import torch
 import torch.nn.functional as F  # noqa: N812
+from lerobot.utils.constants import OBS_IMAGES
 from torch import Tensor, nn
 from torch.distributions import Independent, OneHotCategoricalStraightThrough, kl_divergence
 
@@ -215,25 +216,43 @@ class HULCEncoder(nn.Module):
         return next(iter(shapes.values()))
 
     def missing_input_message(self, key: str, present: list[str]) -> str:
-        """What a batch or observation without ``key`` lacks, and which observation setting needs it."""
+        """What an input without ``key`` lacks, which observation setting needs it and how to give it."""
+        return f"{self._setting_description()}; the input has no {key!r} (it has {present}): {self._setting_remedy()}"
+
+    def _setting_description(self) -> str:
         cfg = self.config
         if cfg.observation_setting == IMAGE_SETTING:
-            setting = (
-                f"the image setting (cameras {cfg.static_image_key!r} and {cfg.gripper_image_key!r}"
-                + (f", and {STATE!r}" if cfg.state_features else "")
-                + "); for lerobot-eval on CALVIN use the default --env.obs_type (camera images), not state"
+            state = f" and {STATE!r}" if cfg.state_features else ""
+            return (
+                f"this {cfg.type} policy acts in the image setting (cameras {cfg.static_image_key!r} and "
+                f"{cfg.gripper_image_key!r}{state})"
             )
-        else:
-            setting = (
-                f"CALVIN's state setting ({STATE!r} = robot_obs and {ENV_STATE!r} = scene_obs); for lerobot-eval "
-                "on CALVIN use --env.obs_type=state"
-            )
-        return f"{cfg.type} was trained for {setting}; the input has no {key!r} (it has {present})"
+        return (
+            f"this {cfg.type} policy acts in CALVIN's state setting ({STATE!r} = robot_obs and {ENV_STATE!r} = "
+            "scene_obs, no camera)"
+        )
+
+    def _setting_remedy(self) -> str:
+        if self.config.observation_setting == IMAGE_SETTING:
+            return "give it camera observations (lerobot-eval on CALVIN: --env.obs_type=pixels_agent_pos, the default)"
+        return "give it state observations (lerobot-eval on CALVIN: --env.obs_type=state)"
 
     def current_frames(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
-        """The perceptual inputs of the current step, (B, …): the last frame of (B, T, …) windows."""
+        """The perceptual inputs of the current step, (B, …): the last frame of (B, T, …) windows.
+
+        An observation of the other setting is refused here, at the first step of a rollout: one without an input
+        the policy reads, or camera images for a policy of the state setting (it would ignore them, and its
+        evaluation would then not be the state setting's)."""
+        cfg = self.config
+        if cfg.observation_setting != IMAGE_SETTING:
+            cameras = sorted(k for k in batch if k.startswith(f"{OBS_IMAGES}."))
+            if cameras:
+                raise ValueError(
+                    f"{self._setting_description()}; the observation carries camera images {cameras}: "
+                    f"{self._setting_remedy()}"
+                )
         frames = {}
-        for key in self.config.perception_keys:
+        for key in cfg.perception_keys:
             if key not in batch:
                 raise ValueError(self.missing_input_message(key, sorted(batch)))
             x = batch[key]
