@@ -394,7 +394,7 @@ def test_state_input_needs_the_gripper_width(prior_dir):
 
 def test_plan_recognition_sequence_feature_is_the_mean_over_real_frames():
     """The window feature (plan logits' input, CLIP's vision side) = mean of to_sequence over the real frames."""
-    from lerobot_spil.policies.spil.modeling_spil import PlanRecognitionNetwork
+    from lerobot_spil.policies.hulc_encoder import PlanRecognitionNetwork
 
     torch.manual_seed(0)
     net = PlanRecognitionNetwork(tiny_spil_config(None)).eval()

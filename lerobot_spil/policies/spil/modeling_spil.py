@@ -37,17 +37,7 @@ from torch.distributions import Normal, kl_divergence
 from lerobot_spil.action_frames import frame_to_world, world_to_frame
 from lerobot_spil.datasets.schema import NO_INSTRUCTION, STATE
 from lerobot_spil.language import OBS_LANGUAGE_EMBEDDING
-from lerobot_spil.policies.hulc_encoder import (  # noqa: F401  (GoalEncoder, PlanRecognitionNetwork: the shared f_Φ parts)
-    GoalEncoder,
-    HULCEncoder,
-    PlanProposalNetwork,
-    PlanRecognitionNetwork,
-    VisionLanguageProjection,
-)
-from lerobot_spil.policies.hulc_encoder import balanced_kl as _balanced_kl
-from lerobot_spil.policies.hulc_encoder import masked_mean as _masked_mean
-from lerobot_spil.policies.hulc_encoder import plan_distribution as _plan_distribution
-from lerobot_spil.policies.hulc_encoder import plan_mode as _mode
+from lerobot_spil.policies.hulc_encoder import HULCEncoder, masked_mean, plan_distribution, plan_mode
 from lerobot_spil.policies.layers import make_mlp, make_rnn
 from lerobot_spil.policies.rollout_state import RolloutState
 from lerobot_spil.policies.skill_prior.configuration_skill_prior import SkillPriorConfig
@@ -332,81 +322,30 @@ class SPILPolicy(PreTrainedPolicy):
     def skill_horizon(self) -> int:
         return self.prior_config.skill_horizon
 
-    def _window_mask(self, batch: dict[str, Tensor], batch_size: int, window: int, device) -> Tensor:
-        """(B, T) frames that take part: inside the episode and, in training, inside a random truncation."""
-        valid = torch.ones(batch_size, window, dtype=torch.bool, device=device)
-        for key in (f"{ACTION}_is_pad", f"{STATE}_is_pad"):
-            if key in batch:
-                valid &= ~batch[key].bool()
-        if self.training and self.config.min_window_size < window:
-            lengths = torch.randint(self.config.min_window_size, window + 1, (batch_size, 1), device=device)
-            valid &= torch.arange(window, device=device) < lengths
-        valid[:, 0] = True  # a window has at least its first frame
-        return valid
-
-    def _tasks_of(self, batch: dict, batch_size: int) -> list[str]:
-        tasks = batch.get("task")
-        if tasks is None:
-            raise ValueError(
-                f"spil needs batch['task'] (the instruction, or {NO_INSTRUCTION!r} for play); the batch has "
-                f"keys {sorted(batch)}"
-            )
-        tasks = [tasks] * batch_size if isinstance(tasks, str) else list(tasks)
-        if len(tasks) != batch_size:
-            raise ValueError(f"batch['task'] has {len(tasks)} entries for a batch of {batch_size}")
-        return tasks
-
-    def _sentence_embeddings(self, batch: dict) -> Tensor:
-        if OBS_LANGUAGE_EMBEDDING not in batch:
-            raise ValueError(
-                f"batch has no {OBS_LANGUAGE_EMBEDDING!r}: run the spil preprocessor (its "
-                "'spil_language_embedding' step embeds batch['task']), e.g. via lerobot's make_pre_post_processors"
-            )
-        return batch[OBS_LANGUAGE_EMBEDDING]
-
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         """Loss of one batch of windows (eq. 5 + plan KL + contrastive loss); the batch is not modified."""
         if not self.training:
             return self._loss(batch)
-        rank = torch.distributed.get_rank() if torch.distributed.is_initialized() else 0
-        seed = (int(self.model.rng_seed) * 1_000_003 + int(self.model.training_forwards) * 7_919 + rank) % (2**63)
-        self.model.training_forwards += 1
-        device = self.model.rng_seed.device
-        with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
-            torch.manual_seed(seed)
+        with self.model.training_rng():
             return self._loss(batch)
 
     def _loss(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         cfg, model, n_h = self.config, self.model, self.skill_horizon
         b, t = model.window_shape(batch)
         device = batch[ACTION].device
-        valid = self._window_mask(batch, b, t, device)
-        tasks = self._tasks_of(batch, b)
+        valid = model.window_mask(batch, b, t, device)
+        tasks = model.tasks_of(batch, b)
         is_lang = torch.tensor([task != NO_INSTRUCTION for task in tasks], device=device)
 
         # f_Φ: perceptual embeddings of the real frames only (padding and truncated tails are never encoded).
         emb = model.encode_windows(batch, valid, augment=self.training)
 
-        # Goals: the instruction (language windows) or the window's last real frame (play windows).
-        last = valid.long().cumsum(1).argmax(1)
-        goal = emb.new_zeros(b, cfg.latent_goal_dim)
-        sentence = self._sentence_embeddings(batch) if bool(is_lang.any()) else None
-        lang_goal = None
-        if sentence is not None:
-            lang_goal = model.language_goal_encoder(sentence[is_lang].to(emb.dtype))
-            goal = goal.index_put((is_lang.nonzero().squeeze(1),), lang_goal)
-        if bool((~is_lang).any()):
-            play = (~is_lang).nonzero().squeeze(1)
-            goal = goal.index_put((play,), model.visual_goal_encoder(emb[play, last[play]]))
-
-        # Plans: recognition over the window (sampled, straight-through) and proposal from first frame + goal.
-        rec_logits, seq_feat = model.plan_recognition(emb, valid)
-        recognition = _plan_distribution(rec_logits, cfg.plan_categoricals, cfg.plan_classes)
-        proposal = _plan_distribution(model.plan_proposal(emb[:, 0], goal), cfg.plan_categoricals, cfg.plan_classes)
-        # Training samples the plan (straight-through); evaluation losses use its mode, so they are deterministic.
-        plan = recognition.rsample() if self.training else _mode(recognition, cfg.plan_classes)
-        plan = plan.flatten(1)
-        plan_kl = _balanced_kl(recognition, proposal, cfg.kl_balancing_mix)
+        # Goals: the instruction (language windows) or the window's last real frame (play windows). Plans:
+        # recognition over the window (sampled straight-through in training, its mode in evaluation) and the
+        # balanced KL that pulls proposal (first frame + goal) towards it.
+        sentence = model.sentence_embeddings(batch) if bool(is_lang.any()) else None
+        goal, lang_goal = model.latent_goals(emb, valid, is_lang, sentence)
+        plan, plan_kl, seq_feat = model.latent_plans(emb, valid, goal)
 
         # f_λ: one skill embedding per N_h frames (n + 1 = ceil(T / N_h) skills), decoded by the frozen f_θ.
         starts = torch.arange(0, t, n_h, device=device)
@@ -424,8 +363,8 @@ class SPILPolicy(PreTrainedPolicy):
         target = world_to_frame(batch[ACTION], state, cfg.action_frame, self.euler_convention).to(pred.dtype)
 
         # eq. 5, reconstruction term (L_huber): Huber loss on the 6 pose dims + the code's gripper hinge loss.
-        pose_loss = _masked_mean(F.huber_loss(pred[..., :6], target[..., :6], reduction="none", delta=cfg.huber_delta), valid)
-        gripper_loss = _masked_mean((1 - pred[..., 6] * target[..., 6]).clamp_min(0.0), valid)
+        pose_loss = masked_mean(F.huber_loss(pred[..., :6], target[..., :6], reduction="none", delta=cfg.huber_delta), valid)
+        gripper_loss = masked_mean((1 - pred[..., 6] * target[..., 6]).clamp_min(0.0), valid)
         action_loss = cfg.pose_loss_weight * pose_loss + cfg.gripper_loss_weight * gripper_loss
         loss = action_loss + cfg.kl_beta * plan_kl
         logs = {"action_loss": action_loss.item(), "pose_loss": pose_loss.item(), "gripper_loss": gripper_loss.item(),
@@ -434,7 +373,7 @@ class SPILPolicy(PreTrainedPolicy):
         if lang_goal is not None:
             # HULC's contrastive vision–language loss on the language windows (by default the last ones of each
             # language episode only, as the code's aux_lang_loss_window).
-            for_clip = self._clip_windows(batch, is_lang, b, t)
+            for_clip = model.clip_windows(batch, is_lang, b, t)
             clip_loss = model.vision_language(seq_feat[is_lang][for_clip], lang_goal[for_clip])
             loss = loss + cfg.clip_beta * clip_loss
             logs["clip_loss"], logs["clip_windows"] = clip_loss.item(), int(for_clip.sum())
@@ -448,26 +387,10 @@ class SPILPolicy(PreTrainedPolicy):
                 loss = loss + cfg.gamma_1 * skill_loss + cfg.gamma_2 * cat_loss
                 logs["skill_loss"], logs["cat_loss"] = skill_loss.item(), cat_loss.item()
 
-        # Parameters this batch did not use still join the graph with zero gradient, so that DDP's reducer sees
-        # every parameter on every rank (batches without language windows, or without play windows).
-        unused = list(model.language_only_modules()) if lang_goal is None else []
-        if bool(is_lang.all()):
-            unused.append(model.visual_goal_encoder)
-        if unused:
-            loss = loss + 0.0 * sum(p.sum() for m in unused for p in m.parameters())
+        # Parameters this batch did not use still join the graph with zero gradient (DDP).
+        loss = loss + model.unused_parameters(lang_goal is not None, bool(is_lang.all()))
         logs["loss"] = loss.item()
         return loss, logs
-
-    def _clip_windows(self, batch: dict, is_lang: Tensor, batch_size: int, window: int) -> Tensor:
-        """Which language windows (a mask over them) join the contrastive loss: with ``clip_last_windows`` = N,
-        those starting among the last N starts of their episode, i.e. holding ≤ min_window_size + N − 1 real
-        frames (the rest of the window is padding past the episode end)."""
-        n = self.config.clip_last_windows
-        if n == 0:
-            return torch.ones(int(is_lang.sum()), dtype=torch.bool, device=is_lang.device)
-        pad = batch.get(f"{ACTION}_is_pad")
-        real = torch.full((batch_size,), window, device=is_lang.device) if pad is None else (~pad.bool()).sum(1)
-        return (real <= self.config.min_window_size + n - 1)[is_lang]
 
     def _base_skill_terms(
         self, skill_emb: Tensor, sentence: Tensor, z_mu: Tensor, z_scale: Tensor | None, z: Tensor, skill_valid: Tensor
@@ -484,10 +407,10 @@ class SPILPolicy(PreTrainedPolicy):
         else:
             # Base skill regulariser, paper form: D_KL(q_Φ,λ(z|x,c) ‖ p_κ(z|y=k)), summed over latent dims.
             per_skill = kl_divergence(Normal(z_mu.unsqueeze(-2), z_scale.unsqueeze(-2)), prior).sum(-1)
-        skill_loss = _masked_mean((q * per_skill).sum(-1), skill_valid)
+        skill_loss = masked_mean((q * per_skill).sum(-1), skill_valid)
         # Categorical regulariser: D_KL(q_ω(y|c) ‖ p(y)).
         log_p = torch.tensor(self.config.base_skill_prior, device=q.device, dtype=q.dtype).log()
-        cat_loss = _masked_mean((q * (log_q - log_p)).sum(-1), skill_valid)
+        cat_loss = masked_mean((q * (log_q - log_p)).sum(-1), skill_valid)
         return skill_loss, cat_loss
 
     # --------------------------------------------------------------------------------------------- inference
@@ -516,7 +439,7 @@ class SPILPolicy(PreTrainedPolicy):
         due = (age < 0) | (age >= cfg.replan_every)
         if due.any():
             replan = idx[due]
-            sentences = self._sentence_embeddings(batch)
+            sentences = self.model.sentence_embeddings(batch)
             no_goal = replan[~rollout.holds("goal", replan)]
             if len(no_goal):  # the latent goal depends on the instruction only: once per instruction and sub-env
                 own = sentences.index_select(0, torch.from_numpy(no_goal).to(sentences.device)).to(emb.dtype)
@@ -527,8 +450,8 @@ class SPILPolicy(PreTrainedPolicy):
             rollout.check_finite(
                 logits, "plan proposal logits", replan, self.name, lambda: self._inputs_of(batch, replan)
             )
-            proposal = _plan_distribution(logits, cfg.plan_categoricals, cfg.plan_classes)
-            plan = proposal.sample() if cfg.plan_sampling == "sample" else _mode(proposal, cfg.plan_classes)
+            proposal = plan_distribution(logits, cfg.plan_categoricals, cfg.plan_classes)
+            plan = proposal.sample() if cfg.plan_sampling == "sample" else plan_mode(proposal, cfg.plan_classes)
             goal_plan = torch.cat([goal, plan.flatten(1).to(emb.dtype)], dim=-1)
             constant = selector.plan_constant(goal_plan) if selector.fast_step else goal_plan
             rollout.put("plan_constant", constant, replan)
@@ -558,7 +481,7 @@ class SPILPolicy(PreTrainedPolicy):
 
     def _begin_step(self, batch: dict) -> None:
         """Read the sub-envs' instructions; reset the state of those whose instruction changed."""
-        tasks = self._tasks_of(batch, batch[STATE].shape[0])
+        tasks = self.model.tasks_of(batch, batch[STATE].shape[0])
         if NO_INSTRUCTION in tasks:
             raise ValueError(
                 f"spil acts on language instructions; got task {NO_INSTRUCTION!r} (play, no instruction) at inference"
