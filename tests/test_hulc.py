@@ -105,7 +105,8 @@ def test_factory_finds_hulc_and_its_defaults_are_the_original_codes():
 
 
 def test_loss_terms_and_every_parameter_joins_the_graph():
-    policy = make_hulc(state=True)
+    """loss_weighting="pooled": one mean over all windows, L = NLL + α·CE + β·KL + β_clip·L_clip."""
+    policy = make_hulc(state=True, loss_weighting="pooled")
     policy.train()
     loss, logs = policy.forward(state_window_batch(2, 3))
     expected = (logs["pose_nll"] + policy.config.gripper_alpha * logs["gripper_loss"]
@@ -122,18 +123,42 @@ def test_loss_terms_and_every_parameter_joins_the_graph():
     assert "clip_loss" not in logs and [n for n, p in policy.named_parameters() if p.grad is None] == []
 
 
-def test_gripper_loss_is_the_cross_entropy_of_the_gripper_class_on_real_steps():
-    policy = make_hulc(state=True)
-    policy.eval()
+def test_code_weighting_averages_the_play_and_language_windows_losses():
+    """loss_weighting="code" (default), as HULC's training step over its two datasets: (L_play + L_lang) / 2, each
+    the mean over its own windows, + β_clip·L_clip. Checked against the two kinds' batches on their own."""
+    policy = make_hulc(state=True).eval()  # eval: no truncation, no dropout, the plan's mode
+    assert policy.config.loss_weighting == "code"
+    batch = state_window_batch(3, 2)
+    play = {k: v[:3] for k, v in batch.items()}
+    lang = {k: v[3:] for k, v in batch.items()}
+    loss, _ = policy.forward(batch)
+    play_loss, _ = policy.forward(play)
+    lang_loss, lang_logs = policy.forward(lang)
+    clip = policy.config.clip_beta * lang_logs["clip_loss"]
+    expected = (play_loss.item() + (lang_loss.item() - clip)) / 2 + clip
+    assert loss.item() == pytest.approx(expected, rel=1e-5)
+    pooled, _ = make_hulc(state=True, loss_weighting="pooled").eval().forward(batch)
+    assert abs(pooled.item() - loss.item()) > 1e-3  # three play windows against two: the weighing matters
+
+
+@pytest.mark.parametrize("padding", ["mask", "repeat"])
+def test_gripper_loss_is_the_cross_entropy_of_the_gripper_class(padding):
+    """"mask": over the real steps only; "repeat" (the original's padding): over every step, the padded ones with
+    the last real gripper command held."""
+    policy = make_hulc(state=True, window_padding=padding, loss_weighting="pooled").eval()
     batch = state_window_batch(1, 1)
     batch["action_is_pad"][:, 7:] = True
     captured = {}
     decoder = policy.model.action_decoder
     with mock.patch.object(decoder, "forward", side_effect=lambda *a: captured.setdefault("out", type(decoder).forward(decoder, *a))):
         _, logs = policy.forward(batch)
-    gripper_logits = captured["out"][3][:, :7]
-    target = (batch["action"][:, :7, 6] > 0).long()
-    expected = torch.nn.functional.cross_entropy(gripper_logits.flatten(0, 1), target.flatten())
+    logits = captured["out"][3]
+    gripper = batch["action"][..., 6].clone()
+    if padding == "mask":
+        logits, gripper = logits[:, :7], gripper[:, :7]
+    else:
+        gripper[:, 7:] = gripper[:, 6:7]
+    expected = torch.nn.functional.cross_entropy(logits.flatten(0, 1), (gripper > 0).long().flatten())
     assert logs["gripper_loss"] == pytest.approx(expected.item(), rel=1e-5)
 
 
@@ -291,3 +316,26 @@ def test_non_finite_actions_name_the_step_and_sub_env():
         policy.model.action_decoder.mean_fc.bias.fill_(float("nan"))
     with pytest.raises(NonFiniteOutputError, match=r"hulc produced non-finite values .* rollout step 0 for sub-env 0"):
         policy.select_action(state_observation(batch=2))
+
+
+def test_hulc_asks_lerobot_train_for_spils_batches(tmp_path):
+    """Built with dataset metadata (as lerobot-train builds it), hulc registers the same play + language batch
+    recipe as spil: a dataset without language episodes is refused, and so is a batch of another make-up."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+    from lerobot.policies.factory import make_policy
+
+    from _state_helpers import make_state_dataset
+
+    make_state_dataset(tmp_path / "play", num_episodes=1, episode_len=10, language_fraction=0.0)
+    meta = LeRobotDatasetMetadata("local/state_synthetic", root=tmp_path / "play")
+    config = HULCConfig(device="cpu", plan_transformer_heads=2, state_obs_features=16, play_batch_size=2,
+                        language_batch_size=2)  # fmt: skip
+    with pytest.raises(ValueError, match="0 language episodes .*language_batch_size=2 per batch"):
+        make_policy(config, ds_meta=meta)
+    config = HULCConfig(device="cpu", plan_transformer_heads=2, state_obs_features=16, play_batch_size=2,
+                        language_batch_size=0)  # fmt: skip
+    policy = make_policy(config, ds_meta=meta)
+    assert policy._batch_recipe is not None and policy._batch_recipe.needs == {"play": 2}
+    policy._batch_recipe.sampler = object()  # as once lerobot-train has built its sampler
+    with pytest.raises(ValueError, match="holds 1 play and 1 language windows.*--batch_size=2"):
+        policy._batch_recipe.check_batch([NO_INSTRUCTION, "open the drawer"])

@@ -28,6 +28,7 @@ TINY_HULC = {  # the test-sized network of test_hulc.tiny_hulc_config, as a pres
     "plan_transformer_feedforward": 32, "plan_sequence_features": 32, "plan_proposal_hidden_dim": 32,
     "plan_proposal_layers": 2, "plan_categoricals": 4, "plan_classes": 4, "clip_projection_dim": 8,
     "decoder_hidden_dim": 32, "n_mixtures": 3, "static_shift_pad": 2, "gripper_shift_pad": 1,
+    "play_batch_size": 4, "language_batch_size": 4,
 }  # fmt: skip
 
 
@@ -60,7 +61,8 @@ def image_checkpoint(tmp_path_factory):
     make_synthetic_play_dataset(tmp / "data", num_episodes=2, episode_len=20, static_size=STATIC,
                                 gripper_size=GRIPPER, language_fraction=0.5)  # fmt: skip
     _run([
-        str(BIN / "lerobot-train"), f"--config_path={_preset(tmp)}", "--batch_size=2",
+        str(BIN / "lerobot-train"), f"--config_path={_preset(tmp, play_batch_size=1, language_batch_size=1)}",
+        "--batch_size=2",
         "--dataset.repo_id=local/spil_synthetic", f"--dataset.root={tmp / 'data'}",
         f"--output_dir={tmp / 'out'}", "--steps=2", "--save_freq=2",
     ], tmp)  # fmt: skip

@@ -306,16 +306,35 @@ class HULCEncoder(nn.Module):
             yield
 
     def window_mask(self, batch: dict[str, Tensor], batch_size: int, window: int, device) -> Tensor:
-        """(B, T) frames that take part: inside the episode and, in training, inside a random truncation."""
+        """(B, T) real frames of each window, a prefix: inside the episode and, in training, inside a random
+        length drawn as the original's datasets draw it, L ~ U{min_window_size … frames left in the episode}
+        (at most the window)."""
         valid = torch.ones(batch_size, window, dtype=torch.bool, device=device)
         for key in (f"{ACTION}_is_pad", f"{STATE}_is_pad"):
             if key in batch:
                 valid &= ~batch[key].bool()
         if self.training and self.config.min_window_size < window:
-            lengths = torch.randint(self.config.min_window_size, window + 1, (batch_size, 1), device=device)
-            valid &= torch.arange(window, device=device) < lengths
+            available = valid.sum(1)
+            low = available.clamp(max=self.config.min_window_size)
+            lengths = low + (torch.rand(batch_size, device=device) * (available - low + 1)).long()
+            valid &= torch.arange(window, device=device) < lengths[:, None]
         valid[:, 0] = True  # a window has at least its first frame
         return valid
+
+    def pad_windows(self, emb: Tensor, state: Tensor, valid: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """The padding of windows shorter than T (truncated, or cut by the episode end): (embeddings, robot_obs,
+        frames that take part (B, T)).
+
+        "repeat", as the original datasets pad: the last real observation repeated (its embedding: the original
+        repeats the already augmented frame), and the padded frames take part like real ones (the targets get the
+        original's zero-motion, gripper-held padding, ``pad_after``). "mask": padded frames take no part."""
+        if self.config.window_padding != "repeat":
+            return emb, state, valid
+        t = valid.shape[1]
+        source = torch.minimum(torch.arange(t, device=valid.device), (valid.sum(1) - 1)[:, None])  # (B, T)
+        emb = emb.gather(1, source[..., None].expand(-1, -1, emb.shape[-1]))
+        state = state.gather(1, source[..., None].expand(-1, -1, state.shape[-1]))
+        return emb, state, torch.ones_like(valid)
 
     def tasks_of(self, batch: dict, batch_size: int) -> list[str]:
         """The instruction of each window or observation (``NO_INSTRUCTION`` for play)."""
@@ -343,8 +362,8 @@ class HULCEncoder(nn.Module):
         self, emb: Tensor, valid: Tensor, is_lang: Tensor, sentence: Tensor | None
     ) -> tuple[Tensor, Tensor | None]:
         """(goal (B, latent_goal_dim), language goals of the language windows or None): the instruction for
-        language windows, the window's last real frame for play windows."""
-        last = valid.long().cumsum(1).argmax(1)
+        language windows, the window's last real frame (``valid`` is a prefix) for play windows."""
+        last = valid.sum(1) - 1
         goal = emb.new_zeros(len(emb), self.config.latent_goal_dim)
         lang_goal = None
         if sentence is not None and bool(is_lang.any()):
@@ -355,18 +374,36 @@ class HULCEncoder(nn.Module):
             goal = goal.index_put((play,), self.visual_goal_encoder(emb[play, last[play]]))
         return goal, lang_goal
 
-    def latent_plans(self, emb: Tensor, valid: Tensor, goal: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """(plan (B, categoricals·classes), balanced plan KL, plan recognition's sequence feature (B, F)).
+    def latent_plans(self, emb: Tensor, frames: Tensor, goal: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """(plan (B, categoricals·classes), plan recognition logits, plan proposal logits, plan recognition's
+        sequence feature (B, F)).
 
-        The plan comes from plan recognition over the window: sampled straight-through in training, its mode in
-        evaluation (so evaluation losses are deterministic); the KL pulls plan proposal (first frame + goal)
-        towards it."""
+        The plan comes from plan recognition over the window's ``frames``: sampled straight-through in training,
+        its mode in evaluation (so evaluation losses are deterministic); :meth:`plan_kl` pulls plan proposal
+        (first frame + goal) towards it."""
         cfg = self.config
-        rec_logits, seq_feat = self.plan_recognition(emb, valid)
+        rec_logits, seq_feat = self.plan_recognition(emb, frames)
+        prop_logits = self.plan_proposal(emb[:, 0], goal)
         recognition = plan_distribution(rec_logits, cfg.plan_categoricals, cfg.plan_classes)
-        proposal = plan_distribution(self.plan_proposal(emb[:, 0], goal), cfg.plan_categoricals, cfg.plan_classes)
         plan = recognition.rsample() if self.training else plan_mode(recognition, cfg.plan_classes)
-        return plan.flatten(1), balanced_kl(recognition, proposal, cfg.kl_balancing_mix), seq_feat
+        return plan.flatten(1), rec_logits, prop_logits, seq_feat
+
+    def plan_kl(self, rec_logits: Tensor, prop_logits: Tensor, rows=slice(None)) -> Tensor:
+        """HULC's balanced plan KL between recognition and proposal, mean over the windows ``rows``."""
+        cfg = self.config
+        return balanced_kl(
+            plan_distribution(rec_logits[rows], cfg.plan_categoricals, cfg.plan_classes),
+            plan_distribution(prop_logits[rows], cfg.plan_categoricals, cfg.plan_classes),
+            cfg.kl_balancing_mix,
+        )
+
+    def loss_groups(self, is_lang: Tensor) -> dict[str, Tensor | slice]:
+        """The groups of windows whose losses are averaged (``loss_weighting``): "code": the play and the language
+        windows (those present), "pooled": all windows as one group."""
+        if self.config.loss_weighting != "code":
+            return {"all": slice(None)}
+        groups = {"play": (~is_lang).nonzero().squeeze(1), "lang": is_lang.nonzero().squeeze(1)}
+        return {name: rows for name, rows in groups.items() if len(rows)}
 
     def propose_plan(self, emb: Tensor, goal: Tensor) -> Tensor:
         """Inference: a plan (B, categoricals·classes) from plan proposal, sampled or its mode (``plan_sampling``)."""

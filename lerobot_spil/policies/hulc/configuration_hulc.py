@@ -20,10 +20,11 @@ class HULCConfig(HULCEncoderConfig):
     action decoder that emits one action per step, conditioned on the plan, the latent goal and the current
     perceptual embedding.
 
-    Same data, windows and observation settings as ``spil`` (cameras, or CALVIN's state setting when the dataset
-    has no camera feature). The loss is HULC's: the negative log-likelihood of the actions under a discretised
-    logistic mixture (6 pose dims) plus a cross-entropy on the gripper (two classes), the plan KL and, on language
-    windows, the contrastive vision–language loss. Defaults are HULC's released code (``hulc_default.yaml``,
+    Same data, windows, batches (``play_batch_size`` + ``language_batch_size``), padding and observation settings
+    as ``spil`` (cameras, or CALVIN's state setting when the dataset has no camera feature). The loss is HULC's:
+    the negative log-likelihood of the actions under a discretised logistic mixture (6 pose dims) plus a
+    cross-entropy on the gripper (two classes) and the plan KL, weighed over the play and language windows as
+    ``loss_weighting`` says, and on language windows the contrastive vision–language loss. Defaults are HULC's released code (``hulc_default.yaml``,
     ``loss/default.yaml``, ``default_training.yaml``).
 
     Args (grouped as the fields below):

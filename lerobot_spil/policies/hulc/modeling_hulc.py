@@ -9,8 +9,9 @@ Networks (HULC's names in brackets):
 - ``ActionDecoder`` (``LogisticDecoderRNN``): a recurrent net over [plan; perceptual embedding; latent goal] at
   every step, giving a discretised logistic mixture over the 6 pose dims of the action and two gripper logits.
 
-Loss (``Hulc.training_step``): L = NLL_logistic + α_gripper·CE_gripper + β·KL_plan + β_clip·L_clip, the actions
-in the gripper frame of each step (``gripper_control``). Inference (``Hulc.step``): a plan from plan proposal
+Loss (``Hulc.training_step``): L = mean over the play and language windows' groups of (NLL_logistic +
+α_gripper·CE_gripper + β·KL_plan), + β_clip·L_clip, the actions in the gripper frame of each step
+(``gripper_control``), short windows padded as the original pads them (``window_padding``). Inference (``Hulc.step``): a plan from plan proposal
 every ``replan_every`` steps (the decoder's hidden state cleared), one sampled action per step.
 
 ``HULCPolicy`` is the LeRobot wrapper: ``forward`` returns the loss, ``select_action`` one world-frame action per
@@ -28,11 +29,13 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor, nn
 
 from lerobot_spil.action_frames import frame_to_world, world_to_frame
+from lerobot_spil.datasets.sampler import BatchRecipe, register_batch_recipe
 from lerobot_spil.datasets.schema import ACTION, NO_INSTRUCTION, STATE
 from lerobot_spil.policies.configuration_hulc_encoder import IMAGE_SETTING
 from lerobot_spil.policies.hulc_encoder import HULCEncoder, masked_mean
 from lerobot_spil.policies.layers import make_rnn
 from lerobot_spil.policies.rollout_state import RolloutState
+from lerobot_spil.policies.skill_prior.windows import pad_after
 
 from .configuration_hulc import HULCConfig
 
@@ -138,36 +141,51 @@ class HULC(HULCEncoder):
         valid = self.window_mask(batch, b, t, device)
         is_lang = torch.tensor([task != NO_INSTRUCTION for task in self.tasks_of(batch, b)], device=device)
         emb = self.encode_windows(batch, valid, augment=self.training)
+        # Padding of windows shorter than T (``window_padding``: "repeat" as the original datasets, or "mask").
+        emb, state, frames = self.pad_windows(emb, batch[STATE], valid)
         sentence = self.sentence_embeddings(batch) if bool(is_lang.any()) else None
         goal, lang_goal = self.latent_goals(emb, valid, is_lang, sentence)
-        plan, plan_kl, seq_feat = self.latent_plans(emb, valid, goal)
+        plan, rec_logits, prop_logits, seq_feat = self.latent_plans(emb, frames, goal)
         logit_probs, log_scales, means, gripper_logits, _ = self.action_decoder(
             plan.to(emb.dtype), emb[..., self.decoder_perception], goal
         )
-        # Targets in the gripper frame of each step (HULC's gripper_control); the gripper stays ±1.
-        target = world_to_frame(batch[ACTION], batch[STATE], cfg.action_frame, cfg.euler_convention).float()
+        # Targets in the gripper frame of each step (HULC's gripper_control); the gripper stays ±1. "repeat"
+        # padding: no motion, the gripper held, as the original pads relative actions.
+        target = world_to_frame(batch[ACTION], state, cfg.action_frame, cfg.euler_convention).float()
+        if cfg.window_padding == "repeat":
+            target = pad_after(target, valid.sum(1))
         log_p = logistic_mixture_log_prob(
             target[..., :POSE_DIMS], logit_probs.float(), log_scales.float(), means.float(), cfg.action_bins
         )
-        pose_nll = masked_mean(-log_p.sum(-1), valid)  # summed over the 6 dims, mean over real steps
-        gripper_class = (target[..., 6] > 0).long()  # 0 = close (−1), 1 = open (+1)
-        gripper_ce = F.cross_entropy(gripper_logits.float().flatten(0, 1), gripper_class.flatten(), reduction="none")
-        gripper_ce = masked_mean(gripper_ce.view(b, t), valid)
-        clip_loss, clip_windows = plan_kl.new_zeros(()), 0
+        pose_nll = -log_p.sum(-1)  # (B, T): summed over the 6 pose dims
+        gripper_ce = F.cross_entropy(
+            gripper_logits.float().flatten(0, 1), (target[..., 6] > 0).long().flatten(), reduction="none"
+        ).view(b, t)  # classes 0 = close (−1), 1 = open (+1)
+
+        def action_loss_and_kl(rows) -> tuple[Tensor, Tensor, Tensor]:
+            nll, ce = masked_mean(pose_nll[rows], frames[rows]), masked_mean(gripper_ce[rows], frames[rows])
+            return nll, ce, self.plan_kl(rec_logits, prop_logits, rows)
+
+        # HULC: L = mean over the groups of windows of (NLL_logistic + α_gripper·CE_gripper + β·KL_plan), plus
+        # β_clip·L_clip on the language windows near their episode's end (use_for_aux_lang_loss).
+        parts = []
+        for rows in self.loss_groups(is_lang).values():
+            nll, ce, kl = action_loss_and_kl(rows)
+            parts.append(nll + cfg.gripper_alpha * ce + cfg.kl_beta * kl)
+        clip_loss, clip_windows = rec_logits.new_zeros((), dtype=torch.float32), 0
         if lang_goal is not None:
-            # Contrastive loss on the language windows near their episode's end (HULC's use_for_aux_lang_loss).
             for_clip = self.clip_windows(batch, is_lang, b, t)
             clip_loss, clip_windows = self.vision_language(seq_feat[is_lang][for_clip], lang_goal[for_clip]), int(for_clip.sum())
-        action_loss = pose_nll + cfg.gripper_alpha * gripper_ce
-        # HULC: L = NLL_logistic + α_gripper·CE_gripper + β·KL_plan + β_clip·L_clip.
-        loss = action_loss + cfg.kl_beta * plan_kl + cfg.clip_beta * clip_loss
+        loss = sum(parts) / len(parts) + cfg.clip_beta * clip_loss
         loss = loss + self.unused_parameters(lang_goal is not None, bool(is_lang.all()))
+        nll, ce, kl = action_loss_and_kl(slice(None))
         logs = {
-            "loss": loss.item(), "action_loss": action_loss.item(), "pose_nll": pose_nll.item(),
-            "gripper_loss": gripper_ce.item(), "plan_kl": plan_kl.item(), "language_windows": int(is_lang.sum()),
+            "loss": loss.item(), "action_loss": (nll + cfg.gripper_alpha * ce).item(), "pose_nll": nll.item(),
+            "gripper_loss": ce.item(), "plan_kl": kl.item(), "lang_share": int(is_lang.sum()) / b,
+            "clip_windows": clip_windows,
         }  # fmt: skip
         if lang_goal is not None:
-            logs["clip_loss"], logs["clip_windows"] = clip_loss.item(), clip_windows
+            logs["clip_loss"] = clip_loss.item()
         return loss, logs
 
     def decode_action(self, emb: Tensor, plan: Tensor, goal: Tensor, hidden) -> tuple[Tensor, object]:
@@ -190,6 +208,12 @@ class HULCPolicy(PreTrainedPolicy):
     def __init__(self, config: HULCConfig, **kwargs):
         super().__init__(config)
         config.validate_features()
+        # lerobot-train builds the policy with its dataset's metadata, before its sampler: ask for Algorithm 2's
+        # batches, as spil (the same play and language windows per batch; a dataset without them is refused).
+        meta = kwargs.get("dataset_meta")
+        self._batch_recipe = None if meta is None else register_batch_recipe(
+            BatchRecipe.for_dataset(meta, self.name, config.play_batch_size, config.language_batch_size)
+        )
         self.model = HULC(config)
         # lerobot-train passes the dataset's statistics; a checkpoint brings its own buffers.
         self.model.set_dataset_stats(kwargs.get("dataset_stats"), warn=not _BUILDING_FROM_CHECKPOINT.get())
@@ -220,6 +244,8 @@ class HULCPolicy(PreTrainedPolicy):
         """HULC's loss of one batch of windows; the batch is not modified."""
         if not self.training:
             return self.model.compute_loss(batch)
+        if self._batch_recipe is not None:
+            self._batch_recipe.check_batch(self.model.tasks_of(batch, batch[ACTION].shape[0]))
         with self.model.training_rng():
             return self.model.compute_loss(batch)
 

@@ -1,5 +1,5 @@
 """SPIL stage 2: imitation learning with base skill priors (paper section "Imitation Learning with Base Skill
-Priors", eq. 5, Algorithm 2, Figure 4) as a LeRobot policy.
+Priors", eq. 4, Algorithm 2, Figure 4) as a LeRobot policy.
 
 Networks (paper names; Figure 4):
 
@@ -35,6 +35,7 @@ from torch import Tensor, nn
 from torch.distributions import Normal, kl_divergence
 
 from lerobot_spil.action_frames import frame_to_world, world_to_frame
+from lerobot_spil.datasets.sampler import BatchRecipe, register_batch_recipe
 from lerobot_spil.datasets.schema import NO_INSTRUCTION, STATE
 from lerobot_spil.language import OBS_LANGUAGE_EMBEDDING
 from lerobot_spil.policies.hulc_encoder import HULCEncoder, masked_mean, plan_distribution, plan_mode
@@ -42,6 +43,7 @@ from lerobot_spil.policies.layers import make_mlp, make_rnn
 from lerobot_spil.policies.rollout_state import RolloutState
 from lerobot_spil.policies.skill_prior.configuration_skill_prior import SkillPriorConfig
 from lerobot_spil.policies.skill_prior.modeling_skill_prior import BaseSkillLocator, SkillGenerator
+from lerobot_spil.policies.skill_prior.windows import pad_after
 from lerobot_spil.skills import BASE_SKILLS
 
 from .configuration_spil import SPILConfig
@@ -129,7 +131,15 @@ def load_skill_prior(config: SPILConfig) -> tuple[SkillPriorConfig, SkillGenerat
     weights_file = folder / "model.safetensors"
     if not weights_file.is_file():
         raise FileNotFoundError(f"{weights_file}: missing; the stage-1 checkpoint has no weights")
-    state = load_file(str(weights_file))
+    from safetensors import SafetensorError
+
+    try:
+        state = load_file(str(weights_file))
+    except (SafetensorError, OSError) as e:
+        raise ValueError(
+            f"{weights_file}: cannot be read as safetensors ({e}); expected the weights of the stage-1 checkpoint "
+            "(the file is truncated or corrupt: copy it again, or retrain stage 1)"
+        ) from e
     generator, locator = SkillGenerator(prior_cfg), BaseSkillLocator(prior_cfg)
     for module, prefix in ((generator, "model.generator."), (locator, "model.locator.")):
         sub = {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
@@ -239,6 +249,11 @@ class SPIL(HULCEncoder):
         self.base_skill_selector = BaseSkillSelector(config) if config.use_base_skills else None
         self.skill_generator = generator.requires_grad_(False).eval()
         self.base_skill_locator = locator.requires_grad_(False).eval()
+        # Training randomness (truncation, shifts, plan samples, dropout) is drawn from a stream seeded by
+        # (rng_seed, training_forwards), both saved in the weights: a resumed run continues it exactly, however
+        # the trainer's own RNG was consumed in between (e.g. by a new DataLoader iterator).
+        self.register_buffer("rng_seed", torch.tensor(torch.initial_seed() % (2**31), dtype=torch.int64))
+        self.register_buffer("training_forwards", torch.zeros((), dtype=torch.int64))
 
     def train(self, mode: bool = True) -> "SPIL":
         super().train(mode)
@@ -247,7 +262,8 @@ class SPIL(HULCEncoder):
         return self
 
     def language_only_modules(self) -> list[nn.Module]:
-        return super().language_only_modules() + ([self.base_skill_selector] if self.base_skill_selector is not None else [])
+        mods = [self.language_goal_encoder, self.vision_language]
+        return mods + ([self.base_skill_selector] if self.base_skill_selector is not None else [])
 
     def decode_skills(self, z: Tensor) -> Tensor:
         """Frozen f_θ: z (…, N_z) → actions (…, N_h, 7) in the prior's frame (gradients flow to z only)."""
@@ -268,6 +284,12 @@ class SPILPolicy(PreTrainedPolicy):
     def __init__(self, config: SPILConfig, **kwargs):
         super().__init__(config)
         config.validate_features()
+        # lerobot-train builds the policy with its dataset's metadata, before its sampler: ask for Algorithm 2's
+        # batches (and refuse a dataset without the episodes they need, before any step).
+        meta = kwargs.get("dataset_meta")
+        self._batch_recipe = None if meta is None else register_batch_recipe(
+            BatchRecipe.for_dataset(meta, "spil", config.play_batch_size, config.language_batch_size)
+        )
         if _BUILDING_FROM_CHECKPOINT.get():
             if config.skill_prior_config is None:
                 raise ValueError(
@@ -323,9 +345,11 @@ class SPILPolicy(PreTrainedPolicy):
         return self.prior_config.skill_horizon
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
-        """Loss of one batch of windows (eq. 5 + plan KL + contrastive loss); the batch is not modified."""
+        """Loss of one batch of windows (eq. 4 + plan KL + contrastive loss); the batch is not modified."""
         if not self.training:
             return self._loss(batch)
+        if self._batch_recipe is not None:
+            self._batch_recipe.check_batch(self.model.tasks_of(batch, batch[ACTION].shape[0]))
         with self.model.training_rng():
             return self._loss(batch)
 
@@ -340,16 +364,20 @@ class SPILPolicy(PreTrainedPolicy):
         # f_Φ: perceptual embeddings of the real frames only (padding and truncated tails are never encoded).
         emb = model.encode_windows(batch, valid, augment=self.training)
 
+        # Padding of windows shorter than T (``window_padding``: "repeat" as the original, or "mask").
+        lengths = valid.sum(1)
+        emb, state, frames = model.pad_windows(emb, batch[STATE], valid)
+
         # Goals: the instruction (language windows) or the window's last real frame (play windows). Plans:
-        # recognition over the window (sampled straight-through in training, its mode in evaluation) and the
-        # balanced KL that pulls proposal (first frame + goal) towards it.
+        # recognition over the window (sampled straight-through in training, its mode in evaluation), and
+        # proposal from the first frame and the goal.
         sentence = model.sentence_embeddings(batch) if bool(is_lang.any()) else None
         goal, lang_goal = model.latent_goals(emb, valid, is_lang, sentence)
-        plan, plan_kl, seq_feat = model.latent_plans(emb, valid, goal)
+        plan, rec_logits, prop_logits, seq_feat = model.latent_plans(emb, frames, goal)
 
         # f_λ: one skill embedding per N_h frames (n + 1 = ceil(T / N_h) skills), decoded by the frozen f_θ.
         starts = torch.arange(0, t, n_h, device=device)
-        skill_valid = valid[:, starts]
+        skill_valid = frames[:, starts]
         selector_in = torch.cat([emb[:, starts], goal[:, None].expand(-1, len(starts), -1),
                                  plan[:, None].expand(-1, len(starts), -1)], dim=-1)  # fmt: skip
         z_mu, z_scale, _ = model.skill_embedding_selector(selector_in)
@@ -357,35 +385,53 @@ class SPILPolicy(PreTrainedPolicy):
         pred = model.decode_skills(z).flatten(1, 2)[:, :t]  # (B, T, 7) in the prior's frame
 
         # Targets: the dataset's world-frame rel actions in the skills' frame (one shared conversion).
-        state = batch[STATE]
         if self.frame_reference == "first":  # each skill's actions relative to its first frame's pose
             state = state[:, (torch.arange(t, device=device) // n_h) * n_h]
         target = world_to_frame(batch[ACTION], state, cfg.action_frame, self.euler_convention).to(pred.dtype)
+        if cfg.window_padding == "repeat":  # the original's padding of relative actions: no motion, gripper held
+            target = pad_after(target, lengths)
 
-        # eq. 5, reconstruction term (L_huber): Huber loss on the 6 pose dims + the code's gripper hinge loss.
-        pose_loss = masked_mean(F.huber_loss(pred[..., :6], target[..., :6], reduction="none", delta=cfg.huber_delta), valid)
-        gripper_loss = masked_mean((1 - pred[..., 6] * target[..., 6]).clamp_min(0.0), valid)
+        # eq. 4, reconstruction term (L_huber): Huber loss on the 6 pose dims + the code's gripper hinge loss; with
+        # HULC's plan KL, per group of windows (rows).
+        pose_error = F.huber_loss(pred[..., :6], target[..., :6], reduction="none", delta=cfg.huber_delta)
+        gripper_error = (1 - pred[..., 6] * target[..., 6]).clamp_min(0.0)
+
+        def reconstruction_and_kl(rows) -> tuple[Tensor, Tensor, Tensor]:
+            return (masked_mean(pose_error[rows], frames[rows]), masked_mean(gripper_error[rows], frames[rows]),
+                    model.plan_kl(rec_logits, prop_logits, rows))  # fmt: skip
+
+        pose_loss, gripper_loss, plan_kl = reconstruction_and_kl(slice(None))
         action_loss = cfg.pose_loss_weight * pose_loss + cfg.gripper_loss_weight * gripper_loss
-        loss = action_loss + cfg.kl_beta * plan_kl
+        lang = is_lang.nonzero().squeeze(1)
+        # "code": the original's training step, (L_play + L_lang) / 2, each the mean over its own windows, and the
+        # γ terms below inside L_lang (so they weigh half as much against the action loss as in one pooled mean).
+        parts = {}
+        for name, rows in model.loss_groups(is_lang).items():
+            pose, grip, kl = reconstruction_and_kl(rows)
+            parts[name] = cfg.pose_loss_weight * pose + cfg.gripper_loss_weight * grip + cfg.kl_beta * kl
         logs = {"action_loss": action_loss.item(), "pose_loss": pose_loss.item(), "gripper_loss": gripper_loss.item(),
-                "plan_kl": plan_kl.item(), "language_windows": int(is_lang.sum())}  # fmt: skip
+                "plan_kl": plan_kl.item(), "lang_share": len(lang) / b, "clip_windows": 0}  # fmt: skip
 
+        clip_term = None
         if lang_goal is not None:
             # HULC's contrastive vision–language loss on the language windows (by default the last ones of each
-            # language episode only, as the code's aux_lang_loss_window).
+            # language episode only, as the code's aux_lang_loss_window); outside the average, as in the code.
             for_clip = model.clip_windows(batch, is_lang, b, t)
             clip_loss = model.vision_language(seq_feat[is_lang][for_clip], lang_goal[for_clip])
-            loss = loss + cfg.clip_beta * clip_loss
+            clip_term = cfg.clip_beta * clip_loss
             logs["clip_loss"], logs["clip_windows"] = clip_loss.item(), int(for_clip.sum())
             if model.base_skill_selector is not None:
-                lang = is_lang.nonzero().squeeze(1)
                 skill_loss, cat_loss = self._base_skill_terms(
                     emb[lang][:, starts], sentence[lang].to(emb.dtype), z_mu[lang],
                     None if z_scale is None else z_scale[lang], z[lang], skill_valid[lang],
                 )  # fmt: skip
-                # eq. 5: L = L_huber + γ1·Σ_k q_ω(y=k|c)·L_skill,k + γ2·D_KL(q_ω(y|c) ‖ p(y)) (as a loss to minimise)
-                loss = loss + cfg.gamma_1 * skill_loss + cfg.gamma_2 * cat_loss
+                # eq. 4: L = L_huber + γ1·Σ_k q_ω(y=k|c)·L_skill,k + γ2·D_KL(q_ω(y|c) ‖ p(y)) (as a loss to minimise)
+                key = "lang" if cfg.loss_weighting == "code" else "all"
+                parts[key] = parts[key] + cfg.gamma_1 * skill_loss + cfg.gamma_2 * cat_loss
                 logs["skill_loss"], logs["cat_loss"] = skill_loss.item(), cat_loss.item()
+        loss = sum(parts.values()) / len(parts)
+        if clip_term is not None:
+            loss = loss + clip_term
 
         # Parameters this batch did not use still join the graph with zero gradient (DDP).
         loss = loss + model.unused_parameters(lang_goal is not None, bool(is_lang.all()))
@@ -395,7 +441,8 @@ class SPILPolicy(PreTrainedPolicy):
     def _base_skill_terms(
         self, skill_emb: Tensor, sentence: Tensor, z_mu: Tensor, z_scale: Tensor | None, z: Tensor, skill_valid: Tensor
     ) -> tuple[Tensor, Tensor]:
-        """γ1 and γ2 terms of eq. 5 on language windows: (L_skill, L_cat), averaged over the real skills."""
+        """γ1 and γ2 terms of eq. 4 on language windows: (L_skill, L_cat), averaged over the skills that take
+        part (all of them with ``window_padding="repeat"``)."""
         logits = self.model.base_skill_selector(skill_emb, sentence)  # f_ω: (B, S, 3)
         q = logits.softmax(-1)
         log_q = logits.log_softmax(-1)
@@ -408,9 +455,15 @@ class SPILPolicy(PreTrainedPolicy):
             # Base skill regulariser, paper form: D_KL(q_Φ,λ(z|x,c) ‖ p_κ(z|y=k)), summed over latent dims.
             per_skill = kl_divergence(Normal(z_mu.unsqueeze(-2), z_scale.unsqueeze(-2)), prior).sum(-1)
         skill_loss = masked_mean((q * per_skill).sum(-1), skill_valid)
-        # Categorical regulariser: D_KL(q_ω(y|c) ‖ p(y)).
+        # Categorical regulariser D_KL(q_ω(y|c) ‖ p(y)). The code's scale ("code" weighting): the mean over the 3
+        # classes of q·log(q/p) with q clipped at 1e-3, i.e. about a third of the KL.
         log_p = torch.tensor(self.config.base_skill_prior, device=q.device, dtype=q.dtype).log()
-        cat_loss = masked_mean((q * (log_q - log_p)).sum(-1), skill_valid)
+        if self.config.loss_weighting == "code":
+            q_clipped = q.clamp_min(1e-3)
+            per_skill_cat = (q_clipped * (q_clipped.log() - log_p)).mean(-1)
+        else:
+            per_skill_cat = (q * (log_q - log_p)).sum(-1)
+        cat_loss = masked_mean(per_skill_cat, skill_valid)
         return skill_loss, cat_loss
 
     # --------------------------------------------------------------------------------------------- inference
