@@ -177,7 +177,7 @@ def test_training_truncation_draws_lengths_as_the_original(prior_dir):
     available = torch.where(torch.arange(n) < n // 2, WINDOW, 8)  # half the windows end their episode at 8 frames
     batch = {"action_is_pad": torch.arange(WINDOW)[None] >= available[:, None]}
     torch.manual_seed(0)
-    valid = policy._window_mask(batch, n, WINDOW, "cpu")
+    valid = policy.model.window_mask(batch, n, WINDOW, "cpu")
     lengths = valid.sum(1)
     assert torch.equal(valid, torch.arange(WINDOW)[None] < lengths[:, None])
     for avail, support in ((WINDOW, range(6, WINDOW + 1)), (8, range(6, 9))):
@@ -478,7 +478,7 @@ def test_state_input_needs_the_gripper_width(prior_dir):
 
 def test_plan_recognition_sequence_feature_is_the_mean_over_real_frames():
     """The window feature (plan logits' input, CLIP's vision side) = mean of to_sequence over the real frames."""
-    from lerobot_spil.policies.spil.modeling_spil import PlanRecognitionNetwork
+    from lerobot_spil.policies.hulc_encoder import PlanRecognitionNetwork
 
     torch.manual_seed(0)
     net = PlanRecognitionNetwork(tiny_spil_config(None)).eval()

@@ -105,7 +105,8 @@ def test_lerobot_train_on_a_no_camera_dataset(tmp_path):
 
     make_state_dataset(tmp_path / "data", num_episodes=4, episode_len=40)
     save_prior(tmp_path / "prior", train_steps=300)  # a prior that decodes the synthetic skills
-    policy = {**TINY_POLICY, "state_obs_hidden_dim": 32, "state_obs_features": 16, "optimizer_lr": 3e-3}
+    policy = {**TINY_POLICY, "state_obs_hidden_dim": 32, "state_obs_features": 16, "optimizer_lr": 3e-3,
+              "play_batch_size": 4, "language_batch_size": 4}  # fmt: skip
     preset = {"policy": policy, "batch_size": 8, "num_workers": 0, "log_freq": 1, "env_eval_freq": 0, "seed": 3,
               "wandb": {"enable": False}}  # fmt: skip
     (tmp_path / "tiny.yaml").write_text(yaml.safe_dump(preset))

@@ -87,6 +87,19 @@ class BatchRecipe:
         recipe.check_kinds(np.arange(len(recipe.is_language)), where)
         return recipe
 
+    def check_batch(self, tasks: Sequence[str]) -> None:
+        """Under lerobot-train's recipe sampler, a training batch (its windows' ``task``) must hold exactly the
+        configured play and language windows: another --batch_size would mix blocks."""
+        if self.sampler is None or self.play is None:
+            return
+        n_lang = sum(task != NO_INSTRUCTION for task in tasks)
+        if (len(tasks) - n_lang, n_lang) != (self.play, self.language):
+            raise ValueError(
+                f"a training batch holds {len(tasks) - n_lang} play and {n_lang} language windows, but play_batch_size="
+                f"{self.play} and language_batch_size={self.language}: run lerobot-train with "
+                f"--batch_size={self.play + self.language}"
+            )
+
     @property
     def needs(self) -> dict[str, int | None]:
         """Window kinds this recipe draws, with their count per batch (None: all of the batch)."""

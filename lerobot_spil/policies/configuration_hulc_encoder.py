@@ -30,6 +30,7 @@ from lerobot_spil.language import DEFAULT_SENTENCE_MODEL
 
 PLAN_SAMPLING = ("sample", "mode")
 WINDOW_PADDINGS = ("repeat", "mask")
+LOSS_WEIGHTINGS = ("code", "pooled")
 IMAGE_SETTING = "images"
 STATE_SETTING = "state"
 
@@ -132,7 +133,11 @@ class HULCEncoderConfig(PreTrainedConfig):
     # Plan sampling at inference: "sample" from the plan proposal (code) or its "mode".
     plan_sampling: str = "sample"
 
-    # Loss terms of HULC that both policies have (defaults: SPIL's; HULCConfig sets HULC's own).
+    # Loss terms of HULC that both policies have (defaults: SPIL's; HULCConfig sets HULC's own), and how a batch's
+    # windows are weighed: "code" averages the play and the language windows' losses, (L_play + L_lang) / 2, each
+    # the mean over its own windows, as the original training step over its two datasets; "pooled" takes one mean
+    # over all windows. The contrastive term is added outside either.
+    loss_weighting: str = "code"
     kl_beta: float = 5e-4  # plan KL weight β (SPIL paper: 5e-4 D→D, 1e-4 ABC→D)
     kl_balancing_mix: float = 0.8  # α in α·KL(sg(q)‖p) + (1−α)·KL(q‖sg(p)) (code: 0.8)
     clip_beta: float = 0.01  # contrastive vision–language loss weight (SPIL run scripts: 0.01)
@@ -202,6 +207,8 @@ class HULCEncoderConfig(PreTrainedConfig):
                 f"play_batch_size and language_batch_size must be >= 0 with a sum >= 1, got {self.play_batch_size} "
                 f"and {self.language_batch_size}"
             )
+        if self.loss_weighting not in LOSS_WEIGHTINGS:
+            raise ValueError(f"`loss_weighting` must be one of {LOSS_WEIGHTINGS}, got {self.loss_weighting!r}")
         if self.window_padding not in WINDOW_PADDINGS:
             raise ValueError(f"`window_padding` must be one of {WINDOW_PADDINGS}, got {self.window_padding!r}")
         if self.plan_sampling not in PLAN_SAMPLING:
@@ -274,7 +281,8 @@ class HULCEncoderConfig(PreTrainedConfig):
                     problems.append(
                         f"{name} found no camera feature in the inputs, so it runs in CALVIN's state setting, which "
                         f"needs {key!r} ({what}, {size} values); {got}. The inputs are {inputs}: a state-setting "
-                        f"dataset holds {STATE!r} and {ENV_STATE!r}; an image-setting one holds "
+                        f"dataset (lerobot-spil-collect --no-cameras) holds {STATE!r} and {ENV_STATE!r}; an "
+                        "image-setting one holds "
                         f"{self.static_image_key!r} and {self.gripper_image_key!r}"
                     )
             if self.state_features:

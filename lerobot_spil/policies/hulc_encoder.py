@@ -17,13 +17,17 @@ keys (``static_encoder.*``, ``plan_recognition.*``…) are the same in both poli
 
 import logging
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import torch
 import torch.nn.functional as F  # noqa: N812
+from lerobot.utils.constants import OBS_IMAGES
 from torch import Tensor, nn
 from torch.distributions import Independent, OneHotCategoricalStraightThrough, kl_divergence
 
-from lerobot_spil.datasets.schema import ENV_STATE, STATE
+from lerobot_spil.datasets.schema import ACTION, ENV_STATE, NO_INSTRUCTION, STATE
+from lerobot_spil.language import OBS_LANGUAGE_EMBEDDING
 from lerobot_spil.policies.configuration_hulc_encoder import IMAGE_SETTING, HULCEncoderConfig
 from lerobot_spil.policies.layers import make_mlp
 from lerobot_spil.policies.spil.encoders import (
@@ -149,7 +153,9 @@ class HULCEncoder(nn.Module):
     """HULC's f_Φ: the perceptual encoder of the configured observation setting, the language and visual goal
     encoders, plan recognition and proposal, and the vision–language projection.
 
-    A base class: ``SPIL`` and ``HULC`` derive from it and add their action generation."""
+    A base class: ``SPIL`` and ``HULC`` derive from it and add their action generation. Besides the networks it
+    holds what both policies' losses do alike: the window masks, the goals and plans of a batch of windows, the
+    contrastive windows, and the training random stream."""
 
     def __init__(self, config: HULCEncoderConfig):
         super().__init__()
@@ -170,6 +176,11 @@ class HULCEncoder(nn.Module):
         self.plan_recognition = PlanRecognitionNetwork(config)
         self.plan_proposal = PlanProposalNetwork(config)
         self.vision_language = VisionLanguageProjection(config)
+        # Training randomness (truncation, shifts, plan samples, dropout) is drawn from a stream seeded by
+        # (rng_seed, training_forwards), both saved in the weights: a resumed run continues it exactly, however
+        # the trainer's own RNG was consumed in between (e.g. by a new DataLoader iterator).
+        self.register_buffer("rng_seed", torch.tensor(torch.initial_seed() % (2**31), dtype=torch.int64))
+        self.register_buffer("training_forwards", torch.zeros((), dtype=torch.int64))
 
     def set_dataset_stats(self, dataset_stats: dict | None, warn: bool = True) -> None:
         """Normalise the state inputs with lerobot-train's dataset statistics (``mean``/``std`` per key); the
@@ -205,25 +216,43 @@ class HULCEncoder(nn.Module):
         return next(iter(shapes.values()))
 
     def missing_input_message(self, key: str, present: list[str]) -> str:
-        """What a batch or observation without ``key`` lacks, and which observation setting needs it."""
+        """What an input without ``key`` lacks, which observation setting needs it and how to give it."""
+        return f"{self._setting_description()}; the input has no {key!r} (it has {present}): {self._setting_remedy()}"
+
+    def _setting_description(self) -> str:
         cfg = self.config
         if cfg.observation_setting == IMAGE_SETTING:
-            setting = (
-                f"the image setting (cameras {cfg.static_image_key!r} and {cfg.gripper_image_key!r}"
-                + (f", and {STATE!r}" if cfg.state_features else "")
-                + "); for lerobot-eval on CALVIN use the default --env.obs_type (camera images), not state"
+            state = f" and {STATE!r}" if cfg.state_features else ""
+            return (
+                f"this {cfg.type} policy acts in the image setting (cameras {cfg.static_image_key!r} and "
+                f"{cfg.gripper_image_key!r}{state})"
             )
-        else:
-            setting = (
-                f"CALVIN's state setting ({STATE!r} = robot_obs and {ENV_STATE!r} = scene_obs); for lerobot-eval "
-                "on CALVIN use --env.obs_type=state"
-            )
-        return f"{cfg.type} was trained for {setting}; the input has no {key!r} (it has {present})"
+        return (
+            f"this {cfg.type} policy acts in CALVIN's state setting ({STATE!r} = robot_obs and {ENV_STATE!r} = "
+            "scene_obs, no camera)"
+        )
+
+    def _setting_remedy(self) -> str:
+        if self.config.observation_setting == IMAGE_SETTING:
+            return "give it camera observations (lerobot-eval on CALVIN: --env.obs_type=pixels_agent_pos, the default)"
+        return "give it state observations (lerobot-eval on CALVIN: --env.obs_type=state)"
 
     def current_frames(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
-        """The perceptual inputs of the current step, (B, …): the last frame of (B, T, …) windows."""
+        """The perceptual inputs of the current step, (B, …): the last frame of (B, T, …) windows.
+
+        An observation of the other setting is refused here, at the first step of a rollout: one without an input
+        the policy reads, or camera images for a policy of the state setting (it would ignore them, and its
+        evaluation would then not be the state setting's)."""
+        cfg = self.config
+        if cfg.observation_setting != IMAGE_SETTING:
+            cameras = sorted(k for k in batch if k.startswith(f"{OBS_IMAGES}."))
+            if cameras:
+                raise ValueError(
+                    f"{self._setting_description()}; the observation carries camera images {cameras}: "
+                    f"{self._setting_remedy()}"
+                )
         frames = {}
-        for key in self.config.perception_keys:
+        for key in cfg.perception_keys:
             if key not in batch:
                 raise ValueError(self.missing_input_message(key, sorted(batch)))
             x = batch[key]
@@ -262,3 +291,146 @@ class HULCEncoder(nn.Module):
         frames = {key: batch[key].flatten(0, 1) for key in self.config.perception_keys}
         emb_real = self.encode_observations(frames, flat, augment=augment)
         return emb_real.new_zeros(b * t, emb_real.shape[-1]).index_copy(0, flat, emb_real).view(b, t, -1)
+
+    # ------------------------------------------------------------------------------------ training batches
+
+    @contextmanager
+    def training_rng(self) -> Iterator[None]:
+        """Run one training forward on its own random stream, seeded by (rng_seed, training_forwards, rank)."""
+        rank = torch.distributed.get_rank() if torch.distributed.is_initialized() else 0
+        seed = (int(self.rng_seed) * 1_000_003 + int(self.training_forwards) * 7_919 + rank) % (2**63)
+        self.training_forwards += 1
+        device = self.rng_seed.device
+        with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
+            torch.manual_seed(seed)
+            yield
+
+    def window_mask(self, batch: dict[str, Tensor], batch_size: int, window: int, device) -> Tensor:
+        """(B, T) real frames of each window, a prefix: inside the episode and, in training, inside a random
+        length drawn as the original's datasets draw it, L ~ U{min_window_size … frames left in the episode}
+        (at most the window)."""
+        valid = torch.ones(batch_size, window, dtype=torch.bool, device=device)
+        for key in (f"{ACTION}_is_pad", f"{STATE}_is_pad"):
+            if key in batch:
+                valid &= ~batch[key].bool()
+        if self.training and self.config.min_window_size < window:
+            available = valid.sum(1)
+            low = available.clamp(max=self.config.min_window_size)
+            lengths = low + (torch.rand(batch_size, device=device) * (available - low + 1)).long()
+            valid &= torch.arange(window, device=device) < lengths[:, None]
+        valid[:, 0] = True  # a window has at least its first frame
+        return valid
+
+    def pad_windows(self, emb: Tensor, state: Tensor, valid: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """The padding of windows shorter than T (truncated, or cut by the episode end): (embeddings, robot_obs,
+        frames that take part (B, T)).
+
+        "repeat", as the original datasets pad: the last real observation repeated (its embedding: the original
+        repeats the already augmented frame), and the padded frames take part like real ones (the targets get the
+        original's zero-motion, gripper-held padding, ``pad_after``). "mask": padded frames take no part."""
+        if self.config.window_padding != "repeat":
+            return emb, state, valid
+        t = valid.shape[1]
+        source = torch.minimum(torch.arange(t, device=valid.device), (valid.sum(1) - 1)[:, None])  # (B, T)
+        emb = emb.gather(1, source[..., None].expand(-1, -1, emb.shape[-1]))
+        state = state.gather(1, source[..., None].expand(-1, -1, state.shape[-1]))
+        return emb, state, torch.ones_like(valid)
+
+    def tasks_of(self, batch: dict, batch_size: int) -> list[str]:
+        """The instruction of each window or observation (``NO_INSTRUCTION`` for play)."""
+        tasks = batch.get("task")
+        if tasks is None:
+            raise ValueError(
+                f"{self.config.type} needs batch['task'] (the instruction, or {NO_INSTRUCTION!r} for play); the batch "
+                f"has keys {sorted(batch)}"
+            )
+        tasks = [tasks] * batch_size if isinstance(tasks, str) else list(tasks)
+        if len(tasks) != batch_size:
+            raise ValueError(f"batch['task'] has {len(tasks)} entries for a batch of {batch_size}")
+        return tasks
+
+    def sentence_embeddings(self, batch: dict) -> Tensor:
+        """The instructions' sentence embeddings, written by the preprocessor's language step."""
+        if OBS_LANGUAGE_EMBEDDING not in batch:
+            raise ValueError(
+                f"batch has no {OBS_LANGUAGE_EMBEDDING!r}: run the {self.config.type} preprocessor (its "
+                "'spil_language_embedding' step embeds batch['task']), e.g. via lerobot's make_pre_post_processors"
+            )
+        return batch[OBS_LANGUAGE_EMBEDDING]
+
+    def latent_goals(
+        self, emb: Tensor, valid: Tensor, is_lang: Tensor, sentence: Tensor | None
+    ) -> tuple[Tensor, Tensor | None]:
+        """(goal (B, latent_goal_dim), language goals of the language windows or None): the instruction for
+        language windows, the window's last real frame (``valid`` is a prefix) for play windows."""
+        last = valid.sum(1) - 1
+        goal = emb.new_zeros(len(emb), self.config.latent_goal_dim)
+        lang_goal = None
+        if sentence is not None and bool(is_lang.any()):
+            lang_goal = self.language_goal_encoder(sentence[is_lang].to(emb.dtype))
+            goal = goal.index_put((is_lang.nonzero().squeeze(1),), lang_goal)
+        if bool((~is_lang).any()):
+            play = (~is_lang).nonzero().squeeze(1)
+            goal = goal.index_put((play,), self.visual_goal_encoder(emb[play, last[play]]))
+        return goal, lang_goal
+
+    def latent_plans(self, emb: Tensor, frames: Tensor, goal: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """(plan (B, categoricals·classes), plan recognition logits, plan proposal logits, plan recognition's
+        sequence feature (B, F)).
+
+        The plan comes from plan recognition over the window's ``frames``: sampled straight-through in training,
+        its mode in evaluation (so evaluation losses are deterministic); :meth:`plan_kl` pulls plan proposal
+        (first frame + goal) towards it."""
+        cfg = self.config
+        rec_logits, seq_feat = self.plan_recognition(emb, frames)
+        prop_logits = self.plan_proposal(emb[:, 0], goal)
+        recognition = plan_distribution(rec_logits, cfg.plan_categoricals, cfg.plan_classes)
+        plan = recognition.rsample() if self.training else plan_mode(recognition, cfg.plan_classes)
+        return plan.flatten(1), rec_logits, prop_logits, seq_feat
+
+    def plan_kl(self, rec_logits: Tensor, prop_logits: Tensor, rows=slice(None)) -> Tensor:
+        """HULC's balanced plan KL between recognition and proposal, mean over the windows ``rows``."""
+        cfg = self.config
+        return balanced_kl(
+            plan_distribution(rec_logits[rows], cfg.plan_categoricals, cfg.plan_classes),
+            plan_distribution(prop_logits[rows], cfg.plan_categoricals, cfg.plan_classes),
+            cfg.kl_balancing_mix,
+        )
+
+    def loss_groups(self, is_lang: Tensor) -> dict[str, Tensor | slice]:
+        """The groups of windows whose losses are averaged (``loss_weighting``): "code": the play and the language
+        windows (those present), "pooled": all windows as one group."""
+        if self.config.loss_weighting != "code":
+            return {"all": slice(None)}
+        groups = {"play": (~is_lang).nonzero().squeeze(1), "lang": is_lang.nonzero().squeeze(1)}
+        return {name: rows for name, rows in groups.items() if len(rows)}
+
+    def propose_plan(self, emb: Tensor, goal: Tensor) -> Tensor:
+        """Inference: a plan (B, categoricals·classes) from plan proposal, sampled or its mode (``plan_sampling``)."""
+        cfg = self.config
+        proposal = plan_distribution(self.plan_proposal(emb, goal), cfg.plan_categoricals, cfg.plan_classes)
+        plan = proposal.sample() if cfg.plan_sampling == "sample" else plan_mode(proposal, cfg.plan_classes)
+        return plan.flatten(1).to(emb.dtype)
+
+    def clip_windows(self, batch: dict, is_lang: Tensor, batch_size: int, window: int) -> Tensor:
+        """Which language windows (a mask over them) join the contrastive loss: with ``clip_last_windows`` = N,
+        those starting among the last N starts of their episode, i.e. holding ≤ min_window_size + N − 1 real
+        frames (the rest of the window is padding past the episode end)."""
+        n = self.config.clip_last_windows
+        if n == 0:
+            return torch.ones(int(is_lang.sum()), dtype=torch.bool, device=is_lang.device)
+        pad = batch.get(f"{ACTION}_is_pad")
+        real = torch.full((batch_size,), window, device=is_lang.device) if pad is None else (~pad.bool()).sum(1)
+        return (real <= self.config.min_window_size + n - 1)[is_lang]
+
+    def language_only_modules(self) -> list[nn.Module]:
+        """Modules that only language windows train."""
+        return [self.language_goal_encoder, self.vision_language]
+
+    def unused_parameters(self, has_language: bool, all_language: bool) -> Tensor | float:
+        """0 · (sum of the parameters this batch did not use), to add to the loss: DDP's reducer then sees every
+        parameter on every rank (batches without language windows, or without play windows)."""
+        unused = list(self.language_only_modules()) if not has_language else []
+        if all_language:
+            unused.append(self.visual_goal_encoder)
+        return 0.0 * sum(p.sum() for m in unused for p in m.parameters()) if unused else 0.0

@@ -9,7 +9,6 @@ from lerobot_spil.policies.configuration_hulc_encoder import HULCEncoderConfig, 
 
 SELECTOR_RNN_TYPES = ("rnn", "gru", "lstm")
 SKILL_REGULARIZERS = ("nll", "kl")
-LOSS_WEIGHTINGS = ("code", "pooled")
 
 __all__ = ["SPILAdamConfig", "SPILConfig"]
 
@@ -38,7 +37,7 @@ class SPILConfig(HULCEncoderConfig):
         skill_horizon / latent_dim: N_h and N_z. ``None`` takes them from the prior; a value that differs from
             the prior's is an error (the N_h ablation needs a prior trained with that N_h).
         action_frame: the frame skills live in; must equal the prior's ("tcp" as the original code).
-        loss_weighting: "code" averages the play and the language windows' losses, (L_play + L_lang) / 2, with
+        loss_weighting (shared): "code" averages the play and the language windows' losses, (L_play + L_lang) / 2, with
             the γ1, γ2 terms inside L_lang and the categorical term at the code's scale (mean over the 3 classes
             of q·log(q/p), q clipped at 1e-3); the contrastive term is added outside the average. "pooled": one
             mean over all windows, γ1·L_skill + γ2·KL(q‖p) added on top, so that against the action loss γ1
@@ -66,8 +65,7 @@ class SPILConfig(HULCEncoderConfig):
     language_encoder_hidden_dim: int = 2048  # f_ω's own language embedding MLP (384→2048→2048→256)
     language_encoder_dim: int = 256
 
-    # Loss: eq. 4 + HULC terms, and how they are weighed: "code" (L_play + L_lang) / 2 or "pooled" (see Args).
-    loss_weighting: str = "code"
+    # Loss: eq. 4 + HULC terms, weighed by the shared loss_weighting (see Args).
     # Ablation "w/o base skills" (Table I): no f_ω, no base-skill and categorical regularisers.
     use_base_skills: bool = True
     gamma_1: float = 5e-3  # γ1, base-skill regulariser (paper and code: 5e-3; ablation 1e-2)
@@ -106,7 +104,6 @@ class SPILConfig(HULCEncoderConfig):
         choices = {
             "selector_rnn_type": (self.selector_rnn_type, SELECTOR_RNN_TYPES),
             "skill_regularizer": (self.skill_regularizer, SKILL_REGULARIZERS),
-            "loss_weighting": (self.loss_weighting, LOSS_WEIGHTINGS),
             "action_frame": (self.action_frame, ("tcp", "world")),
         }
         for name, (value, allowed) in choices.items():

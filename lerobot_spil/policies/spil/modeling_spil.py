@@ -38,17 +38,7 @@ from lerobot_spil.action_frames import frame_to_world, world_to_frame
 from lerobot_spil.datasets.sampler import BatchRecipe, register_batch_recipe
 from lerobot_spil.datasets.schema import NO_INSTRUCTION, STATE
 from lerobot_spil.language import OBS_LANGUAGE_EMBEDDING
-from lerobot_spil.policies.hulc_encoder import (  # noqa: F401  (GoalEncoder, PlanRecognitionNetwork: the shared f_Φ parts)
-    GoalEncoder,
-    HULCEncoder,
-    PlanProposalNetwork,
-    PlanRecognitionNetwork,
-    VisionLanguageProjection,
-)
-from lerobot_spil.policies.hulc_encoder import balanced_kl as _balanced_kl
-from lerobot_spil.policies.hulc_encoder import masked_mean as _masked_mean
-from lerobot_spil.policies.hulc_encoder import plan_distribution as _plan_distribution
-from lerobot_spil.policies.hulc_encoder import plan_mode as _mode
+from lerobot_spil.policies.hulc_encoder import HULCEncoder, masked_mean, plan_distribution, plan_mode
 from lerobot_spil.policies.layers import make_mlp, make_rnn
 from lerobot_spil.policies.rollout_state import RolloutState
 from lerobot_spil.policies.skill_prior.configuration_skill_prior import SkillPriorConfig
@@ -354,114 +344,36 @@ class SPILPolicy(PreTrainedPolicy):
     def skill_horizon(self) -> int:
         return self.prior_config.skill_horizon
 
-    def _window_mask(self, batch: dict[str, Tensor], batch_size: int, window: int, device) -> Tensor:
-        """(B, T) real frames of each window, a prefix: inside the episode and, in training, inside a random
-        length drawn as the original's datasets draw it, L ~ U{min_window_size … frames left in the episode}
-        (at most the window)."""
-        valid = torch.ones(batch_size, window, dtype=torch.bool, device=device)
-        for key in (f"{ACTION}_is_pad", f"{STATE}_is_pad"):
-            if key in batch:
-                valid &= ~batch[key].bool()
-        if self.training and self.config.min_window_size < window:
-            available = valid.sum(1)
-            low = available.clamp(max=self.config.min_window_size)
-            lengths = low + (torch.rand(batch_size, device=device) * (available - low + 1)).long()
-            valid &= torch.arange(window, device=device) < lengths[:, None]
-        valid[:, 0] = True  # a window has at least its first frame
-        return valid
-
-    def _tasks_of(self, batch: dict, batch_size: int) -> list[str]:
-        tasks = batch.get("task")
-        if tasks is None:
-            raise ValueError(
-                f"spil needs batch['task'] (the instruction, or {NO_INSTRUCTION!r} for play); the batch has "
-                f"keys {sorted(batch)}"
-            )
-        tasks = [tasks] * batch_size if isinstance(tasks, str) else list(tasks)
-        if len(tasks) != batch_size:
-            raise ValueError(f"batch['task'] has {len(tasks)} entries for a batch of {batch_size}")
-        return tasks
-
-    def _sentence_embeddings(self, batch: dict) -> Tensor:
-        if OBS_LANGUAGE_EMBEDDING not in batch:
-            raise ValueError(
-                f"batch has no {OBS_LANGUAGE_EMBEDDING!r}: run the spil preprocessor (its "
-                "'spil_language_embedding' step embeds batch['task']), e.g. via lerobot's make_pre_post_processors"
-            )
-        return batch[OBS_LANGUAGE_EMBEDDING]
-
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         """Loss of one batch of windows (eq. 4 + plan KL + contrastive loss); the batch is not modified."""
         if not self.training:
             return self._loss(batch)
-        self._check_batch_recipe(batch)
-        rank = torch.distributed.get_rank() if torch.distributed.is_initialized() else 0
-        seed = (int(self.model.rng_seed) * 1_000_003 + int(self.model.training_forwards) * 7_919 + rank) % (2**63)
-        self.model.training_forwards += 1
-        device = self.model.rng_seed.device
-        with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
-            torch.manual_seed(seed)
+        if self._batch_recipe is not None:
+            self._batch_recipe.check_batch(self.model.tasks_of(batch, batch[ACTION].shape[0]))
+        with self.model.training_rng():
             return self._loss(batch)
-
-    def _check_batch_recipe(self, batch: dict) -> None:
-        """Under lerobot-train's recipe sampler, a batch must hold exactly the configured play and language
-        windows: another --batch_size would mix blocks."""
-        recipe = self._batch_recipe
-        if recipe is None or recipe.sampler is None:
-            return
-        size = batch[ACTION].shape[0]
-        n_lang = sum(task != NO_INSTRUCTION for task in self._tasks_of(batch, size))
-        if (size - n_lang, n_lang) != (self.config.play_batch_size, self.config.language_batch_size):
-            raise ValueError(
-                f"a training batch holds {size - n_lang} play and {n_lang} language windows, but play_batch_size="
-                f"{self.config.play_batch_size} and language_batch_size={self.config.language_batch_size}: run "
-                f"lerobot-train with --batch_size={self.config.play_batch_size + self.config.language_batch_size}"
-            )
 
     def _loss(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         cfg, model, n_h = self.config, self.model, self.skill_horizon
         b, t = model.window_shape(batch)
         device = batch[ACTION].device
-        valid = self._window_mask(batch, b, t, device)
-        tasks = self._tasks_of(batch, b)
+        valid = model.window_mask(batch, b, t, device)
+        tasks = model.tasks_of(batch, b)
         is_lang = torch.tensor([task != NO_INSTRUCTION for task in tasks], device=device)
 
         # f_Φ: perceptual embeddings of the real frames only (padding and truncated tails are never encoded).
         emb = model.encode_windows(batch, valid, augment=self.training)
 
-        # Padding of windows shorter than T (truncated, or cut by the episode end). "repeat", as the original:
-        # the last real observation repeated (its embedding: the original repeats the already augmented frame),
-        # and the padded frames are trained on like real ones; the zero-motion, gripper-held targets follow
-        # below. "mask": padded frames take no part in the loss, the plan recognition or the skill terms.
+        # Padding of windows shorter than T (``window_padding``: "repeat" as the original, or "mask").
         lengths = valid.sum(1)
-        state = batch[STATE]
-        if cfg.window_padding == "repeat":
-            source = torch.minimum(torch.arange(t, device=device), (lengths - 1)[:, None])  # (B, T)
-            emb = emb.gather(1, source[..., None].expand(-1, -1, emb.shape[-1]))
-            state = state.gather(1, source[..., None].expand(-1, -1, state.shape[-1]))
-            frames = torch.ones_like(valid)
-        else:
-            frames = valid
+        emb, state, frames = model.pad_windows(emb, batch[STATE], valid)
 
-        # Goals: the instruction (language windows) or the window's last real frame (play windows).
-        last = lengths - 1
-        goal = emb.new_zeros(b, cfg.latent_goal_dim)
-        sentence = self._sentence_embeddings(batch) if bool(is_lang.any()) else None
-        lang_goal = None
-        if sentence is not None:
-            lang_goal = model.language_goal_encoder(sentence[is_lang].to(emb.dtype))
-            goal = goal.index_put((is_lang.nonzero().squeeze(1),), lang_goal)
-        if bool((~is_lang).any()):
-            play = (~is_lang).nonzero().squeeze(1)
-            goal = goal.index_put((play,), model.visual_goal_encoder(emb[play, last[play]]))
-
-        # Plans: recognition over the window (sampled, straight-through) and proposal from first frame + goal.
-        rec_logits, seq_feat = model.plan_recognition(emb, frames)
-        prop_logits = model.plan_proposal(emb[:, 0], goal)
-        recognition = _plan_distribution(rec_logits, cfg.plan_categoricals, cfg.plan_classes)
-        # Training samples the plan (straight-through); evaluation losses use its mode, so they are deterministic.
-        plan = recognition.rsample() if self.training else _mode(recognition, cfg.plan_classes)
-        plan = plan.flatten(1)
+        # Goals: the instruction (language windows) or the window's last real frame (play windows). Plans:
+        # recognition over the window (sampled straight-through in training, its mode in evaluation), and
+        # proposal from the first frame and the goal.
+        sentence = model.sentence_embeddings(batch) if bool(is_lang.any()) else None
+        goal, lang_goal = model.latent_goals(emb, valid, is_lang, sentence)
+        plan, rec_logits, prop_logits, seq_feat = model.latent_plans(emb, frames, goal)
 
         # f_λ: one skill embedding per N_h frames (n + 1 = ceil(T / N_h) skills), decoded by the frozen f_θ.
         starts = torch.arange(0, t, n_h, device=device)
@@ -485,27 +397,18 @@ class SPILPolicy(PreTrainedPolicy):
         gripper_error = (1 - pred[..., 6] * target[..., 6]).clamp_min(0.0)
 
         def reconstruction_and_kl(rows) -> tuple[Tensor, Tensor, Tensor]:
-            kl = _balanced_kl(
-                _plan_distribution(rec_logits[rows], cfg.plan_categoricals, cfg.plan_classes),
-                _plan_distribution(prop_logits[rows], cfg.plan_categoricals, cfg.plan_classes),
-                cfg.kl_balancing_mix,
-            )  # fmt: skip
-            return _masked_mean(pose_error[rows], frames[rows]), _masked_mean(gripper_error[rows], frames[rows]), kl
+            return (masked_mean(pose_error[rows], frames[rows]), masked_mean(gripper_error[rows], frames[rows]),
+                    model.plan_kl(rec_logits, prop_logits, rows))  # fmt: skip
 
         pose_loss, gripper_loss, plan_kl = reconstruction_and_kl(slice(None))
         action_loss = cfg.pose_loss_weight * pose_loss + cfg.gripper_loss_weight * gripper_loss
         lang = is_lang.nonzero().squeeze(1)
-        play = (~is_lang).nonzero().squeeze(1)
-        if cfg.loss_weighting == "code":
-            # The original's training step: (L_play + L_lang) / 2, each the mean over its own windows, and the γ
-            # terms below inside L_lang (so they weigh half as much against the action loss as in one pooled mean).
-            parts = {}
-            for name, rows in (("play", play), ("lang", lang)):
-                if len(rows):
-                    pose, grip, kl = reconstruction_and_kl(rows)
-                    parts[name] = cfg.pose_loss_weight * pose + cfg.gripper_loss_weight * grip + cfg.kl_beta * kl
-        else:
-            parts = {"all": action_loss + cfg.kl_beta * plan_kl}
+        # "code": the original's training step, (L_play + L_lang) / 2, each the mean over its own windows, and the
+        # γ terms below inside L_lang (so they weigh half as much against the action loss as in one pooled mean).
+        parts = {}
+        for name, rows in model.loss_groups(is_lang).items():
+            pose, grip, kl = reconstruction_and_kl(rows)
+            parts[name] = cfg.pose_loss_weight * pose + cfg.gripper_loss_weight * grip + cfg.kl_beta * kl
         logs = {"action_loss": action_loss.item(), "pose_loss": pose_loss.item(), "gripper_loss": gripper_loss.item(),
                 "plan_kl": plan_kl.item(), "lang_share": len(lang) / b, "clip_windows": 0}  # fmt: skip
 
@@ -513,7 +416,7 @@ class SPILPolicy(PreTrainedPolicy):
         if lang_goal is not None:
             # HULC's contrastive vision–language loss on the language windows (by default the last ones of each
             # language episode only, as the code's aux_lang_loss_window); outside the average, as in the code.
-            for_clip = self._clip_windows(batch, is_lang, b, t)
+            for_clip = model.clip_windows(batch, is_lang, b, t)
             clip_loss = model.vision_language(seq_feat[is_lang][for_clip], lang_goal[for_clip])
             clip_term = cfg.clip_beta * clip_loss
             logs["clip_loss"], logs["clip_windows"] = clip_loss.item(), int(for_clip.sum())
@@ -530,26 +433,10 @@ class SPILPolicy(PreTrainedPolicy):
         if clip_term is not None:
             loss = loss + clip_term
 
-        # Parameters this batch did not use still join the graph with zero gradient, so that DDP's reducer sees
-        # every parameter on every rank (batches without language windows, or without play windows).
-        unused = list(model.language_only_modules()) if lang_goal is None else []
-        if bool(is_lang.all()):
-            unused.append(model.visual_goal_encoder)
-        if unused:
-            loss = loss + 0.0 * sum(p.sum() for m in unused for p in m.parameters())
+        # Parameters this batch did not use still join the graph with zero gradient (DDP).
+        loss = loss + model.unused_parameters(lang_goal is not None, bool(is_lang.all()))
         logs["loss"] = loss.item()
         return loss, logs
-
-    def _clip_windows(self, batch: dict, is_lang: Tensor, batch_size: int, window: int) -> Tensor:
-        """Which language windows (a mask over them) join the contrastive loss: with ``clip_last_windows`` = N,
-        those starting among the last N starts of their episode, i.e. holding ≤ min_window_size + N − 1 real
-        frames (the rest of the window is padding past the episode end)."""
-        n = self.config.clip_last_windows
-        if n == 0:
-            return torch.ones(int(is_lang.sum()), dtype=torch.bool, device=is_lang.device)
-        pad = batch.get(f"{ACTION}_is_pad")
-        real = torch.full((batch_size,), window, device=is_lang.device) if pad is None else (~pad.bool()).sum(1)
-        return (real <= self.config.min_window_size + n - 1)[is_lang]
 
     def _base_skill_terms(
         self, skill_emb: Tensor, sentence: Tensor, z_mu: Tensor, z_scale: Tensor | None, z: Tensor, skill_valid: Tensor
@@ -567,7 +454,7 @@ class SPILPolicy(PreTrainedPolicy):
         else:
             # Base skill regulariser, paper form: D_KL(q_Φ,λ(z|x,c) ‖ p_κ(z|y=k)), summed over latent dims.
             per_skill = kl_divergence(Normal(z_mu.unsqueeze(-2), z_scale.unsqueeze(-2)), prior).sum(-1)
-        skill_loss = _masked_mean((q * per_skill).sum(-1), skill_valid)
+        skill_loss = masked_mean((q * per_skill).sum(-1), skill_valid)
         # Categorical regulariser D_KL(q_ω(y|c) ‖ p(y)). The code's scale ("code" weighting): the mean over the 3
         # classes of q·log(q/p) with q clipped at 1e-3, i.e. about a third of the KL.
         log_p = torch.tensor(self.config.base_skill_prior, device=q.device, dtype=q.dtype).log()
@@ -576,7 +463,7 @@ class SPILPolicy(PreTrainedPolicy):
             per_skill_cat = (q_clipped * (q_clipped.log() - log_p)).mean(-1)
         else:
             per_skill_cat = (q * (log_q - log_p)).sum(-1)
-        cat_loss = _masked_mean(per_skill_cat, skill_valid)
+        cat_loss = masked_mean(per_skill_cat, skill_valid)
         return skill_loss, cat_loss
 
     # --------------------------------------------------------------------------------------------- inference
@@ -605,7 +492,7 @@ class SPILPolicy(PreTrainedPolicy):
         due = (age < 0) | (age >= cfg.replan_every)
         if due.any():
             replan = idx[due]
-            sentences = self._sentence_embeddings(batch)
+            sentences = self.model.sentence_embeddings(batch)
             no_goal = replan[~rollout.holds("goal", replan)]
             if len(no_goal):  # the latent goal depends on the instruction only: once per instruction and sub-env
                 own = sentences.index_select(0, torch.from_numpy(no_goal).to(sentences.device)).to(emb.dtype)
@@ -616,8 +503,8 @@ class SPILPolicy(PreTrainedPolicy):
             rollout.check_finite(
                 logits, "plan proposal logits", replan, self.name, lambda: self._inputs_of(batch, replan)
             )
-            proposal = _plan_distribution(logits, cfg.plan_categoricals, cfg.plan_classes)
-            plan = proposal.sample() if cfg.plan_sampling == "sample" else _mode(proposal, cfg.plan_classes)
+            proposal = plan_distribution(logits, cfg.plan_categoricals, cfg.plan_classes)
+            plan = proposal.sample() if cfg.plan_sampling == "sample" else plan_mode(proposal, cfg.plan_classes)
             goal_plan = torch.cat([goal, plan.flatten(1).to(emb.dtype)], dim=-1)
             constant = selector.plan_constant(goal_plan) if selector.fast_step else goal_plan
             rollout.put("plan_constant", constant, replan)
@@ -647,7 +534,7 @@ class SPILPolicy(PreTrainedPolicy):
 
     def _begin_step(self, batch: dict) -> None:
         """Read the sub-envs' instructions; reset the state of those whose instruction changed."""
-        tasks = self._tasks_of(batch, batch[STATE].shape[0])
+        tasks = self.model.tasks_of(batch, batch[STATE].shape[0])
         if NO_INSTRUCTION in tasks:
             raise ValueError(
                 f"spil acts on language instructions; got task {NO_INSTRUCTION!r} (play, no instruction) at inference"
