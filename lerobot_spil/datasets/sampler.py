@@ -72,6 +72,7 @@ class BatchRecipe:
     to_index: np.ndarray
     is_language: np.ndarray
     sampler: object | None = field(default=None, repr=False)
+    warned: bool = field(default=False, repr=False)  # the policy warned that no sampler was built for it
 
     @classmethod
     def for_dataset(cls, meta, policy: str, play: int | None, language: int) -> "BatchRecipe":

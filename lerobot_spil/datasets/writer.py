@@ -68,6 +68,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
+from lerobot.configs.video import RGBEncoderConfig
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.datasets.utils import create_lerobot_dataset_card
 
@@ -91,6 +92,15 @@ COMMITTED_DIRS = ("data", "videos", "meta/episodes")
 SNAPSHOT_FILES = ("meta/info.json", "meta/stats.json", "meta/tasks.parquet")
 TEMP_IMAGES_DIR = "images"  # LeRobot's staging folder of the open episode's frames
 PARALLEL_ENCODING_MIN_FRAMES = 300  # 10 s at 30 fps: below, encoding both cameras in-process is faster
+
+
+def default_rgb_encoder() -> RGBEncoderConfig:
+    """The cameras' video encoding (collector and converter): H.264 with full-resolution chroma (4:4:4) at CRF 10,
+    LeRobot's GOP of 2 frames. Training frames then stay close to the raw renders evaluation feeds the policy
+    (mean PSNR ~44 dB static, ~43 dB gripper). LeRobot's default (AV1, 4:2:0, CRF 30) gives ~33 and ~30 dB: 4:2:0
+    halves the colour resolution, which caps both cameras near 33 dB at any quality. Measured, with the disk and
+    speed cost, by benchmarks/bench_frame_fidelity.py."""
+    return RGBEncoderConfig(vcodec="h264", pix_fmt="yuv444p", crf=10)
 
 
 class DatasetWriteInterrupted(KeyboardInterrupt):
@@ -184,13 +194,23 @@ def _write_json_atomic(path: Path, obj) -> None:
     os.replace(tmp, path)
 
 
+def _stored_rgb_encoder(root: Path) -> RGBEncoderConfig | None:
+    """The video encoding recorded in ``root``'s meta/info.json (None: no dataset or no video yet)."""
+    info_file = root / "meta" / "info.json"
+    if not info_file.is_file():
+        return None
+    feature = json.loads(info_file.read_text(encoding="utf-8"))["features"].get(schema.STATIC_IMAGE, {})
+    video = feature.get("info")
+    return RGBEncoderConfig.from_video_info(video) if feature.get("dtype") == "video" and video else None
+
+
 class SpilDatasetWriter:
     """Creates or resumes a dataset in the project schema and writes play and language episodes to it.
 
     Args:
         repo_id: dataset id, e.g. ``"local/calvin_dd"`` or ``"user/calvin_dd"`` (for the Hub).
         root: local folder of the dataset. Must not exist unless ``resume=True``.
-        use_videos: cameras as MP4 (LeRobot's default codec) when True, as PNG inside parquet when False.
+        use_videos: cameras as MP4 (``rgb_encoder``) when True, as PNG inside parquet when False.
         resume: reopen an existing dataset (rolled back to its last checkpoint if a run was killed hard);
             a missing ``root`` is created.
         robot_type: stored in ``meta/info.json``.
@@ -201,7 +221,9 @@ class SpilDatasetWriter:
         on_interrupt: ``"drop"`` discards the open episode on an interruption; ``"save"`` keeps an open
             play episode's frames so far (a language episode is always dropped: it must match its source range).
         image_writer_threads: LeRobot's asynchronous image writer threads (0 = write in the caller's thread).
-        video_backend, batch_encoding_size, rgb_encoder, data_files_size_in_mb, video_files_size_in_mb:
+        rgb_encoder: the cameras' video encoding; None: :func:`default_rgb_encoder`, or on resume the encoding
+            the dataset's videos were written with.
+        video_backend, batch_encoding_size, data_files_size_in_mb, video_files_size_in_mb:
             passed to ``LeRobotDataset.create``/``resume``.
         parallel_encoding: encode the two cameras of an episode in two processes (LeRobot's process pool).
             None (default): only for episodes of at least ``PARALLEL_ENCODING_MIN_FRAMES`` frames: the pool
@@ -242,6 +264,10 @@ class SpilDatasetWriter:
         self.checkpoint_every_s = checkpoint_every_s
         self.on_interrupt = on_interrupt
         self.parallel_encoding = parallel_encoding
+        if use_videos and rgb_encoder is None:
+            # A resumed dataset keeps the encoding its videos were written with (episodes are appended to them).
+            rgb_encoder = _stored_rgb_encoder(self.root) if resume else None
+            rgb_encoder = default_rgb_encoder() if rgb_encoder is None else rgb_encoder
         self._open_kwargs = dict(
             video_backend=video_backend,
             batch_encoding_size=batch_encoding_size,

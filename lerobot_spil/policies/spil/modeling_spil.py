@@ -529,7 +529,16 @@ class SPILPolicy(PreTrainedPolicy):
         """Under lerobot-train's recipe sampler, a batch must hold exactly the configured play and language
         windows: another --batch_size would mix blocks."""
         recipe = self._batch_recipe
-        if recipe is None or recipe.sampler is None:
+        if recipe is None:
+            return
+        if recipe.sampler is None:
+            if not recipe.warned:
+                recipe.warned = True
+                logger.warning(
+                    "spil: training batches do not come from the play/language sampler (a streaming dataset, or a "
+                    "loop other than lerobot-train's): they are not Algorithm 2's fixed %d + %d windows",
+                    self.config.play_batch_size, self.config.language_batch_size,
+                )  # fmt: skip
             return
         size = batch[ACTION].shape[0]
         n_lang = sum(task != NO_INSTRUCTION for task in self._tasks_of(batch, size))
