@@ -210,7 +210,9 @@ def test_window_longer_than_the_data_is_refused():
     config.input_features, config.output_features = features()
     with pytest.raises(ValueError, match=r"skill_horizon=5.*longer than every episode.*local/tiny.*longest: 4"):
         SkillPriorPolicy(config, dataset_meta=meta)
-    SkillPriorPolicy(config, dataset_meta=SimpleNamespace(repo_id="local/ok", episodes={"length": [3, 40]}))
+    episodes = {"length": [3, 40], "dataset_from_index": [0, 3], "dataset_to_index": [3, 43],
+                "tasks": [["<play: no instruction>"]] * 2}  # fmt: skip
+    SkillPriorPolicy(config, dataset_meta=SimpleNamespace(repo_id="local/ok", root="data/ok", episodes=episodes))
 
 
 def test_batch_with_the_wrong_window_is_refused():
