@@ -42,6 +42,7 @@ SETTINGS = {
     "h264-444-crf18": dict(vcodec="h264", pix_fmt="yuv444p", crf=18),
     "h264-444-crf14": dict(vcodec="h264", pix_fmt="yuv444p", crf=14),
     "h264-444-crf10": dict(vcodec="h264", pix_fmt="yuv444p", crf=10),
+    "h264-444-crf10-fastdecode": dict(vcodec="h264", pix_fmt="yuv444p", crf=10, fast_decode=1),  # tune=fastdecode
     "h264-444-crf0": dict(vcodec="h264", pix_fmt="yuv444p", crf=0),
     "png": None,
 }  # every video setting keeps LeRobot's GOP of 2 frames (fast random access); h264 = libx264, preset medium
@@ -125,6 +126,7 @@ def main() -> None:
     p.add_argument("--video-backend", default=None, help="decoder: torchcodec or pyav (default: LeRobot's choice)")
     p.add_argument("--window", type=int, default=32, help="frames per training window read (SPIL: 32)")
     p.add_argument("--windows", type=int, default=40, help="random training windows read per setting")
+    p.add_argument("--repeats", type=int, default=1, help="runs per setting; speeds are the best run (shared CPUs)")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args()
     names = [s.strip() for s in args.settings.split(",") if s.strip()]
@@ -136,19 +138,24 @@ def main() -> None:
     frames = render_play(args.frames, args.static_size, args.gripper_size, args.seed)
     print(f"rendered {len(frames)} frames in {time.perf_counter() - t:.1f} s; torch threads {torch.get_num_threads()}, "
           f"{os.cpu_count()} CPUs; default = {default_rgb_encoder()}")  # fmt: skip
-    rows = []
-    for name in names:
-        tmp = Path(tempfile.mkdtemp(prefix="bench_fidelity_"))
-        try:
-            rows.append(measure(name, SETTINGS.get(name), frames, args.episode_frames, tmp / "ds", args.video_backend,
-                                args.window, args.windows))  # fmt: skip
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
-        r = rows[-1]
-        print(f"  {name}: static {r['static'][0]:.1f} dB, gripper {r['gripper'][0]:.1f} dB", flush=True)
+    rows: dict[str, dict] = {}
+    for repeat in range(args.repeats):  # settings in turn, so that a change of machine load hits them alike
+        for name in names:
+            tmp = Path(tempfile.mkdtemp(prefix="bench_fidelity_"))
+            try:
+                r = measure(name, SETTINGS.get(name), frames, args.episode_frames, tmp / "ds", args.video_backend,
+                            args.window, args.windows)  # fmt: skip
+            finally:
+                shutil.rmtree(tmp, ignore_errors=True)
+            best = rows.setdefault(name, r)  # PSNR and sizes are deterministic; rates: the best of the repeats
+            for key in ("write_fps", "read_fps", "windows_per_s"):
+                best[key] = max(best[key], r[key])
+            print(f"  {name} (run {repeat + 1}): static {r['static'][0]:.1f} dB, gripper {r['gripper'][0]:.1f} dB, "
+                  f"write {r['write_fps']:.0f} frames/s", flush=True)  # fmt: skip
+    rows = list(rows.values())
 
     print(f"\n{args.frames} frames of scene-D play, static {args.static_size}² and gripper {args.gripper_size}² cameras "
-          "(PSNR: mean / min over frames, 99 = identical)")  # fmt: skip
+          f"(PSNR: mean / min over frames, 99 = identical; speeds: best of {args.repeats})")  # fmt: skip
     print(f"| setting | static PSNR dB | gripper PSNR dB | bytes/frame | write frames/s | read frames/s | "
           f"{args.window}-frame windows/s | decoder |")
     print("|---|---:|---:|---:|---:|---:|---:|---|")

@@ -121,7 +121,8 @@ class BatchRecipe:
         )
 
     def matches(self, from_index: Sequence[int], to_index: Sequence[int]) -> bool:
-        return np.array_equal(np.asarray(from_index), self.from_index) and np.array_equal(np.asarray(to_index), self.to_index)
+        same = np.array_equal(np.asarray(from_index), self.from_index)
+        return same and np.array_equal(np.asarray(to_index), self.to_index)
 
 
 class PlayLanguageSampler:
@@ -130,15 +131,17 @@ class PlayLanguageSampler:
     Each kind is its own LeRobot ``EpisodeAwareSampler`` (same frame selection: ``drop_n_last_frames`` etc.),
     read as one endless stream: a stream reshuffles when it is used up, independently of the other. An epoch
     is enough blocks for every start of both kinds to be drawn at least once (the other stream is cycled, as
-    the original's combined loader cycles its shorter dataset); the state (``epoch``, ``start_index``) and its semantics are EpisodeAwareSampler's, and
-    the order is a pure function of (seed, epoch, position), so lerobot-train's sample-exact resume and its
-    DDP sharding of whole batches work unchanged.
+    the original's combined loader cycles its shorter dataset). The state (``epoch``, ``start_index``) and
+    its semantics are EpisodeAwareSampler's, and the order is a pure function of (seed, epoch, position), so
+    lerobot-train's sample-exact resume and its DDP sharding of whole batches work unchanged.
     """
 
     def __init__(self, play: EpisodeAwareSampler | None, language: EpisodeAwareSampler | None,
                  play_per_batch: int, language_per_batch: int):  # fmt: skip
         if play_per_batch < 0 or language_per_batch < 0 or play_per_batch + language_per_batch == 0:
-            raise ValueError(f"windows per batch must be >= 0 and not both 0, got {play_per_batch} + {language_per_batch}")
+            raise ValueError(
+                f"windows per batch must be >= 0 and not both 0, got {play_per_batch} + {language_per_batch}"
+            )
         self.streams = [(s, n) for s, n in ((play, play_per_batch), (language, language_per_batch)) if n]
         if any(s is None for s, _ in self.streams):
             raise ValueError("a sampler is needed for every kind drawn (play or language)")
