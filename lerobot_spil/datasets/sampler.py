@@ -72,6 +72,7 @@ class BatchRecipe:
     to_index: np.ndarray
     is_language: np.ndarray
     sampler: object | None = field(default=None, repr=False)
+    warned: bool = field(default=False, repr=False)  # the policy warned that no sampler was built for it
 
     @classmethod
     def for_dataset(cls, meta, policy: str, play: int | None, language: int) -> "BatchRecipe":
@@ -90,7 +91,16 @@ class BatchRecipe:
     def check_batch(self, tasks: Sequence[str]) -> None:
         """Under lerobot-train's recipe sampler, a training batch (its windows' ``task``) must hold exactly the
         configured play and language windows: another --batch_size would mix blocks."""
-        if self.sampler is None or self.play is None:
+        if self.sampler is None:
+            if not self.warned:
+                self.warned = True
+                logger.warning(
+                    "training batches do not come from the play/language sampler (a streaming dataset, or a loop "
+                    "other than lerobot-train's): they are not Algorithm 2's fixed %s + %s windows",
+                    self.play, self.language,
+                )  # fmt: skip
+            return
+        if self.play is None:
             return
         n_lang = sum(task != NO_INSTRUCTION for task in tasks)
         if (len(tasks) - n_lang, n_lang) != (self.play, self.language):
@@ -133,7 +143,8 @@ class BatchRecipe:
         )
 
     def matches(self, from_index: Sequence[int], to_index: Sequence[int]) -> bool:
-        return np.array_equal(np.asarray(from_index), self.from_index) and np.array_equal(np.asarray(to_index), self.to_index)
+        same = np.array_equal(np.asarray(from_index), self.from_index)
+        return same and np.array_equal(np.asarray(to_index), self.to_index)
 
 
 class PlayLanguageSampler:
@@ -142,15 +153,17 @@ class PlayLanguageSampler:
     Each kind is its own LeRobot ``EpisodeAwareSampler`` (same frame selection: ``drop_n_last_frames`` etc.),
     read as one endless stream: a stream reshuffles when it is used up, independently of the other. An epoch
     is enough blocks for every start of both kinds to be drawn at least once (the other stream is cycled, as
-    the original's combined loader cycles its shorter dataset); the state (``epoch``, ``start_index``) and its semantics are EpisodeAwareSampler's, and
-    the order is a pure function of (seed, epoch, position), so lerobot-train's sample-exact resume and its
-    DDP sharding of whole batches work unchanged.
+    the original's combined loader cycles its shorter dataset). The state (``epoch``, ``start_index``) and
+    its semantics are EpisodeAwareSampler's, and the order is a pure function of (seed, epoch, position), so
+    lerobot-train's sample-exact resume and its DDP sharding of whole batches work unchanged.
     """
 
     def __init__(self, play: EpisodeAwareSampler | None, language: EpisodeAwareSampler | None,
                  play_per_batch: int, language_per_batch: int):  # fmt: skip
         if play_per_batch < 0 or language_per_batch < 0 or play_per_batch + language_per_batch == 0:
-            raise ValueError(f"windows per batch must be >= 0 and not both 0, got {play_per_batch} + {language_per_batch}")
+            raise ValueError(
+                f"windows per batch must be >= 0 and not both 0, got {play_per_batch} + {language_per_batch}"
+            )
         self.streams = [(s, n) for s, n in ((play, play_per_batch), (language, language_per_batch)) if n]
         if any(s is None for s, _ in self.streams):
             raise ValueError("a sampler is needed for every kind drawn (play or language)")
