@@ -168,8 +168,15 @@ class StreamAnnotator:
         """The windows of one finished episode to label; updates the running counts."""
         budget = self.budget(len(infos))
         candidates = find_candidates(infos, completed, rng, self.config, tasks) if budget > 0 else []
-        chosen = select_windows(candidates, budget, rng, self.counts)
-        self.window_starts += num_window_starts(len(infos), self.config.window)
+        return self.choose(candidates, len(infos), rng)
+
+    def choose(
+        self, candidates: Sequence[WindowCandidate], num_frames: int, rng: np.random.Generator
+    ) -> list[WindowCandidate]:
+        """The windows to label among the candidates of a finished episode of ``num_frames`` frames (as
+        :func:`find_candidates` found them, possibly in another process); updates the running counts."""
+        chosen = select_windows(candidates, self.budget(num_frames), rng, self.counts)
+        self.window_starts += num_window_starts(num_frames, self.config.window)
         self.labelled += len(chosen)
         self.counts.update(c.task for c in chosen)
         return chosen

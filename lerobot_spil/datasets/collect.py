@@ -9,6 +9,10 @@ of window starts gets a sentence from the training instruction table. Every anno
 as its own language episode with its ``LanguageEpisodeRecord`` (``datasets/schema.py``), through the shared
 ``SpilDatasetWriter``.
 
+The simulation (physics, rendering, the oracle's search for annotation candidates) runs in a forked background
+process one episode ahead of the writer (``--in-process`` keeps it in one process; the data are the same), so on
+two cores collection goes at the rate of the simulation rather than simulation plus LeRobot's episode saving.
+
 Reproducible: play episode ``k`` depends only on ``(--seed, k)`` and the scene, so ``--resume`` continues an
 interrupted run with the episodes an uninterrupted run would have written. Stopping it (Ctrl-C, SIGTERM)
 leaves a dataset that loads and holds every finished episode; a hard kill loses at most the episodes after the
@@ -29,7 +33,12 @@ from __future__ import annotations
 
 import argparse
 import logging
+import multiprocessing
+import os
+import queue as queue_module
+import signal
 import sys
+import traceback
 from collections import Counter
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
@@ -39,7 +48,13 @@ import numpy as np
 from tqdm import tqdm
 
 from lerobot_spil.datasets import schema
-from lerobot_spil.datasets.annotate import AnnotationConfig, StreamAnnotator, num_window_starts
+from lerobot_spil.datasets.annotate import (
+    AnnotationConfig,
+    StreamAnnotator,
+    WindowCandidate,
+    find_candidates,
+    num_window_starts,
+)
 from lerobot_spil.datasets.writer import DatasetCardFacts, DatasetWriteInterrupted, SpilDatasetWriter, push_dataset_to_hub
 from lerobot_spil.envs.calvin.chains import check_scene, initial_condition_to_obs, initial_scene_states
 from lerobot_spil.envs.calvin.expert import ExpertConfig, ScriptedExpert, TaskNotFeasible
@@ -155,6 +170,7 @@ class CollectConfig:
     private: bool = False
     checkpoint_every: int = 20
     image_writer_threads: int = 2  # LeRobot's asynchronous PNG writer threads (0 = write in the loop)
+    in_process: bool = False  # simulate in the writing process instead of a forked one (slower; for debugging)
     play: PlayConfig = field(default_factory=PlayConfig)
 
     def __post_init__(self):
@@ -188,61 +204,200 @@ def _restore_annotator(root: Path, annotator: StreamAnnotator) -> int:
     return frames
 
 
+@dataclass
+class PlayEpisode:
+    """One simulated play episode as the writer needs it: its frames, column by column, and the candidate windows
+    of its annotation (found where it was simulated, so the oracle runs beside the physics, not the writer)."""
+
+    episode: int  # play episode number of the run: its play depends on (seed, episode) and the scene
+    scene: str
+    robot_obs: np.ndarray  # (N, 15)
+    scene_obs: np.ndarray  # (N, 24)
+    actions: np.ndarray  # (N, 7) relative actions
+    abs_actions: np.ndarray  # (N, 7) absolute TCP targets + gripper
+    static: np.ndarray | None  # (N, H, W, 3) uint8 static camera; None without cameras
+    gripper: np.ndarray | None  # (N, h, w, 3) uint8 gripper camera; None without cameras
+    candidates: list[WindowCandidate]  # annotation candidates (annotate.find_candidates)
+    annotation_rng_state: dict  # state of the episode's annotation rng after the candidate search
+
+    @property
+    def num_frames(self) -> int:
+        return len(self.actions)
+
+    def frames(self) -> list[dict]:
+        """The frames in the schema (``task`` = no instruction)."""
+        images = (self.static, self.gripper) if self.static is not None else ([None] * self.num_frames,) * 2
+        return [schema.make_frame(images[0][t], images[1][t], self.robot_obs[t], self.scene_obs[t], self.actions[t],
+                                  self.abs_actions[t], task=schema.NO_INSTRUCTION) for t in range(self.num_frames)]
+
+
+def annotation_rng(config: CollectConfig, episode: int) -> np.random.Generator:
+    """The generator of play episode ``episode``'s annotation: window cuts, choice of windows, sentences."""
+    return np.random.default_rng([config.seed, episode, 1])
+
+
+def simulate_play_episode(sim, config: CollectConfig, episode: int, num_frames: int, task_counts: Counter,
+                          oracle: TaskOracle) -> PlayEpisode:
+    """Play episode ``episode`` (``num_frames`` frames) in ``sim``, and its annotation candidates."""
+    cfg = config
+    rng = np.random.default_rng([cfg.seed, episode])
+    random_start(sim, rng, cfg.play.block_jitter)
+    expert = ScriptedExpert(sim, cfg.play.expert, seed=int(rng.integers(2**63)))
+    actions = play_actions(expert, rng, cfg.play, task_counts, cfg.tasks)
+    keys = ("robot_obs", "scene_obs", "actions", "abs_actions", "static", "gripper")
+    columns: dict[str, list] = {k: [] for k in keys}
+    infos = []
+    for _ in range(num_frames):
+        if cfg.cameras:
+            images = sim.render()
+            columns["static"].append(images["static"])
+            columns["gripper"].append(images["gripper"])
+        columns["robot_obs"].append(sim.robot_obs())
+        columns["scene_obs"].append(sim.scene_obs())
+        infos.append(sim.get_info())
+        action = next(actions)
+        target_pos, target_euler = expert.target_pose()
+        columns["actions"].append(action)
+        columns["abs_actions"].append(np.concatenate([target_pos, target_euler, [action[6]]]))
+        sim.step(action, mode="rel")
+    rng = annotation_rng(cfg, episode)
+    candidates = find_candidates(infos, oracle.completed, rng, AnnotationConfig(lang_fraction=cfg.lang_fraction),
+                                 cfg.tasks)
+    stack = lambda key, dtype: np.asarray(columns[key], dtype=dtype)  # noqa: E731
+    return PlayEpisode(
+        episode=episode, scene=sim.scene, robot_obs=stack("robot_obs", np.float32),
+        scene_obs=stack("scene_obs", np.float32), actions=stack("actions", np.float32),
+        abs_actions=stack("abs_actions", np.float32),
+        static=stack("static", np.uint8) if cfg.cameras else None,
+        gripper=stack("gripper", np.uint8) if cfg.cameras else None,
+        candidates=candidates, annotation_rng_state=rng.bit_generator.state,
+    )  # fmt: skip
+
+
+def simulate_play(config: CollectConfig, first_episode: int, frames_done: int) -> Iterator[PlayEpisode]:
+    """The play episodes still to record, in order: ``first_episode``, ``first_episode + 1``, … until
+    ``config.frames`` play frames exist (``frames_done`` of them already recorded)."""
+    from lerobot_spil.envs.calvin.sim import CalvinSim
+
+    sims: dict[str, CalvinSim] = {}
+    task_counts, oracle = Counter(), TaskOracle()
+    episode, done = first_episode, frames_done
+    try:
+        while done < config.frames:
+            n = min(config.episode_frames, config.frames - done)
+            scene = config.scenes[episode % len(config.scenes)]
+            if scene not in sims:
+                sims[scene] = CalvinSim(scene, static_size=config.static_size, gripper_size=config.gripper_size,
+                                        render=config.cameras, fast_render=True)
+            yield simulate_play_episode(sims[scene], config, episode, n, task_counts, oracle)
+            done += n
+            episode += 1
+    finally:
+        for sim in sims.values():
+            sim.close()
+
+
+# ── Simulation in a background process ─────────────────────────────────────────────────────────
+# The physics (and rendering) of the next play episode runs in a forked process while this one writes the last:
+# on two cores collection then goes at the rate of the simulation, not of simulation + LeRobot's episode saving.
+
+_POLL_S = 1.0  # how often a waiting side checks that the other one is still alive
+
+
+def _put_while_parent_lives(queue, item, parent: int) -> bool:
+    while True:
+        try:
+            queue.put(item, timeout=_POLL_S)
+            return True
+        except queue_module.Full:
+            if os.getppid() != parent:  # the writing process is gone (killed): stop
+                return False
+
+
+def _play_process(config: CollectConfig, start, out, parent: int) -> None:
+    # Ctrl-C reaches the whole process group: the writing process handles it and then ends this one (SIGTERM).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    try:
+        while True:  # wait for where to start (known once the writer has opened, and maybe rolled back, the data)
+            try:
+                first_episode, frames_done = start.get(timeout=_POLL_S)
+                break
+            except queue_module.Empty:
+                if os.getppid() != parent:
+                    return
+        for episode in simulate_play(config, first_episode, frames_done):
+            if not _put_while_parent_lives(out, ("episode", episode), parent):
+                return
+        _put_while_parent_lives(out, ("done", None), parent)
+    except Exception:
+        _put_while_parent_lives(out, ("error", traceback.format_exc()), parent)
+
+
+class BackgroundPlay:
+    """:func:`simulate_play` in a child process, one episode ahead of the writer.
+
+    The child is forked at construction, before the writer starts threads; :meth:`episodes` tells it where to
+    start and yields what it simulates. It ends with the episodes, on :meth:`close`, or when this process dies.
+    """
+
+    def __init__(self, config: CollectConfig):
+        ctx = multiprocessing.get_context("fork")
+        self._start, self._out = ctx.Queue(maxsize=1), ctx.Queue(maxsize=1)
+        self._process = ctx.Process(target=_play_process, args=(config, self._start, self._out, os.getpid()),
+                                    name="spil-collect-play", daemon=True)
+        self._process.start()
+
+    def episodes(self, first_episode: int, frames_done: int) -> Iterator[PlayEpisode]:
+        self._start.put((first_episode, frames_done))
+        while True:
+            try:
+                kind, payload = self._out.get(timeout=_POLL_S)
+            except queue_module.Empty:
+                if not self._process.is_alive():
+                    raise RuntimeError(f"the play simulation process died (exit code {self._process.exitcode})")
+                continue
+            if kind == "done":
+                return
+            if kind == "error":
+                raise RuntimeError(f"the play simulation process failed:\n{payload}")
+            yield payload
+
+    def close(self) -> None:
+        if self._process.is_alive():
+            self._process.terminate()
+        self._process.join(timeout=30)
+        for q in (self._start, self._out):
+            q.cancel_join_thread()
+            q.close()
+
+
 class Collector:
     """Records play episodes into a :class:`SpilDatasetWriter` (see module doc)."""
 
     def __init__(self, config: CollectConfig):
         self.config = config
-        self.oracle = TaskOracle()
         self.instructions = InstructionTable.default_train()
         self.annotator = StreamAnnotator(AnnotationConfig(lang_fraction=config.lang_fraction))
-        self._sims: dict[str, object] = {}
-        self.task_counts: Counter = Counter()
 
-    def sim(self, scene: str):
-        from lerobot_spil.envs.calvin.sim import CalvinSim
-
-        if scene not in self._sims:
-            self._sims[scene] = CalvinSim(scene, static_size=self.config.static_size,
-                                          gripper_size=self.config.gripper_size, render=self.config.cameras,
-                                          fast_render=True)
-        return self._sims[scene]
-
-    def record_play_episode(self, writer: SpilDatasetWriter, episode: int, num_frames: int,
-                            progress: tqdm | None = None) -> tuple[list[dict], list[dict], str]:
-        """Record play episode ``episode`` (``num_frames`` frames); returns its frames, infos and scene."""
-        cfg = self.config
-        scene = cfg.scenes[episode % len(cfg.scenes)]
-        sim = self.sim(scene)
-        rng = np.random.default_rng([cfg.seed, episode])
-        random_start(sim, rng, cfg.play.block_jitter)
-        expert = ScriptedExpert(sim, cfg.play.expert, seed=int(rng.integers(2**63)))
-        actions = play_actions(expert, rng, cfg.play, self.task_counts, cfg.tasks)
-        writer.start_play_episode(source=f"mujoco:{scene}:seed={cfg.seed}:episode={episode}", source_start=0,
-                                  scene=scene)
-        frames, infos = [], []
-        no_images = {"static": None, "gripper": None}
-        for _ in range(num_frames):
-            images = sim.render() if cfg.cameras else no_images
-            robot_obs, scene_obs = sim.robot_obs(), sim.scene_obs()
-            infos.append(sim.get_info())
-            action = next(actions)
-            target_pos, target_euler = expert.target_pose()
-            abs_action = np.concatenate([target_pos, target_euler, [action[6]]])
-            frame = schema.make_frame(images["static"], images["gripper"], robot_obs, scene_obs, action, abs_action,
-                                      task=schema.NO_INSTRUCTION)
+    def write_play_episode(self, writer: SpilDatasetWriter, play: PlayEpisode, progress: tqdm | None = None
+                           ) -> tuple[int, list[dict]]:
+        """Write a simulated play episode; returns its episode index in the dataset and its frames."""
+        writer.start_play_episode(source=f"mujoco:{play.scene}:seed={self.config.seed}:episode={play.episode}",
+                                  source_start=0, scene=play.scene)
+        frames = play.frames()
+        for frame in frames:
             writer.add_frame(frame)
-            frames.append(frame)
-            sim.step(action, mode="rel")
             if progress is not None:
                 progress.update(1)
-        return frames, infos, scene
+        return writer.end_episode(), frames
 
-    def write_language_episodes(self, writer: SpilDatasetWriter, play_index: int, episode: int,
-                                frames: list[dict], infos: list[dict], scene: str) -> int:
-        """Annotate a finished play episode and write each chosen window as a language episode."""
-        rng = np.random.default_rng([self.config.seed, episode, 1])
-        chosen = self.annotator.annotate_episode(infos, self.oracle.completed, rng, self.config.tasks)
+    def write_language_episodes(self, writer: SpilDatasetWriter, play_index: int, play: PlayEpisode,
+                                frames: list[dict]) -> int:
+        """Choose the windows to label among the play episode's candidates; write each as a language episode."""
+        rng = annotation_rng(self.config, play.episode)
+        rng.bit_generator.state = play.annotation_rng_state  # continue where the candidate search left it
+        chosen = self.annotator.choose(play.candidates, play.num_frames, rng)
         for cand in chosen:
             instruction = self.instructions.sample(cand.task, rng)
             writer.write_language_episode(
@@ -252,7 +407,7 @@ class Collector:
                 source=f"play_episode:{play_index}",
                 source_start=cand.start,
                 source_end=cand.end,
-                scene=scene,
+                scene=play.scene,
             )
         return len(chosen)
 
@@ -260,29 +415,28 @@ class Collector:
         """Collect until ``frames`` play frames exist; returns the process exit code."""
         cfg = self.config
         shape = lambda n: (n, n, 3)  # noqa: E731
+        background = None if cfg.in_process else BackgroundPlay(cfg)  # forked before the writer has threads
         try:
-            writer = SpilDatasetWriter(cfg.repo_id, cfg.root, use_videos=cfg.use_videos, cameras=cfg.cameras,
-                                       resume=cfg.resume, static_shape=shape(cfg.static_size),
-                                       gripper_shape=shape(cfg.gripper_size), checkpoint_every=cfg.checkpoint_every,
-                                       image_writer_threads=cfg.image_writer_threads)
-        except (ValueError, FileExistsError, FileNotFoundError) as e:  # a root that cannot take these frames
-            print(f"lerobot-spil-collect: error: {e}", file=sys.stderr)
-            return 2
-        try:
+            try:
+                writer = SpilDatasetWriter(cfg.repo_id, cfg.root, use_videos=cfg.use_videos, cameras=cfg.cameras,
+                                           resume=cfg.resume, static_shape=shape(cfg.static_size),
+                                           gripper_shape=shape(cfg.gripper_size),
+                                           checkpoint_every=cfg.checkpoint_every,
+                                           image_writer_threads=cfg.image_writer_threads)
+            except (ValueError, FileExistsError, FileNotFoundError) as e:  # a root that cannot take these frames
+                print(f"lerobot-spil-collect: error: {e}", file=sys.stderr)
+                return 2
             with writer:
                 done = _restore_annotator(cfg.root, self.annotator) if cfg.resume else 0
                 if cfg.resume:
                     logger.info("resuming %s: %s", cfg.root, writer.resume_report)
-                episode = writer.num_play_episodes
+                first = writer.num_play_episodes
+                plays = simulate_play(cfg, first, done) if background is None else background.episodes(first, done)
                 with tqdm(total=cfg.frames, initial=min(done, cfg.frames), unit="frame", desc="play frames",
                           dynamic_ncols=True, smoothing=0.1) as bar:
-                    while done < cfg.frames:
-                        n = min(cfg.episode_frames, cfg.frames - done)
-                        frames, infos, scene = self.record_play_episode(writer, episode, n, bar)
-                        play_index = writer.end_episode()
-                        self.write_language_episodes(writer, play_index, episode, frames, infos, scene)
-                        done += n
-                        episode += 1
+                    for play in plays:
+                        play_index, frames = self.write_play_episode(writer, play, bar)
+                        self.write_language_episodes(writer, play_index, play, frames)
                         bar.set_postfix(episodes=writer.num_episodes, lang=writer.num_language_episodes,
                                         lang_frac=f"{self.annotator.fraction:.4f}")
         except DatasetWriteInterrupted as e:
@@ -290,8 +444,8 @@ class Collector:
                   file=sys.stderr)
             return e.exit_code
         finally:
-            for sim in self._sims.values():
-                sim.close()
+            if background is not None:
+                background.close()
         self.report()
         if cfg.push_to_hub:
             push_dataset_to_hub(cfg.repo_id, cfg.root, self.card_facts(), private=cfg.private)
@@ -344,6 +498,9 @@ def parse_args(argv: Sequence[str] | None = None) -> CollectConfig:
                    help="finalize a loadable checkpoint every N saved episodes (bounds the loss on a hard kill)")
     p.add_argument("--image-writer-threads", type=int, default=2,
                    help="threads writing frames' images in the background (0: in the recording loop)")
+    p.add_argument("--in-process", action="store_true",
+                   help="simulate in the writing process (by default a second process simulates the next episode "
+                        "while this one writes)")
     p.add_argument("--action-noise", type=float, default=0.15, help="expert action noise (action units)")
     args = p.parse_args(argv)
     try:
@@ -354,9 +511,11 @@ def parse_args(argv: Sequence[str] | None = None) -> CollectConfig:
             lang_fraction=args.lang_fraction, seed=args.seed,
             tasks=TASK_NAMES if args.tasks == "all" else tuple(t.strip() for t in args.tasks.split(",") if t.strip()),
             episode_frames=args.episode_frames,
-            use_videos=not args.no_videos, cameras=not args.no_cameras, static_size=args.static_size, gripper_size=args.gripper_size,
+            use_videos=not args.no_videos, cameras=not args.no_cameras, static_size=args.static_size,
+            gripper_size=args.gripper_size,
             resume=args.resume, push_to_hub=args.push_to_hub, private=args.private,
             checkpoint_every=args.checkpoint_every, image_writer_threads=args.image_writer_threads, play=play,
+            in_process=args.in_process,
         )
     except ValueError as e:
         p.error(str(e))
