@@ -79,7 +79,7 @@ def main() -> None:
 
     rows = [("raw env step (physics only)", raw), ("env step + render (both cameras)", rendered),
             ("scripted play step + info (no render)", play)]
-    runs = [("no cameras", False, True, args.blind_frames, False),
+    runs = [("no cameras, background simulation", False, True, args.blind_frames, False),
             ("no cameras, --in-process", False, True, args.blind_frames, True)]
     if not args.skip_cameras:
         runs = [("MP4 videos", True, True, args.frames, False), ("PNG images", True, False, args.frames, False), *runs]

@@ -9,9 +9,11 @@ of window starts gets a sentence from the training instruction table. Every anno
 as its own language episode with its ``LanguageEpisodeRecord`` (``datasets/schema.py``), through the shared
 ``SpilDatasetWriter``.
 
-The simulation (physics, rendering, the oracle's search for annotation candidates) runs in a forked background
-process one episode ahead of the writer (``--in-process`` keeps it in one process; the data are the same), so on
-two cores collection goes at the rate of the simulation rather than simulation plus LeRobot's episode saving.
+Without cameras the simulation (physics and the oracle's search for annotation candidates) runs in a forked
+background process one episode ahead of the writer (``--in-process`` keeps it in one process; the data are the
+same), so on two cores collection goes at the rate of the physics rather than physics plus LeRobot's episode
+saving. With cameras everything stays in one process: an OpenGL context must not cross a fork, and LeRobot
+already encodes the videos in parallel.
 
 Reproducible: play episode ``k`` depends only on ``(--seed, k)`` and the scene, so ``--resume`` continues an
 interrupted run with the episodes an uninterrupted run would have written. Stopping it (Ctrl-C, SIGTERM)
@@ -170,7 +172,7 @@ class CollectConfig:
     private: bool = False
     checkpoint_every: int = 20
     image_writer_threads: int = 2  # LeRobot's asynchronous PNG writer threads (0 = write in the loop)
-    in_process: bool = False  # simulate in the writing process instead of a forked one (slower; for debugging)
+    in_process: bool = False  # no cameras: simulate in the writing process, not a forked one (slower; debugging)
     play: PlayConfig = field(default_factory=PlayConfig)
 
     def __post_init__(self):
@@ -297,9 +299,10 @@ def simulate_play(config: CollectConfig, first_episode: int, frames_done: int) -
             sim.close()
 
 
-# ── Simulation in a background process ─────────────────────────────────────────────────────────
-# The physics (and rendering) of the next play episode runs in a forked process while this one writes the last:
-# on two cores collection then goes at the rate of the simulation, not of simulation + LeRobot's episode saving.
+# ── Simulation in a background process (no cameras) ────────────────────────────────────────────────
+# The physics of the next play episode runs in a forked process while this one writes the last: on two cores
+# collection then goes at the rate of the physics, not of physics + LeRobot's episode saving. Only without cameras:
+# a forked child must not render (the OpenGL driver's state and threads do not survive a fork).
 
 _POLL_S = 1.0  # how often a waiting side checks that the other one is still alive
 
@@ -335,13 +338,15 @@ def _play_process(config: CollectConfig, start, out, parent: int) -> None:
 
 
 class BackgroundPlay:
-    """:func:`simulate_play` in a child process, one episode ahead of the writer.
+    """:func:`simulate_play` (without cameras) in a child process, one episode ahead of the writer.
 
     The child is forked at construction, before the writer starts threads; :meth:`episodes` tells it where to
     start and yields what it simulates. It ends with the episodes, on :meth:`close`, or when this process dies.
     """
 
     def __init__(self, config: CollectConfig):
+        if config.cameras:
+            raise ValueError("BackgroundPlay simulates without cameras only (a forked process must not render)")
         ctx = multiprocessing.get_context("fork")
         self._start, self._out = ctx.Queue(maxsize=1), ctx.Queue(maxsize=1)
         self._process = ctx.Process(target=_play_process, args=(config, self._start, self._out, os.getpid()),
@@ -415,7 +420,8 @@ class Collector:
         """Collect until ``frames`` play frames exist; returns the process exit code."""
         cfg = self.config
         shape = lambda n: (n, n, 3)  # noqa: E731
-        background = None if cfg.in_process else BackgroundPlay(cfg)  # forked before the writer has threads
+        # forked before the writer has threads; with cameras, rendering stays in this process
+        background = None if cfg.in_process or cfg.cameras else BackgroundPlay(cfg)
         try:
             try:
                 writer = SpilDatasetWriter(cfg.repo_id, cfg.root, use_videos=cfg.use_videos, cameras=cfg.cameras,
@@ -499,8 +505,8 @@ def parse_args(argv: Sequence[str] | None = None) -> CollectConfig:
     p.add_argument("--image-writer-threads", type=int, default=2,
                    help="threads writing frames' images in the background (0: in the recording loop)")
     p.add_argument("--in-process", action="store_true",
-                   help="simulate in the writing process (by default a second process simulates the next episode "
-                        "while this one writes)")
+                   help="with --no-cameras: simulate in the writing process (by default a second process "
+                        "simulates the next episode while this one writes)")
     p.add_argument("--action-noise", type=float, default=0.15, help="expert action noise (action units)")
     args = p.parse_args(argv)
     try:
