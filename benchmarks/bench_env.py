@@ -1,14 +1,21 @@
-"""CalvinSim speed: env steps per second with both cameras, without cameras, and the physics-only rate.
+"""CALVIN env speed: steps per second through LeRobot's vector env (as lerobot-eval steps it), the raw simulator
+with and without cameras, and the physics-only rate.
 
     python benchmarks/bench_env.py [--scene D] [--steps 600] [--repeats 3]
 
-All three are measured in the same run on the same machine, on one thread, with random relative actions from
+All are measured in the same run on the same machine, in one process, with random relative actions from
 CALVIN's evaluation start pose:
 - physics only: 8 × mj_step per env step (no control, no observations) — the floor set by MuJoCo itself;
-- env, no cameras: step() + robot_obs() + scene_obs() + get_info() (what the task oracle needs every step);
-- env, both cameras: the same plus render() of the 200×200 static and 84×84 gripper cameras (fast render path).
-Targets (one CPU core): >= 300 env steps/s with both cameras, >= 2000 without. The original PyBullet CALVIN runs
-15–17 and 460–510 on the 2-core CI machine (shared/reference/calvin-renders/README.md).
+- sim, no cameras: CalvinSim step() + robot_obs() + scene_obs() + get_info() (what the task oracle needs);
+- sim, both cameras: the same plus render() of the 200×200 static and 84×84 gripper cameras (fast render path);
+- vector env: ``calvin_d``'s ``create_envs(n_envs=1)`` (LeRobot's SyncVectorEnv of CalvinEnv behind its
+  freeze-after-episode-end wrapper) stepped as ``lerobot-eval`` does: ``step`` then ``call("task_description")``,
+  with ``--env.obs_type=state`` (no cameras) and the default ``pixels_agent_pos`` (both cameras); this includes
+  the task oracle, the observation dict and the vector env's batching.
+Targets, wall clock through the vector env in one process: >= 300 steps/s with both cameras, >= 2000 without.
+The original PyBullet CALVIN runs 15–17 and 460–510 on the 2-core CI machine
+(shared/reference/calvin-renders/README.md). On a shared machine compare rows of the same run; the load average
+is printed.
 """
 
 from __future__ import annotations
@@ -43,6 +50,30 @@ def _rate(fn, steps: int, repeats: int) -> tuple[float, float]:
     return best_cpu, best_wall
 
 
+def _vector_env_rate(scene: str, obs_type: str, actions: np.ndarray, repeats: int) -> tuple[float, float]:
+    """Steps/s of ``create_envs(n_envs=1)`` stepped like lerobot-eval's rollout (a new chain every 150 steps)."""
+    from lerobot.envs.factory import make_env_config
+    from lerobot.envs.utils import NEW_ROLLOUT_OPTION
+
+    import lerobot_spil  # noqa: F401  (registers the calvin env types)
+
+    cfg = make_env_config("calvin", scene=scene, obs_type=obs_type, subtask_steps=10**6)
+    vec = cfg.create_envs(n_envs=1)[cfg.task][0]
+    batch = actions[:, None, :].astype(np.float32)
+
+    def step(i: int) -> None:
+        if i % 150 == 0:
+            vec.reset(seed=[i], options={NEW_ROLLOUT_OPTION: True})
+        vec.step(batch[i])
+        vec.call("task_description")
+
+    try:
+        step(0)
+        return _rate(step, len(actions), repeats)
+    finally:
+        vec.close()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scene", default="D")
@@ -72,13 +103,17 @@ def main() -> None:
         return _rate(lambda i: (i % 150 == 0 and sim.reset()) or fn(i), args.steps, args.repeats)
 
     rows = [("physics only (8 mj_step)", timed(physics), ""),
-            ("env, no cameras", timed(env_blind), ">= 2000"),
-            ("env, both cameras", timed(env_cameras), ">= 300")]
+            ("sim, no cameras", timed(env_blind), ""),
+            ("sim, both cameras", timed(env_cameras), "")]
     sim.close()
+    for obs_type, label, target in (("state", "vector env, no cameras", ">= 2000"),
+                                    ("pixels_agent_pos", "vector env, both cameras", ">= 300")):
+        rows.append((label, _vector_env_rate(args.scene, obs_type, actions, args.repeats), target))
 
     physics_cpu = rows[0][1][0]
-    print(f"CalvinSim scene {args.scene}: {args.steps} steps x best of {args.repeats}, reset every 150 steps, "
-          f"random relative actions; step + robot_obs + scene_obs + get_info (+ render)")
+    print(f"CALVIN scene {args.scene}: {args.steps} steps x best of {args.repeats}, reset every 150 steps, "
+          f"random relative actions; load average {os.getloadavg()[0]:.1f}, LP_NUM_THREADS="
+          f"{os.environ.get('LP_NUM_THREADS')}")
     print(f"{'':28s}{'steps/s (1 core)':>18s}{'vs physics':>12s}{'wall steps/s':>14s}{'target':>10s}")
     for label, (cpu, wall), target in rows:
         print(f"{label:28s}{cpu:18.0f}{cpu / physics_cpu:12.2f}{wall:14.0f}{target:>10s}")

@@ -84,3 +84,60 @@ def test_lerobot_eval_calvin_d_and_report(act_checkpoint, tmp_path):
     pct = f"{100.0 * (rewards[0] >= 1):.1f}%"
     assert f"| tiny ACT | D → D | {pct} |" in report.stdout
     assert json.loads((out / "calvin_report.json").read_text())["avg_len_mean"] == rewards[0]
+
+
+@pytest.fixture(scope="module")
+def state_act_checkpoint(tmp_path_factory) -> Path:
+    """A tiny ACT on robot_obs + scene_obs only (a dataset written without cameras), by the real lerobot-train."""
+    import numpy as np
+
+    from lerobot_spil.datasets.schema import NO_INSTRUCTION, make_frame
+    from lerobot_spil.datasets.writer import SpilDatasetWriter
+
+    tmp = tmp_path_factory.mktemp("calvin_eval_state")
+    root, out = tmp / "dataset", tmp / "train"
+    rng = np.random.default_rng(0)
+    with SpilDatasetWriter("local/calvin_eval_state", root, cameras=False, handle_signals=False) as w:
+        for _ in range(2):
+            w.start_play_episode("random")
+            for _ in range(12):
+                w.add_frame(make_frame(None, None, rng.normal(size=15), rng.normal(size=24), rng.uniform(-1, 1, 7),
+                                       rng.normal(size=7), NO_INSTRUCTION))
+            w.end_episode()
+    proc = _run([
+        _exe("lerobot-train"), "--policy.type=act", "--policy.device=cpu", "--policy.push_to_hub=false",
+        "--dataset.repo_id=local/calvin_eval_state", f"--dataset.root={root}", f"--output_dir={out}",
+        "--steps=1", "--batch_size=2", "--num_workers=0", "--save_freq=1", "--wandb.enable=false",
+        "--policy.dim_model=16", "--policy.n_heads=1", "--policy.dim_feedforward=16", "--policy.n_encoder_layers=1",
+        "--policy.n_decoder_layers=1", "--policy.chunk_size=4", "--policy.n_action_steps=4", "--policy.use_vae=false",
+    ])  # fmt: skip
+    assert proc.returncode == 0, f"lerobot-train failed:\n{proc.stderr[-4000:]}"
+    checkpoint = out / "checkpoints" / "last" / "pretrained_model"
+    config = json.loads((checkpoint / "config.json").read_text())
+    assert not any(k.startswith("observation.images") for k in config["input_features"])
+    return checkpoint
+
+
+@pytest.mark.slow
+def test_lerobot_eval_state_observations_with_video(state_act_checkpoint, tmp_path):
+    """``--env.obs_type=state``: lerobot-eval runs a state policy on robot_obs + scene_obs (batch 2, async envs)
+    and still writes the videos it records, rendered on demand."""
+    out = tmp_path / "eval"
+    proc = _run([
+        _exe("lerobot-eval"), f"--policy.path={state_act_checkpoint}", "--policy.device=cpu", "--env.type=calvin_d",
+        "--env.obs_type=state", f"--env.subtask_steps={SUBTASK_STEPS}", f"--env.static_size={STATIC}",
+        "--eval.n_episodes=2", "--eval.batch_size=2", "--eval.use_async_envs=true", f"--output_dir={out}",
+    ])  # fmt: skip
+    assert proc.returncode == 0, f"lerobot-eval failed:\n{proc.stderr[-4000:]}"
+    info = json.loads((out / "eval_info.json").read_text())
+    assert info["overall"]["n_episodes"] == 2
+    videos = sorted((out / "videos").rglob("*.mp4"))
+    assert len(videos) == 2
+
+    import av
+
+    with av.open(str(videos[0])) as container:
+        frames = list(container.decode(container.streams.video[0]))
+    assert len(frames) >= SUBTASK_STEPS and frames[0].width == 2 * STATIC
+    image = frames[len(frames) // 2].to_ndarray(format="rgb24")
+    assert image[: 2 * STATIC].std() > 10  # a rendered scene, not a blank frame
