@@ -18,7 +18,7 @@ batch_size: 32              # = play_batch_size + language_batch_size
 steps: 6000
 save_freq: 1000
 log_freq: 100
-num_workers: 1              # windows for the next step load while this one trains
+num_workers: 0              # in-process: camera-free windows are read from memory (datasets/fast_frames.py)
 seed: 0
 wandb:
   enable: false
