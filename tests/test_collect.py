@@ -257,9 +257,9 @@ def test_no_cameras_collects_the_same_play_without_images(tmp_path, capsys):
     assert "No camera features" not in _card_description([])
 
     capsys.readouterr()
-    assert main([*common, "--root", str(blind), "--resume"]) == 2
+    assert main([*common, "--root", str(blind), "--resume"]) == 1
     assert "has no camera features" in capsys.readouterr().err
-    assert main([*common, "--root", str(seeing), "--resume", "--no-cameras"]) == 2
+    assert main([*common, "--root", str(seeing), "--resume", "--no-cameras"]) == 1
     assert "has camera features" in capsys.readouterr().err
     assert main([*common, "--frames", "300", "--root", str(blind), "--resume", "--no-cameras"]) == 0
     assert len(schema.load_play_records(blind)) == 3

@@ -476,15 +476,11 @@ class Collector:
         # forked before the writer has threads; with cameras, rendering stays in this process
         background = None if cfg.in_process or cfg.cameras else BackgroundPlay(cfg)
         try:
-            try:
-                writer = SpilDatasetWriter(cfg.repo_id, cfg.root, use_videos=cfg.use_videos, cameras=cfg.cameras,
-                                           resume=cfg.resume, static_shape=shape(cfg.static_size),
-                                           gripper_shape=shape(cfg.gripper_size),
-                                           checkpoint_every=cfg.checkpoint_every,
-                                           image_writer_threads=cfg.image_writer_threads)
-            except (ValueError, FileExistsError, FileNotFoundError) as e:  # a root that cannot take these frames
-                print(f"lerobot-spil-collect: error: {e}", file=sys.stderr)
-                return 2
+            # a root that cannot take these frames raises here; main() prints its message in one line
+            writer = SpilDatasetWriter(cfg.repo_id, cfg.root, use_videos=cfg.use_videos, cameras=cfg.cameras,
+                                       resume=cfg.resume, static_shape=shape(cfg.static_size),
+                                       gripper_shape=shape(cfg.gripper_size), checkpoint_every=cfg.checkpoint_every,
+                                       image_writer_threads=cfg.image_writer_threads)
             with writer:
                 done = _restore_annotator(cfg.root, self.annotator) if cfg.resume else 0
                 if cfg.resume:
