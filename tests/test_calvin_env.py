@@ -66,7 +66,8 @@ def test_spaces_and_observation(env):
     assert env.action_space.shape == (7,) and env.action_space.low.min() == -1 and env.action_space.high.max() == 1
     assert env.metadata["render_fps"] == 30 and env._max_episode_steps == 5 * 12
     assert info == {"is_success": False, "subtasks_completed": 0, "subtask": "open_drawer",
-                    "episode_tasks": list(CHEAT_CHAIN.tasks), "completed_tasks": []}  # fmt: skip
+                    "episode_tasks": list(CHEAT_CHAIN.tasks), "completed_tasks": [],
+                    "task_description": "pull the handle to open the drawer"}  # fmt: skip
     assert env.task_description == env.task == EVAL.first("open_drawer") == "pull the handle to open the drawer"
     # LeRobot's own preprocessing turns it into the schema's keys
     batch = {k: (v[None] if not isinstance(v, dict) else {c: im[None] for c, im in v.items()}) for k, v in obs.items()}
@@ -353,5 +354,45 @@ def test_state_env_config_has_no_camera_features():
         assert set(obs) == {"agent_pos", "environment_state"} and obs["agent_pos"].shape == (2, 15)
         obs, *_ = vec.step(np.tile(NOOP, (2, 1)))
         assert obs["environment_state"].shape == (2, 24)
+    finally:
+        vec.close()
+
+
+def test_async_vector_env_answers_instructions_from_the_step_info():
+    """``call("task_description")`` on the async vector env answers from the info each step brings back (no
+    round trip to the workers) and agrees with the sub-envs, also when an instruction changes mid-chain."""
+    import gymnasium as gym
+    from lerobot.envs.utils import NEW_ROLLOUT_OPTION, freeze_after_episode_end
+
+    from lerobot_spil.envs.calvin.configuration_calvin import InstructionsFromInfo
+
+    # the caching logic, on sub-envs a test can reach into: the instruction changes when a subtask is done
+    vec = InstructionsFromInfo(gym.vector.SyncVectorEnv(
+        [freeze_after_episode_end(lambda: CalvinEnv(subtask_steps=12, chains=[CHEAT_CHAIN], obs_type="state"))]
+        * 2, autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP))  # fmt: skip
+    try:
+        vec.reset(seed=[0, 1], options={NEW_ROLLOUT_OPTION: True})
+        assert vec.call("task_description") == (EVAL.first("open_drawer"),) * 2
+        CHEATS["open_drawer"](vec.env.envs[1].unwrapped)
+        vec.step(np.tile(NOOP, (2, 1)))
+        expected = (EVAL.first("open_drawer"), EVAL.first("move_slider_left"))
+        assert vec.call("task_description") == vec.call("task") == expected
+        assert vec.env.call("task_description") == expected  # what the sub-envs say themselves
+        assert vec.call("_max_episode_steps") == (60, 60)  # anything else goes to the wrapped env
+    finally:
+        vec.close()
+
+    # the real async env of lerobot-eval --eval.use_async_envs=true
+    vec = make_env(make_env_config("calvin_d", obs_type="state", subtask_steps=3), n_envs=2, use_async_envs=True)
+    vec = vec["lh_mtlc"][0]
+    try:
+        assert isinstance(vec, InstructionsFromInfo)
+        vec.reset(seed=[0, 1], options={NEW_ROLLOUT_OPTION: True})
+        official = sample_chains()
+        for _ in range(4):  # past the end of both chains (3 steps): frozen sub-envs keep their last instruction
+            assert vec.call("task_description") == vec.env.call("task_description")
+            vec.step(np.tile(NOOP, (2, 1)))
+        assert vec.call("task_description") == tuple(EVAL.first(official[i].tasks[0]) for i in range(2))
+        assert vec.num_envs == 2 and vec.unwrapped.metadata["render_fps"] == 30
     finally:
         vec.close()

@@ -42,6 +42,52 @@ ENV_TO_POLICY_KEYS = {
 }
 
 
+class InstructionsFromInfo:
+    """An async vector env of ``CalvinEnv`` whose ``call("task_description")`` (and ``"task"``) answers from the
+    instructions the sub-envs sent with the last ``reset``/``step`` info, without asking the worker processes.
+
+    ``lerobot-eval`` reads the instruction of every sub-env after every step; on an ``AsyncVectorEnv`` each
+    ``call`` is one more send/receive with every worker (measured: a third of the main process's time per step
+    with 2 workers). ``CalvinEnv`` puts the instruction it asks next into each step's and reset's info, which the
+    vector env brings back anyway, so the answer is the same. Everything else is passed to the wrapped env.
+    """
+
+    _CACHED = ("task_description", "task")  # CalvinEnv.task equals task_description
+
+    def __init__(self, env):
+        self.env = env
+        self._instructions: list[str] | None = None
+
+    def _remember(self, info: dict) -> None:
+        got = info.get("task_description")
+        self._instructions = None if got is None else [str(t) for t in got]
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self._remember(info)
+        return obs, info
+
+    def step(self, actions):
+        obs, reward, terminated, truncated, info = self.env.step(actions)
+        self._remember(info)
+        return obs, reward, terminated, truncated, info
+
+    def call(self, name, *args, **kwargs):
+        if name in self._CACHED and not args and not kwargs and self._instructions is not None:
+            return tuple(self._instructions)
+        return self.env.call(name, *args, **kwargs)
+
+    @property
+    def unwrapped(self):
+        return self
+
+    def close(self) -> None:
+        self.env.close()
+
+    def __getattr__(self, name):  # num_envs, metadata, spaces, get_attr, ...
+        return getattr(self.env, name)
+
+
 @EnvConfig.register_subclass("calvin")
 @dataclass
 class CalvinEnvConfig(EnvConfig):
@@ -144,14 +190,18 @@ class CalvinEnvConfig(EnvConfig):
         """``{task: {0: vector env of n_envs CalvinEnv}}``; sub-env ``i`` plays episodes i, i + n_envs, ...
 
         Every sub-env is wrapped in LeRobot's ``FreezeAfterEpisodeEnd``, so a finished chain is neither
-        stepped nor auto-reset (which would skip a chain) while the other sub-envs finish theirs.
+        stepped nor auto-reset (which would skip a chain) while the other sub-envs finish theirs. Async sub-envs
+        (one process each) send the instruction with every step's info, so that lerobot-eval's per-step
+        ``call("task_description")`` needs no second round trip to the workers (see :class:`InstructionsFromInfo`).
         """
         if n_envs < 1:
             raise ValueError(f"n_envs must be >= 1, got {n_envs}")
         fns = [partial(CalvinEnv, episode_index=i, n_envs=n_envs, **self.gym_kwargs) for i in range(n_envs)]
         if use_async_envs and n_envs > 1:
             probe = fns[0]()  # cheap: the simulator is built on first reset
-            vec = _LazyAsyncVectorEnv(fns, probe.observation_space, probe.action_space, probe.metadata)
+            vec = InstructionsFromInfo(
+                _LazyAsyncVectorEnv(fns, probe.observation_space, probe.action_space, probe.metadata)
+            )
             probe.close()
         else:
             vec = gym.vector.SyncVectorEnv(

@@ -364,6 +364,7 @@ class CalvinEnv(gym.Env):
             "subtask": self.current_subtask or "",
             "episode_tasks": list(self.episode_tasks),
             "completed_tasks": sorted(completed),
+            "task_description": self.task_description,  # the instruction now asked (after this step)
         }
 
     def render(self) -> np.ndarray:
