@@ -8,8 +8,15 @@ then takes ~1.5 ms of CPU instead of ~30 ms (the shadow map alone is a 2048² re
 
 from __future__ import annotations
 
-import mujoco
-import numpy as np
+import os
+
+# Mesa's llvmpipe rasterizes with one thread per core by default; for frames this small the hand-offs cost more
+# than they save (measured on 2 cores: ~20% less wall time per step with one thread). Read when the first OpenGL
+# context is made; set LP_NUM_THREADS yourself to choose otherwise.
+os.environ.setdefault("LP_NUM_THREADS", "1")
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
 
 CAMERA_NAMES = ("static", "gripper")
 
