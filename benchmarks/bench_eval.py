@@ -32,7 +32,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 STEPS_PER_CHAIN = 360  # a stand-in that fails the first subtask ends each chain after its 360 steps
-CONFIGS = {"1": (1, False), "2s": (2, False), "2a": (2, True)}
+CONFIGS = {"1": (1, False), "2s": (2, False), "2a": (2, True), "4s": (4, False), "4a": (4, True)}
 # Adds a fixed cost to every select_action of the stand-in, in the lerobot-eval process (see --policy-ms).
 SLOW_POLICY_HOOK = """
 import os, time

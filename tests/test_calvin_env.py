@@ -264,7 +264,7 @@ def test_initial_states_used_are_calvins():
         env.close()
 
 
-@pytest.mark.parametrize("preset", ["calvin_d_lh_mtlc.yaml", "calvin_d_smoke.yaml"])
+@pytest.mark.parametrize("preset", ["calvin_d_lh_mtlc.yaml", "calvin_d_smoke.yaml", "calvin_d_state_lh_mtlc.yaml"])
 def test_config_presets_parse(preset):
     """configs/env presets (for `lerobot-eval --config_path=...`) name a valid env config and eval fields."""
     import dataclasses
