@@ -5,11 +5,11 @@
 A cheap deterministic stand-in policy is trained for one step by the real ``lerobot-train`` (a tiny ACT on a
 few random frames of robot_obs + scene_obs: it fails every subtask, so every chain lasts one subtask, 360 steps)
 and evaluated by the real ``lerobot-eval`` (``--env.type=calvin_d``; with ``--obs-type pixels_agent_pos`` the env
-renders both cameras every step and the stand-in ignores them), once per configuration: ``1`` (batch 1), ``2s`` (batch 2,
-SyncVectorEnv) and ``2a`` (batch 2, AsyncVectorEnv). The stand-in's own cost per step is timed alone and
+renders both cameras every step and the stand-in ignores them), once per configuration: ``1`` (batch 1),
+``2s`` (batch 2, SyncVectorEnv), ``2a`` (batch 2, AsyncVectorEnv), and likewise ``4s`` / ``4a``. The stand-in's own cost per step is timed alone and
 printed; ``--policy-ms`` adds a busy-wait to every ``select_action`` call (per batch, in the main process) so
 the figures hold for a policy costing that much. Chains per hour come from ``eval_info.json``'s ``eval_s``
-(the rollouts, without start-up); the first 10 chains also render their video, as ``lerobot-eval`` always does,
+(the rollouts, with the async workers' start-up but not the policy's); the first 10 chains also render their video, as ``lerobot-eval`` always does,
 so run enough chains (default 20) that the figure is not mostly video. Wall clock, with the load average of
 the machine beside each figure.
 """
@@ -108,7 +108,7 @@ def stand_in_cost_ms(checkpoint: Path, obs_type: str, steps: int = 200) -> float
     pre, post = make_pre_post_processors(policy_cfg, pretrained_path=str(checkpoint))
     env = CalvinEnv(obs_type=obs_type)
     obs, _ = env.reset(seed=0)
-    batch_obs = {k: (v[None] if not isinstance(v, dict) else {c: im[None] for c, im in v.items()}) for k, v in obs.items()}
+    batch_obs = {k: ({c: im[None] for c, im in v.items()} if isinstance(v, dict) else v[None]) for k, v in obs.items()}
     observation = preprocess_observation(batch_obs)
     observation["task"] = [env.task_description]
     policy.reset()

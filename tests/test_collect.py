@@ -268,4 +268,5 @@ def test_no_cameras_collects_the_same_play_without_images(tmp_path, capsys):
 def _card_description(flags: list[str]) -> str:
     from lerobot_spil.datasets.collect import Collector
 
-    return Collector(parse_args(["--frames", "1", "--repo-id", REPO, "--root", "/tmp/x", *flags])).card_facts().description
+    config = parse_args(["--frames", "1", "--repo-id", REPO, "--root", "/tmp/x", *flags])
+    return Collector(config).card_facts().description
