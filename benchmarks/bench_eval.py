@@ -6,12 +6,12 @@ A cheap deterministic stand-in policy is trained for one step by the real ``lero
 few random frames of robot_obs + scene_obs: it fails every subtask, so every chain lasts one subtask, 360 steps)
 and evaluated by the real ``lerobot-eval`` (``--env.type=calvin_d``; with ``--obs-type pixels_agent_pos`` the env
 renders both cameras every step and the stand-in ignores them), once per configuration: ``1`` (batch 1),
-``2s`` (batch 2, SyncVectorEnv), ``2a`` (batch 2, AsyncVectorEnv), and likewise ``4s`` / ``4a``. The stand-in's own cost per step is timed alone and
-printed; ``--policy-ms`` adds a busy-wait to every ``select_action`` call (per batch, in the main process) so
-the figures hold for a policy costing that much. Chains per hour come from ``eval_info.json``'s ``eval_s``
-(the rollouts, with the async workers' start-up but not the policy's); the first 10 chains also render their video, as ``lerobot-eval`` always does,
-so run enough chains (default 20) that the figure is not mostly video. Wall clock, with the load average of
-the machine beside each figure.
+``2s`` (batch 2, SyncVectorEnv), ``2a`` (batch 2, AsyncVectorEnv), and likewise ``4s`` / ``4a``. The stand-in's
+own cost per step is timed alone and printed; ``--policy-ms`` adds a busy-wait to every ``select_action`` call
+(per batch, in the main process) so the figures hold for a policy costing that much. Chains per hour come from
+``eval_info.json``'s ``eval_s`` (the rollouts, with the async workers' start-up, without the policy's); the first
+10 chains also render their video, as ``lerobot-eval`` always does, so run enough chains (default 20) that the
+figure is not mostly video. Wall clock, with the load average of the machine beside each figure.
 """
 
 from __future__ import annotations
