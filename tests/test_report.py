@@ -134,3 +134,23 @@ def test_block_of_rows_each_over_its_own_runs(tmp_path, capsys):
 def test_bad_row_spec_is_a_clear_error(tmp_path, spec, capsys):
     assert main(["--row", spec, "--out", str(tmp_path)]) == 2
     assert "METHOD=DIR" in capsys.readouterr().err
+
+
+def test_subtask_success_counts_each_task_up_to_the_first_failure():
+    from lerobot_spil.envs.calvin.chains import Chain
+    from lerobot_spil.envs.calvin.report import subtask_success, subtask_table
+
+    a = Chain({}, ("open_drawer", "turn_on_led", "move_slider_left", "lift_red_block_table", "stack_block"))
+    b = Chain({}, ("turn_on_led", "close_drawer", "move_slider_right", "turn_off_led", "push_into_drawer"))
+    # episodes 0, 1, 2, 3 play chains a, b, a, b
+    got = subtask_success(np.array([2, 5, 0, 1]), [a, b])
+    assert got["open_drawer"] == (1, 2)  # done in episode 0, failed in episode 2
+    assert got["turn_on_led"] == (1 + 2, 1 + 2)  # a's 2nd task once (ep 0), b's 1st task twice (eps 1, 3)
+    assert got["move_slider_left"] == (0, 1)  # asked once (ep 0, after 2 done), never reached in ep 2
+    assert got["close_drawer"] == (1, 2)  # done in ep 1, failed in ep 3
+    assert got["push_into_drawer"] == (1, 1)
+    assert "lift_red_block_table" not in got and "stack_block" not in got  # never asked
+    table = subtask_table([("SPIL", [np.array([2, 5, 0, 1])]), ("HULC", [np.array([0, 0])])], [a, b])
+    assert table["per_task"]["HULC"]["open_drawer"] == {"done": 0, "asked": 1}
+    assert "| open_drawer | 50% (1/2) | 0% (0/1) |" in table["markdown"]
+    assert "| close_drawer | 50% (1/2) | – |" in table["markdown"]

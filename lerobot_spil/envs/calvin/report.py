@@ -12,6 +12,11 @@ of chains with at least k instructions done, and the average length (mean of ``s
 
 ``--row METHOD=DIR[,DIR...]`` (repeatable) gives a Table I block with one row per method, each over its own runs.
 
+Below the table, as CALVIN's evaluation prints it, the success rate of each task over the times a chain asked
+for it (a chain asks for its subtasks in order until the first failure). Episode ``k`` of an ``lh_mtlc`` eval
+plays chain ``k % num_chains`` of :func:`chains.sample_chains` (``--num-chains``/``--chain-seed``, default the
+official 1000), which is how the report knows each episode's tasks.
+
 Writes ``calvin_report.json`` and ``calvin_report.md`` into the (first) eval directory, or ``--out``.
 """
 
@@ -27,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_spil.envs.calvin.chains import CHAIN_LENGTH
+from lerobot_spil.envs.calvin.chains import CHAIN_LENGTH, NUM_CALVIN_CHAINS, Chain, sample_chains
 
 LH_MTLC = "lh_mtlc"  # lerobot-eval's task group of chain evaluations (CalvinEnvConfig.task)
 
@@ -95,6 +100,44 @@ def chain_results(lengths: np.ndarray, source: str = "") -> ChainResults:
     lengths = np.asarray(lengths)
     rates = [float(np.mean(lengths >= k)) for k in range(1, CHAIN_LENGTH + 1)]
     return ChainResults(source=source, n_chains=int(lengths.size), success_rates=rates, avg_len=float(lengths.mean()))
+
+
+def subtask_success(lengths: np.ndarray, chains: list[Chain]) -> dict[str, tuple[int, int]]:
+    """Per task: (times done, times asked) over chains whose episode ``k`` played ``chains[k % len(chains)]``.
+
+    A chain of length ``L`` did its first ``L`` tasks and failed task ``L + 1`` (if ``L`` < 5); later tasks
+    were never asked for, so they count neither way (CALVIN's per-task success rates).
+    """
+    counts: dict[str, list[int]] = {}
+    for k, length in enumerate(np.asarray(lengths, dtype=int).tolist()):
+        tasks = chains[k % len(chains)].tasks
+        for i, task in enumerate(tasks[: min(length + 1, len(tasks))]):
+            done_tried = counts.setdefault(task, [0, 0])
+            done_tried[0] += int(i < length)
+            done_tried[1] += 1
+    return {t: (d, n) for t, (d, n) in sorted(counts.items())}
+
+
+def subtask_table(rows: list[tuple[str, list[np.ndarray]]], chains: list[Chain]) -> dict:
+    """Per-task success (done / asked, pooled over each method's runs) with one column per method."""
+    per_method = {}
+    for method, runs in rows:
+        pooled: dict[str, list[int]] = {}
+        for lengths in runs:
+            for task, (d, n) in subtask_success(lengths, chains).items():
+                acc = pooled.setdefault(task, [0, 0])
+                acc[0] += d
+                acc[1] += n
+        per_method[method] = {t: {"done": d, "asked": n} for t, (d, n) in pooled.items()}
+    tasks = sorted({t for m in per_method.values() for t in m})
+    lines = ["| Task | " + " | ".join(per_method) + " |", "|---|" + "---|" * len(per_method)]
+    for t in tasks:
+        cells = []
+        for m in per_method.values():
+            c = m.get(t)
+            cells.append(f"{100 * c['done'] / c['asked']:.0f}% ({c['done']}/{c['asked']})" if c else "–")
+        lines.append(f"| {t} | " + " | ".join(cells) + " |")
+    return {"per_task": per_method, "markdown": "\n".join(lines) + "\n"}
 
 
 def _cell(values: list[float], percent: bool) -> str:
@@ -186,6 +229,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--method", default="policy", help="row label (default: policy)")
     parser.add_argument("--split", default="D → D", help="Train → Test column (default: D → D)")
     parser.add_argument("--out", default=None, help="directory for calvin_report.{json,md} (default: first eval dir)")
+    parser.add_argument("--num-chains", type=int, default=NUM_CALVIN_CHAINS, help="the eval's --env.num_chains")
+    parser.add_argument("--chain-seed", type=int, default=0, help="the eval's --env.chain_seed")
     parser.add_argument(
         "--single-task", action="store_true", help="success rate per task of single-task evals (--env.task=<task>)"
     )
@@ -202,6 +247,12 @@ def main(argv: list[str] | None = None) -> int:
         else:
             runs = [chain_results(chain_lengths_from_eval_info(d), source=str(d)) for d in args.eval_dirs]
             row = table_row(runs, args.method, args.split)
+        if not args.single_task:
+            specs = [parse_row_spec(r) for r in args.row] if args.row else [(args.method, args.eval_dirs)]
+            chains = sample_chains(args.num_chains, args.chain_seed, progress=False)
+            tasks = subtask_table([(m, [chain_lengths_from_eval_info(d) for d in dirs]) for m, dirs in specs], chains)
+            row["subtasks"] = tasks["per_task"]
+            row["markdown"] += "\nSuccess per task (done / asked in the chains):\n\n" + tasks["markdown"]
     except (FileNotFoundError, ValueError) as e:
         print(f"lerobot-spil-report: error: {e}", file=sys.stderr)
         return 2
