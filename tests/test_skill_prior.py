@@ -144,7 +144,7 @@ def test_window_augmentation_pads_like_the_original_code():
     policy = make_policy(window_augmentation=True, min_skill_len=2)
     x = torch.rand(64, 5, 7) + 0.5  # no zeros anywhere
     torch.manual_seed(0)
-    out = policy._augment(x, torch.full((64,), 5))
+    out = policy.model.augment(x, torch.full((64,), 5))
     kept = (out[..., :6] != 0).all(-1).sum(-1)
     assert kept.min() >= 2 and kept.max() == 5 and len(set(kept.tolist())) == 4  # L ~ U{2..5}
     for b in range(64):

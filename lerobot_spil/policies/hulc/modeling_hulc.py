@@ -18,23 +18,20 @@ every ``replan_every`` steps (the decoder's hidden state cleared), one sampled a
 step, with the plan, goal and decoder state kept per sub-env of a lerobot-eval batch (``RolloutState``).
 """
 
-import contextvars
 import logging
 import math
 
 import numpy as np
 import torch
 import torch.nn.functional as F  # noqa: N812
-from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor, nn
 
 from lerobot_spil.action_frames import frame_to_world, world_to_frame
-from lerobot_spil.datasets.sampler import BatchRecipe, register_batch_recipe
 from lerobot_spil.datasets.schema import ACTION, NO_INSTRUCTION, STATE
 from lerobot_spil.policies.configuration_hulc_encoder import IMAGE_SETTING
 from lerobot_spil.policies.hulc_encoder import HULCEncoder, masked_mean
 from lerobot_spil.policies.layers import make_rnn
-from lerobot_spil.policies.rollout_state import RolloutState
+from lerobot_spil.policies.pretrained_hulc_encoder import HULCEncoderPolicy
 from lerobot_spil.policies.skill_prior.windows import pad_after
 
 from .configuration_hulc import HULCConfig
@@ -45,8 +42,6 @@ POSE_DIMS = 6  # translation 3 + rotation 3: the logistic mixture's dims; the 7t
 ACTION_LOW, ACTION_HIGH = -1.0, 1.0  # CALVIN rel_actions lie in [-1, 1] (HULC's act_min_bound / act_max_bound)
 # Uniform draws stay inside (ε, 1 − ε), as the original sampler, so no logit is infinite.
 _UNIFORM_EPS = 1e-5
-# Set while HULCPolicy.from_pretrained builds a policy: the state statistics then come from the checkpoint.
-_BUILDING_FROM_CHECKPOINT = contextvars.ContextVar("hulc_building_from_checkpoint", default=False)
 
 
 def logistic_mixture_log_prob(
@@ -133,8 +128,11 @@ class HULC(HULCEncoder):
         width = self.decoder_perception.stop - self.decoder_perception.start
         self.action_decoder = ActionDecoder(config, width)
 
-    def compute_loss(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
-        """HULC's loss on a batch of windows (play and language); the batch is not modified."""
+    def compute_loss(self, batch: dict[str, Tensor]) -> tuple[dict[str, Tensor], dict[str, float]]:
+        """The terms of HULC's loss on a batch of windows (play and language), each weighed over the windows as
+        ``loss_weighting`` says, for :func:`hulc_objective`: ``nll`` (pose NLL of the logistic mixture, summed
+        over the 6 dims), ``gripper_ce``, ``plan_kl``, ``clip``; and the logs (plain floats, over all windows).
+        The batch is not modified."""
         cfg = self.config
         b, t = self.window_shape(batch)
         device = batch[ACTION].device
@@ -166,27 +164,37 @@ class HULC(HULCEncoder):
             nll, ce = masked_mean(pose_nll[rows], frames[rows]), masked_mean(gripper_ce[rows], frames[rows])
             return nll, ce, self.plan_kl(rec_logits, prop_logits, rows)
 
-        # HULC: L = mean over the groups of windows of (NLL_logistic + α_gripper·CE_gripper + β·KL_plan), plus
-        # β_clip·L_clip on the language windows near their episode's end (use_for_aux_lang_loss).
-        parts = []
-        for rows in self.loss_groups(is_lang).values():
-            nll, ce, kl = action_loss_and_kl(rows)
-            parts.append(nll + cfg.gripper_alpha * ce + cfg.kl_beta * kl)
+        # Each term weighed over the windows as HULC's training step weighs it (``loss_weighting``).
+        groups = [action_loss_and_kl(rows) for rows in self.loss_groups(is_lang).values()]
         clip_loss, clip_windows = rec_logits.new_zeros((), dtype=torch.float32), 0
         if lang_goal is not None:
             for_clip = self.clip_windows(batch, is_lang, b, t)
             clip_loss, clip_windows = self.vision_language(seq_feat[is_lang][for_clip], lang_goal[for_clip]), int(for_clip.sum())
-        loss = sum(parts) / len(parts) + cfg.clip_beta * clip_loss
-        loss = loss + self.unused_parameters(lang_goal is not None, bool(is_lang.all()))
+        terms = {
+            # + 0 · the parameters this batch did not use: DDP then sees every parameter on every rank.
+            "nll": sum(g[0] for g in groups) / len(groups) + self.unused_parameters(lang_goal is not None, bool(is_lang.all())),
+            "gripper_ce": sum(g[1] for g in groups) / len(groups),
+            "plan_kl": sum(g[2] for g in groups) / len(groups),
+            "clip": clip_loss,
+        }
         nll, ce, kl = action_loss_and_kl(slice(None))
         logs = {
-            "loss": loss.item(), "action_loss": (nll + cfg.gripper_alpha * ce).item(), "pose_nll": nll.item(),
-            "gripper_loss": ce.item(), "plan_kl": kl.item(), "lang_share": int(is_lang.sum()) / b,
-            "clip_windows": clip_windows,
+            "action_loss": (nll + cfg.gripper_alpha * ce).item(), "pose_nll": nll.item(), "gripper_loss": ce.item(),
+            "plan_kl": kl.item(), "lang_share": int(is_lang.sum()) / b, "clip_windows": clip_windows,
         }  # fmt: skip
         if lang_goal is not None:
             logs["clip_loss"] = clip_loss.item()
-        return loss, logs
+        return terms, logs
+
+    def next_action(self, emb: Tensor, state: Tensor, plan: Tensor, goal: Tensor, hidden) -> tuple[Tensor, object]:
+        """The inference step: one sampled action per sub-env (B, 1, 7) in the world frame, float32 (pose clamped
+        to [-1, 1] as CALVIN's controller clips it, gripper ±1), from the current embeddings (B, E), robot states
+        (B, 15), plans and goals; and the decoder's new hidden state."""
+        cfg = self.config
+        action, hidden = self.decode_action(emb, plan, goal, hidden)
+        # float32 actions even under autocast (--policy.use_amp).
+        world = frame_to_world(action[:, None], state[:, None], cfg.action_frame, cfg.euler_convention).float()
+        return torch.cat([world[..., :6].clamp(ACTION_LOW, ACTION_HIGH), action[:, None, 6:].float()], dim=-1), hidden
 
     def decode_action(self, emb: Tensor, plan: Tensor, goal: Tensor, hidden) -> tuple[Tensor, object]:
         """One step of the decoder for the current embeddings (B, E): a sampled action (B, 7) in the action frame
@@ -199,55 +207,21 @@ class HULC(HULCEncoder):
         return torch.cat([pose, gripper[:, None]], dim=-1), hidden
 
 
-class HULCPolicy(PreTrainedPolicy):
+def hulc_objective(terms: dict[str, Tensor], config: HULCConfig) -> Tensor:
+    """HULC's loss from :meth:`HULC.compute_loss`'s terms (``Hulc.training_step``)."""
+    # L = NLL_logistic + α_gripper·CE_gripper + β·KL_plan + β_clip·L_clip
+    return terms["nll"] + config.gripper_alpha * terms["gripper_ce"] + config.kl_beta * terms["plan_kl"] + config.clip_beta * terms["clip"]
+
+
+class HULCPolicy(HULCEncoderPolicy):
     """HULC, trained with ``lerobot-train --policy.type=hulc`` and evaluated with ``lerobot-eval --policy.path=…``."""
 
     config_class = HULCConfig
     name = "hulc"
+    objective = staticmethod(hulc_objective)
 
-    def __init__(self, config: HULCConfig, **kwargs):
-        super().__init__(config)
-        config.validate_features()
-        # lerobot-train builds the policy with its dataset's metadata, before its sampler: ask for Algorithm 2's
-        # batches, as spil (the same play and language windows per batch; a dataset without them is refused).
-        meta = kwargs.get("dataset_meta")
-        self._batch_recipe = None if meta is None else register_batch_recipe(
-            BatchRecipe.for_dataset(meta, self.name, config.play_batch_size, config.language_batch_size)
-        )
-        self.model = HULC(config)
-        # lerobot-train passes the dataset's statistics; a checkpoint brings its own buffers.
-        self.model.set_dataset_stats(kwargs.get("dataset_stats"), warn=not _BUILDING_FROM_CHECKPOINT.get())
-        self.reset()
-
-    @classmethod
-    def from_pretrained(cls, pretrained_name_or_path, **kwargs) -> "HULCPolicy":
-        token = _BUILDING_FROM_CHECKPOINT.set(True)
-        try:
-            return super().from_pretrained(pretrained_name_or_path, **kwargs)
-        finally:
-            _BUILDING_FROM_CHECKPOINT.reset(token)
-
-    @classmethod
-    def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
-        """Like LeRobot's, but strict: a checkpoint that lacks weights (or holds others) is an error, not a log."""
-        return super()._load_as_safetensor(model, model_file, map_location, strict=True)
-
-    def get_optim_params(self) -> list[nn.Parameter]:
-        return [p for p in self.parameters() if p.requires_grad]
-
-    def reset(self) -> None:
-        """Forget every sub-env's plan, goal and decoder state (lerobot-eval calls it at the start of each batch
-        of episodes)."""
-        self._rollout = RolloutState()
-
-    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
-        """HULC's loss of one batch of windows; the batch is not modified."""
-        if not self.training:
-            return self.model.compute_loss(batch)
-        if self._batch_recipe is not None:
-            self._batch_recipe.check_batch(self.model.tasks_of(batch, batch[ACTION].shape[0]))
-        with self.model.training_rng():
-            return self.model.compute_loss(batch)
+    def make_model(self, config: HULCConfig) -> tuple[HULCConfig, HULC]:
+        return config, HULC(config)
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
@@ -273,12 +247,9 @@ class HULCPolicy(PreTrainedPolicy):
             rollout.put("plan", model.propose_plan(emb.index_select(0, rows), goal), replan)
             rollout.mark("plan", replan)
             rollout.forget("hidden", replan)  # the decoder starts afresh with each plan (zeros)
-        action, hidden = model.decode_action(emb, rollout.get("plan"), rollout.get("goal"), rollout.get("hidden"))
-        rollout.put("hidden", hidden, batch_dim=1)  # (layers, B, H), or an LSTM's (h, c)
         state = batch[STATE][:, -1] if batch[STATE].ndim == 3 else batch[STATE]
-        # float32 actions even under autocast (--policy.use_amp); clamped as CALVIN's controller clips them.
-        world = frame_to_world(action[:, None], state[:, None], cfg.action_frame, cfg.euler_convention).float()
-        actions = torch.cat([world[..., :6].clamp(ACTION_LOW, ACTION_HIGH), action[:, None, 6:].float()], dim=-1)
+        actions, hidden = model.next_action(emb, state, rollout.get("plan"), rollout.get("goal"), rollout.get("hidden"))
+        rollout.put("hidden", hidden, batch_dim=1)  # (layers, B, H), or an LSTM's (h, c)
         rollout.check_finite(actions, "actions", None, self.name, lambda: {**frames, STATE: state})
         rollout.end_step()
         return actions

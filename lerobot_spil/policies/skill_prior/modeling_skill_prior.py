@@ -3,6 +3,7 @@
 - ``SkillEncoder``      q_φ(z|x): action window → Gaussian skill embedding.
 - ``SkillGenerator``    f_θ = p_θ(x|z): skill embedding → N_h actions (in ``config.action_frame``, raw units).
 - ``BaseSkillLocator``  f_κ = p_κ(z|y): one Gaussian per base skill (translation, rotation, grasp).
+- ``SkillPriorModel``   the three networks and the terms of eq. 2 (``compute_loss``); ``skill_elbo_loss`` weighs them.
 - ``SkillPriorPolicy``  the thin LeRobot wrapper: batch → eq. 2 loss and logs; save/load via safetensors.
 """
 
@@ -83,13 +84,99 @@ class BaseSkillLocator(nn.Module):
 
 
 class SkillPriorModel(nn.Module):
-    """Encoder, skill generator and base skill locator (the three networks of Algorithm 1)."""
+    """Encoder, skill generator and base skill locator (the three networks of Algorithm 1), and the terms of
+    eq. 2 they are trained with."""
 
     def __init__(self, config: SkillPriorConfig):
         super().__init__()
+        self.config = config
         self.encoder = SkillEncoder(config)
         self.generator = SkillGenerator(config)
         self.locator = BaseSkillLocator(config)
+
+    def labels(self, x: Tensor, lengths: Tensor) -> Tensor:
+        """eq. 1: q(y=k|x) (B, 3) of skill-frame windows x (B, N_h, 7) with ``lengths`` real steps."""
+        is_pad = torch.arange(x.shape[1], device=x.device)[None, :] >= lengths[:, None]
+        c = self.config
+        return label_base_skills(
+            x, is_pad, variant=c.label_variant, weights=tuple(c.label_weights),
+            gripper_measure=c.label_gripper, rotation_eps=c.label_rotation_eps,
+        )  # fmt: skip
+
+    def augment(self, x: Tensor, lengths: Tensor) -> Tensor:
+        """Window augmentation of the original code: keep the first L ~ U{min_skill_len … N_h} actions."""
+        c = self.config
+        keep = torch.randint(c.min_skill_len, c.skill_horizon + 1, lengths.shape, device=x.device)
+        apply = torch.rand(lengths.shape, device=x.device) < c.augment_prob
+        keep = torch.where(apply, torch.minimum(keep, lengths), lengths)
+        return pad_after(x, keep)
+
+    def compute_loss(self, batch: dict[str, Tensor]) -> tuple[dict[str, Tensor], dict[str, float]]:
+        """The terms of eq. 2 on a batch of action windows, ``reconstruction`` (Huber or MSE, mean over the real
+        steps and dims), ``kl_reg`` (KL to N(0, I)) and ``kl_skill`` (the base-skill regulariser), and the logs
+        (plain floats: the terms and the share of each base skill among the labels)."""
+        c = self.config
+        x, lengths = prepare_windows(batch, c)
+        if self.training and c.window_augmentation:
+            x = self.augment(x, lengths)
+        steps = torch.arange(c.skill_horizon, device=x.device)
+        valid = steps[None, :] < lengths[:, None]  # (B, T): the loss ignores steps past the episode end
+        labels = self.labels(x, lengths)  # eq. 1: q(y=k|x)
+
+        mu, scale = self.encoder(x, lengths)
+        q = Independent(Normal(mu, scale), 1)
+        z = q.rsample()
+        x_hat = self.generator(z)
+        if c.reconstruction_loss == "huber":
+            err = F.huber_loss(x_hat, x, reduction="none", delta=c.huber_delta)
+        else:
+            err = F.mse_loss(x_hat, x, reduction="none")
+        mask = valid[..., None].to(err.dtype)
+        rec = (err * mask).sum() / (mask.sum() * err.shape[-1]).clamp_min(1)
+
+        # eq. 2 regulariser: KL(q_φ(z|x) ‖ N(0, I)).
+        standard = Independent(Normal(torch.zeros_like(q.mean), torch.ones_like(q.mean)), 1)
+        kl_reg = _kl(q, standard, c.kl_balance).mean()
+        # eq. 2 base-skill regulariser: Σ_k q(y=k|x) KL(q_φ(z|x) ‖ p_κ(z|y=k)).
+        p_mu, p_scale = self.locator()
+        q_k = Independent(Normal(q.mean[:, None], q.stddev[:, None]), 1)  # (B, 1) batch shape
+        p_k = Independent(Normal(p_mu[None], p_scale[None]), 1)  # (1, 3)
+        kl_k = _kl(q_k, p_k, c.kl_balance)  # (B, 3)
+        weights = labels
+        if c.locator_class_weights is not None:
+            weights = weights * torch.as_tensor(c.locator_class_weights, dtype=weights.dtype, device=weights.device)
+        kl_skill = (weights * kl_k).sum(-1).mean()
+
+        terms = {"reconstruction": rec, "kl_reg": kl_reg, "kl_skill": kl_skill}
+        logs = {
+            "reconstruction_loss": rec.item(),
+            "kl_loss": kl_reg.item(),
+            "skill_kl_loss": kl_skill.item(),
+            **{f"label_share_{name}": share.item() for name, share in zip(BASE_SKILLS, labels.mean(0), strict=True)},
+        }
+        return terms, logs
+
+    def encode(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
+        """Posterior mean and scale (B, N_z) of the batch's action windows, and their labels q(y|x) (B, 3)."""
+        x, lengths = prepare_windows(batch, self.config)
+        mu, scale = self.encoder(x, lengths)
+        return mu, scale, self.labels(x, lengths)
+
+    def reconstruct(self, batch: dict[str, Tensor]) -> Tensor:
+        """The batch's action windows through the posterior mean and f_θ, back in the world frame (B, N_h, 7),
+        converted with the same robot_obs that put them into the skill frame."""
+        x, lengths = prepare_windows(batch, self.config)
+        mu, _ = self.encoder(x, lengths)
+        x_hat = self.generator(mu)
+        if self.config.action_frame == "world":
+            return x_hat
+        return frame_to_world(x_hat, robot_obs_reference(batch, self.config), "tcp", self.config.euler_convention)
+
+
+def skill_elbo_loss(terms: dict[str, Tensor], config: SkillPriorConfig) -> Tensor:
+    """The stage-1 objective from :meth:`SkillPriorModel.compute_loss`'s terms."""
+    # eq. 2 (skill ELBO, negated): L_rec + β1·L_reg + β2·L_skill.
+    return terms["reconstruction"] + config.kl_beta * terms["kl_reg"] + config.skill_beta * terms["kl_skill"]
 
 
 def _kl(q: Independent, p: Independent, balance: float | None) -> Tensor:
@@ -107,7 +194,8 @@ class SkillPriorPolicy(PreTrainedPolicy):
     """Skill prior of SPIL stage 1, trained with ``lerobot-train --policy.type=spil_skill_prior``.
 
     It is not a controller: it has no observation-conditioned head. Stage 2 (``spil``) loads
-    ``model.generator`` and ``model.locator`` frozen and selects skill embeddings from observations.
+    ``model.generator`` and ``model.locator`` frozen (``checkpoint.load_skill_networks``) and selects skill
+    embeddings from observations.
     """
 
     config_class = SkillPriorConfig
@@ -115,15 +203,11 @@ class SkillPriorPolicy(PreTrainedPolicy):
 
     def __init__(self, config: SkillPriorConfig, dataset_meta=None, **kwargs):
         super().__init__(config)
-        # Images are never used: keep only the inputs the prior reads, so config.json and the processors
-        # describe exactly that (and stage 2 does not mistake them for the prior's inputs).
-        config.input_features = {k: v for k, v in config.input_features.items() if k == "observation.state"}
         config.validate_features()
         if dataset_meta is not None:
             self._check_episode_lengths(dataset_meta)
             if config.play_only:  # lerobot-train's sampler then draws play episodes only
                 register_batch_recipe(BatchRecipe.for_dataset(dataset_meta, self.name, play=None, language=0))
-        self.config = config
         self.model = SkillPriorModel(config)
 
     def _check_episode_lengths(self, dataset_meta) -> None:
@@ -148,74 +232,14 @@ class SkillPriorPolicy(PreTrainedPolicy):
     def reset(self) -> None:
         """Nothing to reset: the prior keeps no state between calls."""
 
-    def _posterior(self, x: Tensor, lengths: Tensor) -> Independent:
-        mu, scale = self.model.encoder(x, lengths)
-        return Independent(Normal(mu, scale), 1)
-
     def encode(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
         """Posterior mean and scale (B, N_z) of the batch's action windows, and their labels q(y|x) (B, 3)."""
-        x, lengths = prepare_windows(batch, self.config)
-        mu, scale = self.model.encoder(x, lengths)
-        return mu, scale, self._labels(x, lengths)
-
-    def _labels(self, x: Tensor, lengths: Tensor) -> Tensor:
-        is_pad = torch.arange(x.shape[1], device=x.device)[None, :] >= lengths[:, None]
-        c = self.config
-        return label_base_skills(
-            x, is_pad, variant=c.label_variant, weights=tuple(c.label_weights),
-            gripper_measure=c.label_gripper, rotation_eps=c.label_rotation_eps,
-        )  # fmt: skip
-
-    def _augment(self, x: Tensor, lengths: Tensor) -> Tensor:
-        """Window augmentation of the original code: keep the first L ~ U{min_skill_len … N_h} actions."""
-        c = self.config
-        keep = torch.randint(c.min_skill_len, c.skill_horizon + 1, lengths.shape, device=x.device)
-        apply = torch.rand(lengths.shape, device=x.device) < c.augment_prob
-        keep = torch.where(apply, torch.minimum(keep, lengths), lengths)
-        return pad_after(x, keep)
+        return self.model.encode(batch)
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         """eq. 2 loss of a batch of action windows and its logs (plain floats)."""
-        c = self.config
-        x, lengths = prepare_windows(batch, c)
-        if self.training and c.window_augmentation:
-            x = self._augment(x, lengths)
-        steps = torch.arange(c.skill_horizon, device=x.device)
-        valid = steps[None, :] < lengths[:, None]  # (B, T): the loss ignores steps past the episode end
-        labels = self._labels(x, lengths)  # eq. 1: q(y=k|x)
-
-        q = self._posterior(x, lengths)
-        z = q.rsample()
-        x_hat = self.model.generator(z)
-        if c.reconstruction_loss == "huber":
-            err = F.huber_loss(x_hat, x, reduction="none", delta=c.huber_delta)
-        else:
-            err = F.mse_loss(x_hat, x, reduction="none")
-        mask = valid[..., None].to(err.dtype)
-        rec = (err * mask).sum() / (mask.sum() * err.shape[-1]).clamp_min(1)
-
-        # eq. 2 regulariser: KL(q_φ(z|x) ‖ N(0, I)).
-        standard = Independent(Normal(torch.zeros_like(q.mean), torch.ones_like(q.mean)), 1)
-        kl_reg = _kl(q, standard, c.kl_balance).mean()
-        # eq. 2 base-skill regulariser: Σ_k q(y=k|x) KL(q_φ(z|x) ‖ p_κ(z|y=k)).
-        p_mu, p_scale = self.model.locator()
-        q_k = Independent(Normal(q.mean[:, None], q.stddev[:, None]), 1)  # (B, 1) batch shape
-        p_k = Independent(Normal(p_mu[None], p_scale[None]), 1)  # (1, 3)
-        kl_k = _kl(q_k, p_k, c.kl_balance)  # (B, 3)
-        weights = labels
-        if c.locator_class_weights is not None:
-            weights = weights * torch.as_tensor(c.locator_class_weights, dtype=weights.dtype, device=weights.device)
-        kl_skill = (weights * kl_k).sum(-1).mean()
-
-        # eq. 2 (skill ELBO, negated): reconstruction + β1 L_reg + β2 L_skill.
-        loss = rec + c.kl_beta * kl_reg + c.skill_beta * kl_skill
-        logs = {
-            "reconstruction_loss": rec.item(),
-            "kl_loss": kl_reg.item(),
-            "skill_kl_loss": kl_skill.item(),
-            **{f"label_share_{name}": share.item() for name, share in zip(BASE_SKILLS, labels.mean(0), strict=True)},
-        }
-        return loss, logs
+        terms, logs = self.model.compute_loss(batch)
+        return skill_elbo_loss(terms, self.config), logs
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
@@ -224,12 +248,7 @@ class SkillPriorPolicy(PreTrainedPolicy):
         This is what the prior makes of a given skill: (B, N_h, 7) world-frame rel actions, converted back with
         the same robot_obs that put the window into the skill frame.
         """
-        x, lengths = prepare_windows(batch, self.config)
-        mu, _ = self.model.encoder(x, lengths)
-        x_hat = self.model.generator(mu)
-        if self.config.action_frame == "world":
-            return x_hat
-        return frame_to_world(x_hat, robot_obs_reference(batch, self.config), "tcp", self.config.euler_convention)
+        return self.model.reconstruct(batch)
 
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """The prior has no observation-conditioned head, so it cannot act in an environment."""

@@ -1,7 +1,8 @@
 """Action windows of a LeRobot batch, as the skill prior sees them: checked, in the skill frame, padded.
 
-Used by the policy's training forward, by its reconstruction (``predict_action_chunk``), by the latent-space
-plot and by stage 2's tests, so that every consumer turns dataset windows into skill-space windows the same way.
+:func:`skill_frame_states` and :func:`to_skill_frame` are the one definition of a skill's frame: stage 1's
+training and reconstruction and stage 2's targets all convert world-frame action windows with them, so every
+consumer turns dataset windows into skill-space windows the same way.
 """
 
 import torch
@@ -25,6 +26,31 @@ def pad_after(x: Tensor, lengths: Tensor) -> Tensor:
     return torch.where(keep[..., None], x, fill)
 
 
+def skill_frame_states(robot_obs: Tensor, steps: int, skill_horizon: int, frame_reference: str) -> Tensor:
+    """The raw robot_obs that expresses each action of (B, ``steps``) windows in its skill's frame.
+
+    The windows are consecutive skills of N_h = ``skill_horizon`` actions. "first" (the original code): every
+    action of a skill is relative to the pose at the skill's first frame; "per_step": each action to the pose
+    of its own frame. ``robot_obs`` is (B, T, D) with one state per frame, or (B, 1, D) holding only the first
+    frame's (then ``steps`` <= N_h). Returns (B, 1, D) or (B, steps, D), broadcasting against the actions.
+    """
+    if frame_reference == "per_step" or robot_obs.shape[1] == 1:
+        return robot_obs
+    if steps <= skill_horizon:
+        return robot_obs[:, :1]
+    return robot_obs[:, (torch.arange(steps, device=robot_obs.device) // skill_horizon) * skill_horizon]
+
+
+def to_skill_frame(
+    actions: Tensor, states: Tensor, frame: str, convention: str, lengths: Tensor | None = None
+) -> Tensor:
+    """World-frame rel action windows (B, T, 7) in the skill frame ``frame`` ("tcp" or "world"), converted with
+    the ``states`` of :func:`skill_frame_states`; with ``lengths`` (B,), the steps from there on padded as the
+    original pads short skills (:func:`pad_after`)."""
+    x = world_to_frame(actions, states, frame, convention)
+    return x if lengths is None else pad_after(x, lengths)
+
+
 def robot_obs_reference(batch: dict[str, Tensor], config: SkillPriorConfig) -> Tensor:
     """The raw robot_obs that converts each window: (B,1,D) for "first", (B,T,D) for "per_step"."""
     if OBS_STATE not in batch:
@@ -34,14 +60,12 @@ def robot_obs_reference(batch: dict[str, Tensor], config: SkillPriorConfig) -> T
     state = batch[OBS_STATE]
     if state.ndim == 2:
         state = state[:, None]
-    if config.frame_reference == "first":
-        return state[:, :1]
-    if state.shape[1] != config.skill_horizon:
+    if config.frame_reference == "per_step" and state.shape[1] != config.skill_horizon:
         raise ValueError(
             f"frame_reference='per_step' needs {config.skill_horizon} states per window, got '{OBS_STATE}' "
             f"of shape {tuple(batch[OBS_STATE].shape)}"
         )
-    return state
+    return skill_frame_states(state, config.skill_horizon, config.skill_horizon, config.frame_reference)
 
 
 def _describe_frames(batch: dict[str, Tensor], rows: Tensor) -> str:
@@ -86,13 +110,13 @@ def prepare_windows(batch: dict[str, Tensor], config: SkillPriorConfig) -> tuple
             "the skill prior cannot train on them — clean the dataset's actions"
         )
     x = torch.nan_to_num(actions, nan=0.0, posinf=0.0, neginf=0.0)  # padded steps only; replaced below
-    if config.action_frame == "tcp":
-        robot_obs = robot_obs_reference(batch, config)
-        if not torch.isfinite(robot_obs[..., :6]).all():
-            rows = (~torch.isfinite(robot_obs[..., :6])).any(-1).any(-1).nonzero().squeeze(-1)
-            raise ValueError(f"'{OBS_STATE}' holds NaN/inf TCP poses ({_describe_frames(batch, rows)})")
-        x = world_to_frame(x, robot_obs, "tcp", config.euler_convention)
-    return pad_after(x, lengths), lengths
+    if config.action_frame != "tcp":
+        return pad_after(x, lengths), lengths
+    robot_obs = robot_obs_reference(batch, config)
+    if not torch.isfinite(robot_obs[..., :6]).all():
+        rows = (~torch.isfinite(robot_obs[..., :6])).any(-1).any(-1).nonzero().squeeze(-1)
+        raise ValueError(f"'{OBS_STATE}' holds NaN/inf TCP poses ({_describe_frames(batch, rows)})")
+    return to_skill_frame(x, robot_obs, "tcp", config.euler_convention, lengths), lengths
 
 
 def dataset_windows(

@@ -12,95 +12,46 @@ Networks (paper names; Figure 4):
 - ``BaseSkillSelector`` f_ω: q(y|c) over (translation, rotation, grasp) on language windows;
 - frozen ``SkillGenerator`` f_θ and ``BaseSkillLocator`` f_κ from the stage-1 checkpoint.
 
-``SPILPolicy`` is the thin LeRobot wrapper: ``forward`` computes the loss, ``select_action`` decodes one skill
-(N_h actions) per network pass and queues it.
+``SPIL`` (the network) computes: ``compute_loss`` gives the terms of the stage-2 objective, which
+:func:`spil_objective` weighs in one expression (eq. 4 plus HULC's plan KL and contrastive loss);
+``propose_plan_input`` and ``next_skill`` are the inference step. ``SPILPolicy`` is the thin LeRobot wrapper:
+the stage-1 prior, the per-sub-env rollout state (queue, plan, goal, selector state), reset and the model card.
 """
 
-import contextvars
-import json
+import copy
 import logging
-import re
-from pathlib import Path
 
-import draccus
 import numpy as np
 import torch
 import torch.nn.functional as F  # noqa: N812
-from lerobot.configs import PreTrainedConfig
-from lerobot.policies.pretrained import PreTrainedPolicy
-from lerobot.utils.constants import ACTION
-from safetensors import safe_open
-from safetensors.torch import load_file
 from torch import Tensor, nn
 from torch.distributions import Normal, kl_divergence
 
-from lerobot_spil.action_frames import frame_to_world, world_to_frame
-from lerobot_spil.datasets.sampler import BatchRecipe, register_batch_recipe
-from lerobot_spil.datasets.schema import NO_INSTRUCTION, STATE
+from lerobot_spil.action_frames import frame_to_world
+from lerobot_spil.datasets.schema import ACTION, NO_INSTRUCTION, STATE
 from lerobot_spil.language import OBS_LANGUAGE_EMBEDDING
 from lerobot_spil.policies.hulc_encoder import HULCEncoder, masked_mean, plan_distribution, plan_mode
 from lerobot_spil.policies.layers import make_mlp, make_rnn
-from lerobot_spil.policies.rollout_state import RolloutState
+from lerobot_spil.policies.pretrained_hulc_encoder import HULCEncoderPolicy
+from lerobot_spil.policies.skill_prior.checkpoint import (
+    load_skill_networks,
+    read_skill_prior_config,
+    resolve_skill_prior_folder,
+    skill_prior_config_from_dict,
+    skill_prior_config_to_dict,
+)
 from lerobot_spil.policies.skill_prior.configuration_skill_prior import SkillPriorConfig
 from lerobot_spil.policies.skill_prior.modeling_skill_prior import BaseSkillLocator, SkillGenerator
-from lerobot_spil.policies.skill_prior.windows import pad_after
+from lerobot_spil.policies.skill_prior.windows import skill_frame_states, to_skill_frame
 from lerobot_spil.skills import BASE_SKILLS
 
 from .configuration_spil import SPILConfig
 
 logger = logging.getLogger(__name__)
 
-SKILL_PRIOR_TYPE = "spil_skill_prior"
-# Set while SPILPolicy.from_pretrained builds a policy: f_θ/f_κ then come from the SPIL checkpoint itself.
-_BUILDING_FROM_CHECKPOINT = contextvars.ContextVar("spil_building_from_checkpoint", default=False)
-_HUB_ID = re.compile(r"^[A-Za-z0-9][\w.-]*/[\w.-]+$")
-
 
 # --------------------------------------------------------------------------------------------------------
-# Stage-1 checkpoint loading.
-
-
-def _resolve_prior_folder(path: str, revision: str | None) -> Path:
-    folder = Path(path).expanduser()
-    if folder.is_dir():
-        return folder
-    if folder.exists():
-        raise ValueError(f"skill_prior_path={path!r} is a file; expected a spil_skill_prior checkpoint folder")
-    if not _HUB_ID.match(path):
-        raise FileNotFoundError(
-            f"skill_prior_path={path!r}: no such folder. Expected a stage-1 checkpoint folder holding config.json "
-            "and model.safetensors (e.g. outputs/prior/checkpoints/last/pretrained_model) or a Hub id 'owner/name'"
-        )
-    from huggingface_hub import snapshot_download
-
-    try:
-        return Path(snapshot_download(path, revision=revision, allow_patterns=["config.json", "model.safetensors"]))
-    except Exception as e:  # offline, missing repo, auth: all mean the same thing to the user
-        raise FileNotFoundError(
-            f"skill_prior_path={path!r}: not a local folder, and downloading it from the Hub failed ({e})"
-        ) from e
-
-
-def read_skill_prior_config(folder: Path) -> SkillPriorConfig:
-    """The stage-1 config of a checkpoint folder; a clear error for a missing file or another policy type."""
-    config_file = folder / "config.json"
-    if not config_file.is_file():
-        raise FileNotFoundError(f"{config_file}: missing; a spil_skill_prior checkpoint folder holds config.json")
-    with open(config_file, encoding="utf-8") as f:
-        raw = json.load(f)
-    if raw.get("type") != SKILL_PRIOR_TYPE:
-        raise ValueError(
-            f"{config_file}: policy type {raw.get('type')!r}, expected {SKILL_PRIOR_TYPE!r} (a SPIL stage-1 "
-            "checkpoint, trained with lerobot-train --policy.type=spil_skill_prior)"
-        )
-    return skill_prior_config_from_dict(raw)
-
-
-def skill_prior_config_from_dict(raw: dict) -> SkillPriorConfig:
-    config = draccus.decode(PreTrainedConfig, raw)
-    if not isinstance(config, SkillPriorConfig):
-        raise ValueError(f"stored skill prior config has type {raw.get('type')!r}, expected {SKILL_PRIOR_TYPE!r}")
-    return config
+# The stage-1 prior of a spil config.
 
 
 def check_prior_compatible(config: SPILConfig, prior: SkillPriorConfig, where: str) -> None:
@@ -119,35 +70,29 @@ def check_prior_compatible(config: SPILConfig, prior: SkillPriorConfig, where: s
 
 
 def load_skill_prior(config: SPILConfig) -> tuple[SkillPriorConfig, SkillGenerator, BaseSkillLocator]:
-    """Load f_θ and f_κ from ``config.skill_prior_path`` (strictly: every weight must be present)."""
+    """The stage-1 config and f_θ, f_κ of ``config.skill_prior_path``, checked against the spil config before
+    any weight is read."""
     if config.skill_prior_path is None:
         raise ValueError(
             "spil needs a stage-1 checkpoint: pass --policy.skill_prior_path=<folder or Hub id> (the "
             "pretrained_model folder of a lerobot-train --policy.type=spil_skill_prior run)"
         )
-    folder = _resolve_prior_folder(config.skill_prior_path, config.skill_prior_revision)
+    folder = resolve_skill_prior_folder(config.skill_prior_path, config.skill_prior_revision)
     prior_cfg = read_skill_prior_config(folder)
     check_prior_compatible(config, prior_cfg, f"{folder}")
-    weights_file = folder / "model.safetensors"
-    if not weights_file.is_file():
-        raise FileNotFoundError(f"{weights_file}: missing; the stage-1 checkpoint has no weights")
-    from safetensors import SafetensorError
+    return (prior_cfg, *load_skill_networks(folder, prior_cfg))
 
-    try:
-        state = load_file(str(weights_file))
-    except (SafetensorError, OSError) as e:
+
+def recorded_skill_prior(config: SPILConfig) -> SkillPriorConfig:
+    """The stage-1 config a SPIL checkpoint recorded at training time (its f_θ/f_κ are in its own weights)."""
+    if config.skill_prior_config is None:
         raise ValueError(
-            f"{weights_file}: cannot be read as safetensors ({e}); expected the weights of the stage-1 checkpoint "
-            "(the file is truncated or corrupt: copy it again, or retrain stage 1)"
-        ) from e
-    generator, locator = SkillGenerator(prior_cfg), BaseSkillLocator(prior_cfg)
-    for module, prefix in ((generator, "model.generator."), (locator, "model.locator.")):
-        sub = {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
-        try:
-            module.load_state_dict(sub, strict=True)
-        except RuntimeError as e:
-            raise ValueError(f"{weights_file}: weights under {prefix!r} do not fit the stage-1 config: {e}") from e
-    return prior_cfg, generator, locator
+            "this spil checkpoint's config.json has no 'skill_prior_config' (the stage-1 config recorded at "
+            "training time), so its frozen skill generator cannot be rebuilt"
+        )
+    prior_cfg = skill_prior_config_from_dict(config.skill_prior_config)
+    check_prior_compatible(config, prior_cfg, "recorded in this spil checkpoint")
+    return prior_cfg
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -233,9 +178,63 @@ class BaseSkillSelector(nn.Module):
         return self.head(self.rnn(torch.cat([skill_emb, lang], dim=-1))[0])
 
 
+# --------------------------------------------------------------------------------------------------------
+# The terms of eq. 4 and the stage-2 objective.
+
+
+def base_skill_regularizer(
+    q: Tensor, z_mu: Tensor, z_scale: Tensor | None, z: Tensor, p_mu: Tensor, p_scale: Tensor, skill_valid: Tensor
+) -> Tensor:
+    """L_skill of eq. 4: Σ_k q_ω(y=k|c)·L_skill,k, mean over the skills that take part (``skill_valid`` (B, S)).
+
+    q (B, S, 3) from f_ω; the selected skill embeddings z (B, S, N_z) (with mean ``z_mu`` and, for the paper's
+    Gaussian f_λ, scale ``z_scale``); p_κ(z|y=k) = N(p_mu[k], p_scale[k]) (3, N_z) from the frozen f_κ.
+    """
+    prior = Normal(p_mu.to(z.dtype), p_scale.to(z.dtype))
+    if z_scale is None:
+        # Code form: NLL of the selected z under p_κ(z|y=k), mean over latent dims.
+        per_skill = -prior.log_prob(z.unsqueeze(-2)).mean(-1)  # (B, S, 3)
+    else:
+        # Paper form: D_KL(q_Φ,λ(z|x,c) ‖ p_κ(z|y=k)), summed over latent dims.
+        per_skill = kl_divergence(Normal(z_mu.unsqueeze(-2), z_scale.unsqueeze(-2)), prior).sum(-1)
+    return masked_mean((q * per_skill).sum(-1), skill_valid)
+
+
+def categorical_regularizer(
+    logits: Tensor, base_skill_prior: tuple[float, ...], skill_valid: Tensor, code_scale: bool
+) -> Tensor:
+    """L_cat of eq. 4: D_KL(q_ω(y|c) ‖ p(y)) of f_ω's logits (B, S, 3), mean over the skills that take part.
+
+    ``code_scale`` (``loss_weighting="code"``): the released code's form, the mean over the 3 classes of
+    q·log(q/p) with q clipped at 1e-3, i.e. about a third of the KL."""
+    q = logits.softmax(-1)
+    log_p = torch.tensor(base_skill_prior, device=q.device, dtype=q.dtype).log()
+    if code_scale:
+        q_clipped = q.clamp_min(1e-3)
+        per_skill = (q_clipped * (q_clipped.log() - log_p)).mean(-1)
+    else:
+        per_skill = (q * (logits.log_softmax(-1) - log_p)).sum(-1)
+    return masked_mean(per_skill, skill_valid)
+
+
+def spil_objective(terms: dict[str, Tensor], config: SPILConfig) -> Tensor:
+    """The stage-2 objective from :meth:`SPIL.compute_loss`'s terms, each already weighed over the windows as
+    ``loss_weighting`` says (so ``"code"`` gives the original's (L_play + L_lang) / 2 with the γ terms in L_lang).
+    """
+    # eq. 4 + HULC: L = L_huber + γ1·L_skill + γ2·L_cat + β·KL_plan + β_clip·L_clip
+    return (
+        terms["huber"] + config.gamma_1 * terms["skill"] + config.gamma_2 * terms["cat"]
+        + config.kl_beta * terms["plan_kl"] + config.clip_beta * terms["clip"]
+    )  # fmt: skip
+
+
+# --------------------------------------------------------------------------------------------------------
+# The network.
+
+
 class SPIL(HULCEncoder):
     """All networks of Algorithm 2: HULC's f_Φ (the base class) plus f_λ, f_ω and the frozen f_θ and f_κ (no
-    gradient, always in eval mode)."""
+    gradient, always in eval mode); the stage-2 loss terms and the inference step."""
 
     def __init__(
         self,
@@ -245,6 +244,11 @@ class SPIL(HULCEncoder):
         locator: BaseSkillLocator,
     ):
         super().__init__(config)
+        self.prior_config = prior_config
+        self.skill_horizon = prior_config.skill_horizon  # N_h
+        # The prior's skill frame: skills are decoded, and targets converted, as stage 1 learnt them.
+        self.euler_convention = getattr(prior_config, "euler_convention", "xyz")
+        self.frame_reference = getattr(prior_config, "frame_reference", "first")
         self.skill_embedding_selector = SkillEmbeddingSelector(config, prior_config.latent_dim)
         self.base_skill_selector = BaseSkillSelector(config) if config.use_base_skills else None
         self.skill_generator = generator.requires_grad_(False).eval()
@@ -273,212 +277,180 @@ class SPIL(HULCEncoder):
             actions = self.skill_generator(z.reshape(-1, z.shape[-1]))
         return actions.reshape(*lead, *actions.shape[-2:])
 
-
-class SPILPolicy(PreTrainedPolicy):
-    """SPIL (stage 2), trained with ``lerobot-train --policy.type=spil --policy.skill_prior_path=…`` and
-    evaluated with ``lerobot-eval --policy.path=…``."""
-
-    config_class = SPILConfig
-    name = "spil"
-
-    def __init__(self, config: SPILConfig, **kwargs):
-        super().__init__(config)
-        config.validate_features()
-        # lerobot-train builds the policy with its dataset's metadata, before its sampler: ask for Algorithm 2's
-        # batches (and refuse a dataset without the episodes they need, before any step).
-        meta = kwargs.get("dataset_meta")
-        self._batch_recipe = None if meta is None else register_batch_recipe(
-            BatchRecipe.for_dataset(meta, "spil", config.play_batch_size, config.language_batch_size)
-        )
-        if _BUILDING_FROM_CHECKPOINT.get():
-            if config.skill_prior_config is None:
-                raise ValueError(
-                    "this spil checkpoint's config.json has no 'skill_prior_config' (the stage-1 config recorded at "
-                    "training time), so its frozen skill generator cannot be rebuilt"
-                )
-            prior_cfg = skill_prior_config_from_dict(config.skill_prior_config)
-            check_prior_compatible(config, prior_cfg, "recorded in this spil checkpoint")
-            generator, locator = SkillGenerator(prior_cfg), BaseSkillLocator(prior_cfg)  # weights: checkpoint
-        else:
-            prior_cfg, generator, locator = load_skill_prior(config)
-            config.skill_prior_config = draccus.encode(prior_cfg, PreTrainedConfig)
-        config.skill_horizon, config.latent_dim = prior_cfg.skill_horizon, prior_cfg.latent_dim
-        self.prior_config = prior_cfg
-        self.euler_convention = getattr(prior_cfg, "euler_convention", "xyz")
-        self.frame_reference = getattr(prior_cfg, "frame_reference", "first")
-        self.model = SPIL(config, prior_cfg, generator, locator)
-        # lerobot-train passes the dataset's statistics; a checkpoint brings its own buffers.
-        self.model.set_dataset_stats(kwargs.get("dataset_stats"), warn=not _BUILDING_FROM_CHECKPOINT.get())
-        self.reset()
-
-    @classmethod
-    def from_pretrained(cls, pretrained_name_or_path, **kwargs) -> "SPILPolicy":
-        """Load a SPIL checkpoint; it is self-contained (the stage-1 prior path is never read)."""
-        token = _BUILDING_FROM_CHECKPOINT.set(True)
-        try:
-            return super().from_pretrained(pretrained_name_or_path, **kwargs)
-        finally:
-            _BUILDING_FROM_CHECKPOINT.reset(token)
-
-    @classmethod
-    def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
-        """Like LeRobot's, but a checkpoint lacking weights (e.g. the frozen f_θ/f_κ) is an error, not a log."""
-        with safe_open(model_file, framework="pt") as f:
-            stored = set(f.keys())
-        missing = sorted(set(model.state_dict()) - stored)
-        if missing:
-            raise ValueError(f"{model_file}: lacks {len(missing)} spil weights, e.g. {missing[:3]}")
-        return super()._load_as_safetensor(model, model_file, map_location, strict)
-
-    def get_optim_params(self) -> list[nn.Parameter]:
-        return [p for p in self.parameters() if p.requires_grad]
-
-    def reset(self) -> None:
-        """Forget every sub-env's queued actions, plan, latent goal and selector state (lerobot-eval calls it at
-        the start of each batch of episodes)."""
-        self._rollout = RolloutState()
-
     # ---------------------------------------------------------------------------------------------- training
 
-    @property
-    def skill_horizon(self) -> int:
-        return self.prior_config.skill_horizon
+    def compute_loss(self, batch: dict[str, Tensor]) -> tuple[dict[str, Tensor], dict[str, float]]:
+        """The terms of :func:`spil_objective` on a batch of windows (play and language), and the logs.
 
-    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
-        """Loss of one batch of windows (eq. 4 + plan KL + contrastive loss); the batch is not modified."""
-        if not self.training:
-            return self._loss(batch)
-        if self._batch_recipe is not None:
-            self._batch_recipe.check_batch(self.model.tasks_of(batch, batch[ACTION].shape[0]))
-        with self.model.training_rng():
-            return self._loss(batch)
-
-    def _loss(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
-        cfg, model, n_h = self.config, self.model, self.skill_horizon
-        b, t = model.window_shape(batch)
+        Terms, each weighed over the windows as ``loss_weighting`` says: ``huber`` (L_huber: Huber loss on the 6
+        pose dims + the code's gripper hinge loss), ``skill`` and ``cat`` (L_skill, L_cat on the language
+        windows), ``plan_kl`` (HULC's balanced plan KL) and ``clip`` (HULC's contrastive loss). Logs: plain
+        floats, the action loss and plan KL over all windows. The batch is not modified.
+        """
+        cfg, n_h = self.config, self.skill_horizon
+        b, t = self.window_shape(batch)
         device = batch[ACTION].device
-        valid = model.window_mask(batch, b, t, device)
-        tasks = model.tasks_of(batch, b)
+        valid = self.window_mask(batch, b, t, device)
+        tasks = self.tasks_of(batch, b)
         is_lang = torch.tensor([task != NO_INSTRUCTION for task in tasks], device=device)
 
         # f_Φ: perceptual embeddings of the real frames only (padding and truncated tails are never encoded).
-        emb = model.encode_windows(batch, valid, augment=self.training)
+        emb = self.encode_windows(batch, valid, augment=self.training)
 
         # Padding of windows shorter than T (``window_padding``: "repeat" as the original, or "mask").
         lengths = valid.sum(1)
-        emb, state, frames = model.pad_windows(emb, batch[STATE], valid)
+        emb, state, frames = self.pad_windows(emb, batch[STATE], valid)
 
         # Goals: the instruction (language windows) or the window's last real frame (play windows). Plans:
         # recognition over the window (sampled straight-through in training, its mode in evaluation), and
         # proposal from the first frame and the goal.
-        sentence = model.sentence_embeddings(batch) if bool(is_lang.any()) else None
-        goal, lang_goal = model.latent_goals(emb, valid, is_lang, sentence)
-        plan, rec_logits, prop_logits, seq_feat = model.latent_plans(emb, frames, goal)
+        sentence = self.sentence_embeddings(batch) if bool(is_lang.any()) else None
+        goal, lang_goal = self.latent_goals(emb, valid, is_lang, sentence)
+        plan, rec_logits, prop_logits, seq_feat = self.latent_plans(emb, frames, goal)
 
         # f_λ: one skill embedding per N_h frames (n + 1 = ceil(T / N_h) skills), decoded by the frozen f_θ.
         starts = torch.arange(0, t, n_h, device=device)
         skill_valid = frames[:, starts]
         selector_in = torch.cat([emb[:, starts], goal[:, None].expand(-1, len(starts), -1),
                                  plan[:, None].expand(-1, len(starts), -1)], dim=-1)  # fmt: skip
-        z_mu, z_scale, _ = model.skill_embedding_selector(selector_in)
+        z_mu, z_scale, _ = self.skill_embedding_selector(selector_in)
         z = z_mu if z_scale is None else Normal(z_mu, z_scale).rsample()
-        pred = model.decode_skills(z).flatten(1, 2)[:, :t]  # (B, T, 7) in the prior's frame
+        pred = self.decode_skills(z).flatten(1, 2)[:, :t]  # (B, T, 7) in the prior's frame
 
-        # Targets: the dataset's world-frame rel actions in the skills' frame (one shared conversion).
-        if self.frame_reference == "first":  # each skill's actions relative to its first frame's pose
-            state = state[:, (torch.arange(t, device=device) // n_h) * n_h]
-        target = world_to_frame(batch[ACTION], state, cfg.action_frame, self.euler_convention).to(pred.dtype)
-        if cfg.window_padding == "repeat":  # the original's padding of relative actions: no motion, gripper held
-            target = pad_after(target, lengths)
+        # Targets: the dataset's world-frame rel actions in the skills' frame (the conversion stage 1 trains with);
+        # "repeat" padding: the original's padding of relative actions, no motion, gripper held.
+        target = to_skill_frame(
+            batch[ACTION], skill_frame_states(state, t, n_h, self.frame_reference), cfg.action_frame,
+            self.euler_convention, lengths if cfg.window_padding == "repeat" else None,
+        ).to(pred.dtype)  # fmt: skip
 
         # eq. 4, reconstruction term (L_huber): Huber loss on the 6 pose dims + the code's gripper hinge loss; with
         # HULC's plan KL, per group of windows (rows).
         pose_error = F.huber_loss(pred[..., :6], target[..., :6], reduction="none", delta=cfg.huber_delta)
         gripper_error = (1 - pred[..., 6] * target[..., 6]).clamp_min(0.0)
 
-        def reconstruction_and_kl(rows) -> tuple[Tensor, Tensor, Tensor]:
-            return (masked_mean(pose_error[rows], frames[rows]), masked_mean(gripper_error[rows], frames[rows]),
-                    model.plan_kl(rec_logits, prop_logits, rows))  # fmt: skip
+        def action_loss_and_kl(rows) -> tuple[Tensor, Tensor, Tensor]:
+            pose, grip = masked_mean(pose_error[rows], frames[rows]), masked_mean(gripper_error[rows], frames[rows])
+            return pose, grip, cfg.pose_loss_weight * pose + cfg.gripper_loss_weight * grip, self.plan_kl(rec_logits, prop_logits, rows)
 
-        pose_loss, gripper_loss, plan_kl = reconstruction_and_kl(slice(None))
-        action_loss = cfg.pose_loss_weight * pose_loss + cfg.gripper_loss_weight * gripper_loss
-        lang = is_lang.nonzero().squeeze(1)
-        # "code": the original's training step, (L_play + L_lang) / 2, each the mean over its own windows, and the
-        # γ terms below inside L_lang (so they weigh half as much against the action loss as in one pooled mean).
-        parts = {}
-        for name, rows in model.loss_groups(is_lang).items():
-            pose, grip, kl = reconstruction_and_kl(rows)
-            parts[name] = cfg.pose_loss_weight * pose + cfg.gripper_loss_weight * grip + cfg.kl_beta * kl
+        pose_loss, gripper_loss, action_loss, plan_kl = action_loss_and_kl(slice(None))
+        # The groups of windows whose losses are averaged: "code", the original's (L_play + L_lang) / 2, each the
+        # mean over its own windows, with the γ terms inside L_lang (so they weigh 1 / (number of groups));
+        # "pooled", one group.
+        groups = [action_loss_and_kl(rows) for rows in self.loss_groups(is_lang).values()]
+        zero = rec_logits.new_zeros((), dtype=torch.float32)
+        terms = {
+            # + 0 · the parameters this batch did not use: DDP then sees every parameter on every rank.
+            "huber": sum(g[2] for g in groups) / len(groups)
+            + self.unused_parameters(lang_goal is not None, bool(is_lang.all())),
+            "skill": zero, "cat": zero, "plan_kl": sum(g[3] for g in groups) / len(groups), "clip": zero,
+        }  # fmt: skip
         logs = {"action_loss": action_loss.item(), "pose_loss": pose_loss.item(), "gripper_loss": gripper_loss.item(),
-                "plan_kl": plan_kl.item(), "lang_share": len(lang) / b, "clip_windows": 0}  # fmt: skip
+                "plan_kl": plan_kl.item(), "lang_share": int(is_lang.sum()) / b, "clip_windows": 0}  # fmt: skip
 
-        clip_term = None
         if lang_goal is not None:
             # HULC's contrastive vision–language loss on the language windows (by default the last ones of each
             # language episode only, as the code's aux_lang_loss_window); outside the average, as in the code.
-            for_clip = model.clip_windows(batch, is_lang, b, t)
-            clip_loss = model.vision_language(seq_feat[is_lang][for_clip], lang_goal[for_clip])
-            clip_term = cfg.clip_beta * clip_loss
-            logs["clip_loss"], logs["clip_windows"] = clip_loss.item(), int(for_clip.sum())
-            if model.base_skill_selector is not None:
-                skill_loss, cat_loss = self._base_skill_terms(
-                    emb[lang][:, starts], sentence[lang].to(emb.dtype), z_mu[lang],
-                    None if z_scale is None else z_scale[lang], z[lang], skill_valid[lang],
+            for_clip = self.clip_windows(batch, is_lang, b, t)
+            terms["clip"] = self.vision_language(seq_feat[is_lang][for_clip], lang_goal[for_clip])
+            logs["clip_loss"], logs["clip_windows"] = terms["clip"].item(), int(for_clip.sum())
+            if self.base_skill_selector is not None:
+                lang = is_lang.nonzero().squeeze(1)
+                logits = self.base_skill_selector(emb[lang][:, starts], sentence[lang].to(emb.dtype))  # f_ω (B, S, 3)
+                p_mu, p_scale = self.base_skill_locator()  # f_κ: (3, N_z) each, frozen
+                skill_loss = base_skill_regularizer(
+                    logits.softmax(-1), z_mu[lang], None if z_scale is None else z_scale[lang], z[lang], p_mu,
+                    p_scale, skill_valid[lang],
                 )  # fmt: skip
-                # eq. 4: L = L_huber + γ1·Σ_k q_ω(y=k|c)·L_skill,k + γ2·D_KL(q_ω(y|c) ‖ p(y)) (as a loss to minimise)
-                key = "lang" if cfg.loss_weighting == "code" else "all"
-                parts[key] = parts[key] + cfg.gamma_1 * skill_loss + cfg.gamma_2 * cat_loss
+                cat_loss = categorical_regularizer(
+                    logits, cfg.base_skill_prior, skill_valid[lang], code_scale=cfg.loss_weighting == "code"
+                )
+                terms["skill"], terms["cat"] = skill_loss / len(groups), cat_loss / len(groups)
                 logs["skill_loss"], logs["cat_loss"] = skill_loss.item(), cat_loss.item()
-        loss = sum(parts.values()) / len(parts)
-        if clip_term is not None:
-            loss = loss + clip_term
-
-        # Parameters this batch did not use still join the graph with zero gradient (DDP).
-        loss = loss + model.unused_parameters(lang_goal is not None, bool(is_lang.all()))
-        logs["loss"] = loss.item()
-        return loss, logs
-
-    def _base_skill_terms(
-        self, skill_emb: Tensor, sentence: Tensor, z_mu: Tensor, z_scale: Tensor | None, z: Tensor, skill_valid: Tensor
-    ) -> tuple[Tensor, Tensor]:
-        """γ1 and γ2 terms of eq. 4 on language windows: (L_skill, L_cat), averaged over the skills that take
-        part (all of them with ``window_padding="repeat"``)."""
-        logits = self.model.base_skill_selector(skill_emb, sentence)  # f_ω: (B, S, 3)
-        q = logits.softmax(-1)
-        log_q = logits.log_softmax(-1)
-        p_mu, p_scale = self.model.base_skill_locator()  # f_κ: (3, N_z) each, frozen
-        prior = Normal(p_mu.to(z.dtype), p_scale.to(z.dtype))
-        if z_scale is None:
-            # Base skill regulariser, code form: NLL of the selected z under p_κ(z|y=k), mean over latent dims.
-            per_skill = -prior.log_prob(z.unsqueeze(-2)).mean(-1)  # (B, S, 3)
-        else:
-            # Base skill regulariser, paper form: D_KL(q_Φ,λ(z|x,c) ‖ p_κ(z|y=k)), summed over latent dims.
-            per_skill = kl_divergence(Normal(z_mu.unsqueeze(-2), z_scale.unsqueeze(-2)), prior).sum(-1)
-        skill_loss = masked_mean((q * per_skill).sum(-1), skill_valid)
-        # Categorical regulariser D_KL(q_ω(y|c) ‖ p(y)). The code's scale ("code" weighting): the mean over the 3
-        # classes of q·log(q/p) with q clipped at 1e-3, i.e. about a third of the KL.
-        log_p = torch.tensor(self.config.base_skill_prior, device=q.device, dtype=q.dtype).log()
-        if self.config.loss_weighting == "code":
-            q_clipped = q.clamp_min(1e-3)
-            per_skill_cat = (q_clipped * (q_clipped.log() - log_p)).mean(-1)
-        else:
-            per_skill_cat = (q * (log_q - log_p)).sum(-1)
-        cat_loss = masked_mean(per_skill_cat, skill_valid)
-        return skill_loss, cat_loss
+        return terms, logs
 
     # --------------------------------------------------------------------------------------------- inference
 
-    def _observation_step(self, batch: dict[str, Tensor], envs: np.ndarray | None = None) -> tuple[Tensor, Tensor]:
-        """Perceptual embeddings and robot states (n, 15) of the current frame of the sub-envs ``envs`` (all
-        when None): only those frames are encoded."""
-        frames = self.model.current_frames(batch)
+    def observe(self, batch: dict[str, Tensor], rows: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """Perceptual embeddings (n, E) and robot states (n, 15) of the current frame of the sub-envs ``rows``
+        (all when None): only those frames are encoded."""
+        frames = self.current_frames(batch)
         state = batch[STATE]
         frames[STATE] = state = state[:, -1] if state.ndim == 3 else state
-        if envs is not None:
-            rows = torch.from_numpy(envs).to(state.device)
+        if rows is not None:
             frames = {key: x.index_select(0, rows) for key, x in frames.items()}
             state = frames[STATE]
-        return self.model.encode_observations(frames), state
+        return self.encode_observations(frames), state
+
+    def propose_plan_input(self, emb: Tensor, goal: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """A new plan for f_λ from plan proposal on the first frames' embeddings (n, E) and latent goals (n, G):
+        (plan proposal logits, f_λ's per-plan input for :meth:`next_skill`, the plan (n, categoricals·classes)).
+
+        The per-plan input is [goal; plan], or for the ReLU RNN the first layer's pre-activation from it
+        (constant between replans, so it is computed once per plan instead of once per skill)."""
+        cfg, selector = self.config, self.skill_embedding_selector
+        logits = self.plan_proposal(emb, goal)
+        proposal = plan_distribution(logits, cfg.plan_categoricals, cfg.plan_classes)
+        plan = proposal.sample() if cfg.plan_sampling == "sample" else plan_mode(proposal, cfg.plan_classes)
+        goal_plan = torch.cat([goal, plan.flatten(1).to(emb.dtype)], dim=-1)
+        plan_input = selector.plan_constant(goal_plan) if selector.fast_step else goal_plan
+        return logits, plan_input, goal_plan[:, goal.shape[-1] :]
+
+    def next_skill(self, emb: Tensor, state: Tensor, plan_input: Tensor, hidden) -> tuple[Tensor, object]:
+        """The inference step: one step of f_λ (its hidden state carried over) and f_θ → the next skill,
+        (n, N_h, 7) world-frame rel actions (float32, the gripper still continuous), relative to the current
+        robot states (n, 15); and f_λ's new hidden state."""
+        selector = self.skill_embedding_selector
+        if selector.fast_step:  # goal and plan enter through a per-plan constant (same function, less work)
+            z, hidden = selector.step(emb, plan_input, hidden)
+        else:
+            z, _, hidden = selector(torch.cat([emb, plan_input], dim=-1)[:, None], hidden)
+            z = z[:, 0]
+        skill = self.decode_skills(z).float()  # (n, N_h, 7) in the prior's frame, relative to the current pose
+        # float32 actions even under autocast (--policy.use_amp): envs and robots take float32 arrays.
+        return frame_to_world(skill, state[:, None], self.config.action_frame, self.euler_convention).float(), hidden
+
+
+# --------------------------------------------------------------------------------------------------------
+# The LeRobot policy.
+
+
+class SPILPolicy(HULCEncoderPolicy):
+    """SPIL (stage 2), trained with ``lerobot-train --policy.type=spil --policy.skill_prior_path=…`` and
+    evaluated with ``lerobot-eval --policy.path=…``."""
+
+    config_class = SPILConfig
+    name = "spil"
+    objective = staticmethod(spil_objective)
+
+    def make_model(self, config: SPILConfig) -> tuple[SPILConfig, SPIL]:
+        """The network with the frozen f_θ/f_κ of the stage-1 checkpoint (``skill_prior_path``), or, for a SPIL
+        checkpoint, empty ones that its own weights fill; and a copy of the config recording the prior."""
+        if self.building_from_checkpoint():
+            prior_cfg = recorded_skill_prior(config)
+            generator, locator = SkillGenerator(prior_cfg), BaseSkillLocator(prior_cfg)  # weights: checkpoint
+        else:
+            prior_cfg, generator, locator = load_skill_prior(config)
+        config = copy.copy(config)
+        config.skill_prior_config = skill_prior_config_to_dict(prior_cfg)
+        config.skill_horizon, config.latent_dim = prior_cfg.skill_horizon, prior_cfg.latent_dim
+        return config, SPIL(config, prior_cfg, generator, locator)
+
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path, *, config: SPILConfig | None = None, **kwargs) -> "SPILPolicy":
+        """Load a SPIL checkpoint; it is self-contained (the stage-1 prior path is never read).
+
+        A config given without the recorded stage-1 config (lerobot-train's resume passes the run's
+        train_config.json) takes it from the checkpoint's own config.json."""
+        if config is not None and config.skill_prior_config is None:
+            from lerobot.configs import PreTrainedConfig
+
+            stored = PreTrainedConfig.from_pretrained(pretrained_name_or_path, revision=kwargs.get("revision"))
+            config = copy.copy(config)
+            config.skill_prior_config = getattr(stored, "skill_prior_config", None)
+        return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
+
+    # --------------------------------------------------------------------------------------------- inference
 
     def _next_skills(self, batch: dict[str, Tensor], envs: np.ndarray | None) -> Tensor:
         """The next skill of the sub-envs ``envs`` (all when None), (n, N_h, 7) world-frame rel actions with the
@@ -486,41 +458,27 @@ class SPILPolicy(PreTrainedPolicy):
         due (none yet, or ``replan_every`` actions since the last plan)."""
         cfg, model, rollout = self.config, self.model, self._rollout
         idx = rollout.indices(envs)
-        emb, state = self._observation_step(batch, envs)
-        selector = model.skill_embedding_selector
+        emb, state = model.observe(batch, None if envs is None else torch.from_numpy(envs).to(batch[STATE].device))
         age = rollout.steps_since("plan", idx)
         due = (age < 0) | (age >= cfg.replan_every)
         if due.any():
             replan = idx[due]
-            sentences = self.model.sentence_embeddings(batch)
+            sentences = model.sentence_embeddings(batch)
             no_goal = replan[~rollout.holds("goal", replan)]
             if len(no_goal):  # the latent goal depends on the instruction only: once per instruction and sub-env
                 own = sentences.index_select(0, torch.from_numpy(no_goal).to(sentences.device)).to(emb.dtype)
                 rollout.put("goal", model.language_goal_encoder(own), no_goal)
-            goal = rollout.get("goal", replan)
             first = emb if due.all() else emb[torch.from_numpy(due).to(emb.device)]
-            logits = model.plan_proposal(first, goal)
+            logits, plan_input, plan = model.propose_plan_input(first, rollout.get("goal", replan))
             rollout.check_finite(
                 logits, "plan proposal logits", replan, self.name, lambda: self._inputs_of(batch, replan)
             )
-            proposal = plan_distribution(logits, cfg.plan_categoricals, cfg.plan_classes)
-            plan = proposal.sample() if cfg.plan_sampling == "sample" else plan_mode(proposal, cfg.plan_classes)
-            goal_plan = torch.cat([goal, plan.flatten(1).to(emb.dtype)], dim=-1)
-            constant = selector.plan_constant(goal_plan) if selector.fast_step else goal_plan
-            rollout.put("plan_constant", constant, replan)
-            rollout.put("plan", goal_plan[:, goal.shape[-1] :], replan)
+            rollout.put("plan_constant", plan_input, replan)
+            rollout.put("plan", plan, replan)
             rollout.mark("plan", replan)  # replan_every counts actions handed out from here
             rollout.forget("hidden", replan)  # the selector starts afresh with each plan
-        constant, hidden = rollout.get("plan_constant", idx), rollout.get("hidden", idx)
-        if selector.fast_step:  # goal and plan enter through a per-plan constant (same function, less work)
-            z, hidden = selector.step(emb, constant, hidden)
-        else:
-            z, _, hidden = selector(torch.cat([emb, constant], dim=-1)[:, None], hidden)
-            z = z[:, 0]
+        actions, hidden = model.next_skill(emb, state, rollout.get("plan_constant", idx), rollout.get("hidden", idx))
         rollout.put("hidden", hidden, idx, batch_dim=1)  # (layers, n, H), or an LSTM's (h, c)
-        skill = model.decode_skills(z).float()  # (n, N_h, 7) in the prior's frame, relative to the current pose
-        # float32 actions even under autocast (--policy.use_amp): envs and robots take float32 arrays.
-        actions = frame_to_world(skill, state[:, None], cfg.action_frame, self.euler_convention).float()
         rollout.check_finite(actions, "actions", idx, self.name, lambda: self._inputs_of(batch, idx))
         gripper = torch.where(actions[..., 6:] > 0, 1.0, -1.0).to(actions.dtype)  # the code's wrapper: ±1
         return torch.cat([actions[..., :6], gripper], dim=-1)
