@@ -273,7 +273,7 @@ def test_checkpoint_missing_weights_is_an_error(tmp_path):
     make_hulc(state=True).save_pretrained(tmp_path / "hulc")
     weights = load_file(tmp_path / "hulc" / "model.safetensors")
     save_file({k: v for k, v in weights.items() if "action_decoder" not in k}, tmp_path / "hulc" / "model.safetensors")
-    with pytest.raises(RuntimeError, match="action_decoder"):
+    with pytest.raises(ValueError, match="lacks .* hulc weights, e.g. .*action_decoder"):
         HULCPolicy.from_pretrained(tmp_path / "hulc")
 
 

@@ -410,7 +410,7 @@ def test_bf16_autocast_trains_and_acts_in_float32(prior_dir):
     assert any(g.abs().sum() > 0 for g in grads)
     policy.eval()
     with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
-        actions = torch.stack([policy.select_action(observation()) for _ in range(3 * policy.skill_horizon)])
+        actions = torch.stack([policy.select_action(observation()) for _ in range(3 * policy.model.skill_horizon)])
     assert actions.dtype == torch.float32 and set(actions[..., 6].flatten().tolist()) <= {-1.0, 1.0}
 
 
@@ -455,7 +455,7 @@ def test_state_input_is_normalised_with_the_dataset_stats_and_steers_the_actions
     obs = observation()
     far = dict(obs, **{"observation.state": obs["observation.state"] + torch.tensor([0.2, -0.2, 0.1, 0, 0, 0, 0.04] + [0] * 8)})
     with torch.no_grad():
-        (near_emb, _), (far_emb, _) = policy._observation_step(obs), policy._observation_step(far)
+        (near_emb, _), (far_emb, _) = policy.model.observe(obs), policy.model.observe(far)
     assert torch.equal(near_emb[:, :16], far_emb[:, :16])
     assert (near_emb[:, 16:] - far_emb[:, 16:]).abs().max() > 0.05
     policy.save_pretrained(tmp_path / "spil")

@@ -14,7 +14,7 @@ Networks (paper names; Figure 4):
 
 ``SPIL`` (the network) computes: ``compute_loss`` gives the terms of the stage-2 objective, which
 :func:`spil_objective` weighs in one expression (eq. 4 plus HULC's plan KL and contrastive loss);
-``propose_plan_input`` and ``next_skill`` are the inference step. ``SPILPolicy`` is the thin LeRobot wrapper:
+``observe``, ``plan_input`` and ``next_skill`` are the inference step. ``SPILPolicy`` is the thin LeRobot wrapper:
 the stage-1 prior, the per-sub-env rollout state (queue, plan, goal, selector state), reset and the model card.
 """
 
@@ -382,19 +382,18 @@ class SPIL(HULCEncoder):
             state = frames[STATE]
         return self.encode_observations(frames), state
 
-    def propose_plan_input(self, emb: Tensor, goal: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """A new plan for f_λ from plan proposal on the first frames' embeddings (n, E) and latent goals (n, G):
-        (plan proposal logits, f_λ's per-plan input for :meth:`next_skill`, the plan (n, categoricals·classes)).
+    def plan_input(self, logits: Tensor, goal: Tensor, dtype: torch.dtype) -> tuple[Tensor, Tensor]:
+        """A new plan from plan proposal's logits (n, categoricals·classes) (sampled, or its mode:
+        ``plan_sampling``) and the latent goals (n, G): (f_λ's per-plan input for :meth:`next_skill`, the plan).
 
         The per-plan input is [goal; plan], or for the ReLU RNN the first layer's pre-activation from it
         (constant between replans, so it is computed once per plan instead of once per skill)."""
         cfg, selector = self.config, self.skill_embedding_selector
-        logits = self.plan_proposal(emb, goal)
         proposal = plan_distribution(logits, cfg.plan_categoricals, cfg.plan_classes)
         plan = proposal.sample() if cfg.plan_sampling == "sample" else plan_mode(proposal, cfg.plan_classes)
-        goal_plan = torch.cat([goal, plan.flatten(1).to(emb.dtype)], dim=-1)
+        goal_plan = torch.cat([goal, plan.flatten(1).to(dtype)], dim=-1)
         plan_input = selector.plan_constant(goal_plan) if selector.fast_step else goal_plan
-        return logits, plan_input, goal_plan[:, goal.shape[-1] :]
+        return plan_input, goal_plan[:, goal.shape[-1] :]
 
     def next_skill(self, emb: Tensor, state: Tensor, plan_input: Tensor, hidden) -> tuple[Tensor, object]:
         """The inference step: one step of f_λ (its hidden state carried over) and f_θ → the next skill,
@@ -468,11 +467,13 @@ class SPILPolicy(HULCEncoderPolicy):
             if len(no_goal):  # the latent goal depends on the instruction only: once per instruction and sub-env
                 own = sentences.index_select(0, torch.from_numpy(no_goal).to(sentences.device)).to(emb.dtype)
                 rollout.put("goal", model.language_goal_encoder(own), no_goal)
+            goal = rollout.get("goal", replan)
             first = emb if due.all() else emb[torch.from_numpy(due).to(emb.device)]
-            logits, plan_input, plan = model.propose_plan_input(first, rollout.get("goal", replan))
+            logits = model.plan_proposal(first, goal)
             rollout.check_finite(
                 logits, "plan proposal logits", replan, self.name, lambda: self._inputs_of(batch, replan)
             )
+            plan_input, plan = model.plan_input(logits, goal, emb.dtype)
             rollout.put("plan_constant", plan_input, replan)
             rollout.put("plan", plan, replan)
             rollout.mark("plan", replan)  # replan_every counts actions handed out from here
