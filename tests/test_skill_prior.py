@@ -1,5 +1,6 @@
 """spil_skill_prior policy: registration, eq. 2 pieces, masking, frames, save/load, bad input."""
 
+import copy
 import json
 from types import SimpleNamespace
 
@@ -7,10 +8,16 @@ import pytest
 import torch
 from lerobot.configs import FeatureType, PolicyFeature, PreTrainedConfig
 from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+from torch.distributions import Independent, Normal
 
 from lerobot_spil.action_frames import tcp_to_world, world_to_tcp
 from lerobot_spil.policies.skill_prior.configuration_skill_prior import SkillPriorConfig
-from lerobot_spil.policies.skill_prior.modeling_skill_prior import BaseSkillLocator, SkillGenerator, SkillPriorPolicy
+from lerobot_spil.policies.skill_prior.modeling_skill_prior import (
+    BaseSkillLocator,
+    SkillGenerator,
+    SkillPriorPolicy,
+    _kl,
+)
 from lerobot_spil.policies.skill_prior.windows import pad_after, prepare_windows
 
 SMALL = dict(encoder_hidden_dim=16, decoder_hidden_dim=16, locator_hidden_dim=8, locator_layers=2, device="cpu")
@@ -96,13 +103,76 @@ def test_forward_loss_is_eq2_and_logs_plain_floats():
     assert all(p.grad is not None for p in policy.model.locator.parameters())  # the locator learns from L_skill
 
 
-def test_kl_balancing_keeps_the_value():
-    torch.manual_seed(0)
-    _, plain = make_policy().forward(make_batch())
-    torch.manual_seed(0)
-    _, balanced = make_policy(kl_balance=0.8).forward(make_batch())
-    assert balanced["kl_loss"] == pytest.approx(plain["kl_loss"], rel=1e-5)
-    assert balanced["skill_kl_loss"] == pytest.approx(plain["skill_kl_loss"], rel=1e-5)
+def _gaussian_kl(mu_q, scale_q, mu_p, scale_p):
+    """KL(N(mu_q, scale_q²) ‖ N(mu_p, scale_p²)) summed over the last dim, in closed form."""
+    return (torch.log(scale_p / scale_q) + (scale_q**2 + (mu_q - mu_p) ** 2) / (2 * scale_p**2) - 0.5).sum(-1)
+
+
+def test_eq2_regularisers_equal_the_closed_form_kls_of_the_known_gaussians():
+    """L_reg and L_skill of eq. 2 computed here from the encoder's and the locator's Gaussians and the labels of
+    eq. 1, with the closed-form Gaussian KL (float64), equal the logged terms."""
+    policy = make_policy(locator_class_weights=(1.0, 2.0, 0.5))
+    batch = make_batch()
+    _, logs = policy.forward(batch)
+    with torch.no_grad():
+        x, lengths = prepare_windows(batch, policy.config)
+        mu, scale = (t.double() for t in policy.model.encoder(x, lengths))
+        p_mu, p_scale = (t.double() for t in policy.model.locator())
+        labels = policy.model.labels(x, lengths).double()
+    l_reg = _gaussian_kl(mu, scale, torch.zeros_like(mu), torch.ones_like(mu)).mean()
+    kl_k = torch.stack([_gaussian_kl(mu, scale, p_mu[k], p_scale[k]) for k in range(3)], dim=-1)  # (B, 3)
+    l_skill = (labels * torch.tensor([1.0, 2.0, 0.5], dtype=torch.float64) * kl_k).sum(-1).mean()
+    assert logs["kl_loss"] == pytest.approx(l_reg.item(), rel=1e-5)
+    assert logs["skill_kl_loss"] == pytest.approx(l_skill.item(), rel=1e-5)
+
+
+def test_kl_balancing_keeps_the_value_and_sends_alpha_of_the_gradient_to_the_posterior():
+    """KL balancing α: the value is KL(q‖p); the posterior q gets α of its gradient and the prior p the rest."""
+    alpha = 0.8
+    gen = torch.Generator().manual_seed(0)
+    params = [torch.randn(4, 3, generator=gen, dtype=torch.float64) for _ in range(2)]
+    params += [torch.rand(4, 3, generator=gen, dtype=torch.float64) + 0.5 for _ in range(2)]
+
+    def kl_and_grads(balance):
+        mu_q, mu_p, scale_q, scale_p = (t.clone().requires_grad_(True) for t in params)
+        q, p = Independent(Normal(mu_q, scale_q), 1), Independent(Normal(mu_p, scale_p), 1)
+        kl = _kl(q, p, balance).sum()
+        kl.backward()
+        return kl.item(), (mu_q.grad, scale_q.grad), (mu_p.grad, scale_p.grad)
+
+    plain, q_grads, p_grads = kl_and_grads(None)
+    balanced, q_bal, p_bal = kl_and_grads(alpha)
+    assert balanced == pytest.approx(plain, rel=1e-12)
+    for got, full in zip(q_bal, q_grads, strict=True):
+        torch.testing.assert_close(got, alpha * full)
+    for got, full in zip(p_bal, p_grads, strict=True):
+        torch.testing.assert_close(got, (1 - alpha) * full)
+
+    # In the policy: the base skill locator (the prior side of L_skill, and trained by nothing else) gets 1 − α
+    # of its unbalanced gradient, and the logged terms keep their values.
+    grads, logs = [], []
+    for balance in (None, alpha):
+        torch.manual_seed(0)  # the same weights and the same sampled z
+        policy = make_policy(kl_balance=balance)
+        loss, log = policy.forward(make_batch())
+        loss.backward()
+        grads.append([p.grad.clone() for p in policy.model.locator.parameters()])
+        logs.append(log)
+    assert logs[1]["kl_loss"] == pytest.approx(logs[0]["kl_loss"], rel=1e-5)
+    assert logs[1]["skill_kl_loss"] == pytest.approx(logs[0]["skill_kl_loss"], rel=1e-5)
+    assert any(g.abs().sum() > 0 for g in grads[0])
+    for got, full in zip(grads[1], grads[0], strict=True):
+        torch.testing.assert_close(got, (1 - alpha) * full, rtol=1e-4, atol=1e-8)
+
+
+def test_the_constructor_leaves_the_given_config_as_it_is():
+    """The policy keeps only the inputs the prior reads (its own copy of the config); the given one is unchanged."""
+    config = SkillPriorConfig(**SMALL)
+    config.input_features, config.output_features = features()
+    before = copy.deepcopy(config)
+    policy = SkillPriorPolicy(config)
+    assert config == before and "observation.images.static" in config.input_features
+    assert list(policy.config.input_features) == ["observation.state"]
 
 
 def test_padded_steps_do_not_change_the_loss():

@@ -165,12 +165,7 @@ class SkillPriorConfig(PreTrainedConfig):
         return None  # constant LR, as the original code
 
     def validate_features(self) -> None:
-        """The prior needs a 7-D ``action`` and, for the TCP frame, ``observation.state`` (raw robot_obs).
-
-        It reads no other input: the dataset's other features (cameras, scene_obs) are dropped from
-        ``input_features``, so config.json and the processors describe exactly what the prior reads (and stage 2
-        does not mistake them for the prior's inputs)."""
-        self.input_features = {k: v for k, v in self.input_features.items() if k == "observation.state"}
+        """The prior needs a 7-D ``action`` and, for the TCP frame, ``observation.state`` (raw robot_obs)."""
         action = self.output_features.get("action")
         if action is None:
             raise ValueError(

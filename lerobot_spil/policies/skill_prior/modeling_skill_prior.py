@@ -7,11 +7,13 @@
 - ``SkillPriorPolicy``  the thin LeRobot wrapper: batch → eq. 2 loss and logs; save/load via safetensors.
 """
 
+import copy
 import logging
 
 import torch
 import torch.nn.functional as F  # noqa: N812
 from lerobot.policies.pretrained import PreTrainedPolicy
+from lerobot.utils.constants import OBS_STATE
 from torch import Tensor, nn
 from torch.distributions import Independent, Normal, kl_divergence
 
@@ -202,6 +204,11 @@ class SkillPriorPolicy(PreTrainedPolicy):
     name = "spil_skill_prior"
 
     def __init__(self, config: SkillPriorConfig, dataset_meta=None, **kwargs):
+        # Images are never used: the policy's config (a copy; the given one is left as it is) keeps only the
+        # inputs the prior reads, so its config.json describes exactly that (and stage 2 does not mistake them
+        # for the prior's inputs).
+        config = copy.copy(config)
+        config.input_features = {k: v for k, v in config.input_features.items() if k == OBS_STATE}
         super().__init__(config)
         config.validate_features()
         if dataset_meta is not None:
