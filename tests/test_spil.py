@@ -1,6 +1,8 @@
 """SPIL stage 2 (policy type ``spil``): losses, frozen prior, inference queue, checkpoints, errors, Hub folder."""
 
+import copy
 import json
+import math
 import shutil
 from unittest import mock
 
@@ -13,7 +15,7 @@ from lerobot_spil.action_frames import tcp_to_world
 from lerobot_spil.datasets.schema import NO_INSTRUCTION
 from lerobot_spil.language import OBS_LANGUAGE_EMBEDDING
 from lerobot_spil.policies.spil.configuration_spil import SPILAdamConfig, SPILConfig
-from lerobot_spil.policies.spil.modeling_spil import SPILPolicy
+from lerobot_spil.policies.spil.modeling_spil import SPILPolicy, base_skill_regularizer, categorical_regularizer
 
 from _spil_helpers import one_thread, WINDOW, observation, save_prior, tiny_spil_config, window_batch  # noqa: F401
 
@@ -129,6 +131,73 @@ def test_code_weighting_averages_the_play_and_language_losses(prior_dir):
     # The categorical term: the code's mean over classes is a third of the KL (q is far from the 1e-3 clip).
     _, pooled_logs = make_policy(prior_dir, loss_weighting="pooled").eval().forward(batch)
     assert logs["cat_loss"] == pytest.approx(pooled_logs["cat_loss"] / 3, rel=1e-4)
+
+
+def _captured_outputs(policy, batch: dict) -> tuple[dict, dict]:
+    """The eval-mode logs of a batch and what f_λ, f_ω and f_κ returned in that forward."""
+    seen = {}
+    model = policy.model
+    hooks = [
+        module.register_forward_hook(lambda _m, _i, out, name=name: seen.__setitem__(name, out))
+        for name, module in (("selector", model.skill_embedding_selector), ("base", model.base_skill_selector),
+                             ("locator", model.base_skill_locator))
+    ]  # fmt: skip
+    policy.eval()
+    with torch.no_grad():
+        _, logs = policy.forward(batch)
+    for hook in hooks:
+        hook.remove()
+    return logs, seen
+
+
+@pytest.mark.parametrize(("regularizer", "weighting"), [("nll", "code"), ("nll", "pooled"), ("kl", "pooled")])
+def test_eq4_base_skill_and_categorical_terms_from_the_known_gaussians_and_categoricals(prior_dir, regularizer, weighting):
+    """L_skill and L_cat of eq. 4 computed here in float64 from the networks' outputs: the skill embeddings z of
+    f_λ (a point, or the paper's Gaussian), the categorical q_ω(y|c) of f_ω's logits and the Gaussians p_κ(z|y=k)
+    of f_κ; mean over the language windows' skills (all take part with "repeat" padding)."""
+    n_play, n_lang = 2, 3
+    policy = make_policy(prior_dir, skill_regularizer=regularizer, loss_weighting=weighting)
+    logs, seen = _captured_outputs(policy, window_batch(n_play, n_lang))
+    z_mu, z_scale, _ = seen["selector"]
+    z_mu = z_mu[n_play:].double()  # (lang windows, S, N_z); in eval mode z is the mean
+    q = seen["base"].double().softmax(-1)  # (lang windows, S, 3)
+    p_mu, p_scale = (t.double() for t in seen["locator"])  # (3, N_z)
+    per_class = []
+    for k in range(3):
+        if regularizer == "nll":  # -log N(z; μ_k, σ_k²), mean over the latent dims
+            nll = 0.5 * math.log(2 * math.pi) + p_scale[k].log() + (z_mu - p_mu[k]) ** 2 / (2 * p_scale[k] ** 2)
+            per_class.append(nll.mean(-1))
+        else:  # D_KL(N(z_mu, z_scale²) ‖ N(μ_k, σ_k²)), summed over the latent dims
+            s = z_scale[n_play:].double()
+            kl = torch.log(p_scale[k] / s) + (s**2 + (z_mu - p_mu[k]) ** 2) / (2 * p_scale[k] ** 2) - 0.5
+            per_class.append(kl.sum(-1))
+    l_skill = (q * torch.stack(per_class, -1)).sum(-1).mean()
+    p_y = torch.tensor(policy.config.base_skill_prior, dtype=torch.float64)
+    if weighting == "pooled":  # D_KL(q_ω(y|c) ‖ p(y))
+        l_cat = (q * (q / p_y).log()).sum(-1).mean()
+    else:  # the released code's scale: mean over the classes, q clipped at 1e-3
+        qc = q.clamp_min(1e-3)
+        l_cat = (qc * (qc / p_y).log()).mean(-1).mean()
+    assert logs["skill_loss"] == pytest.approx(l_skill.item(), rel=1e-5)
+    # q is near p(y) here: L_cat is a small difference of float32 logs, so it agrees to their rounding (abs).
+    assert logs["cat_loss"] == pytest.approx(l_cat.item(), rel=1e-5, abs=1e-6)
+
+
+def test_the_regularisers_of_known_distributions():
+    """One-hot q picks its class's Gaussian; q = p(y) has no categorical cost; a one-hot q costs log 3 (the KL to
+    the uniform prior) or, at the code's scale, a third of (1·log(1/(1/3))) + 2·1e-3·log(1e-3/(1/3))."""
+    z = torch.tensor([[[0.5, -1.0]]])  # (B=1, S=1, N_z=2)
+    mu, scale = torch.tensor([[0.0, 0.0], [0.5, -1.0], [2.0, 2.0]]), torch.tensor([[1.0, 1.0], [0.5, 0.5], [1.0, 2.0]])
+    valid = torch.ones(1, 1, dtype=torch.bool)
+    one_hot = torch.tensor([[[0.0, 1.0, 0.0]]])
+    nll = base_skill_regularizer(one_hot, z, None, z, mu, scale, valid)
+    assert nll.item() == pytest.approx(0.5 * math.log(2 * math.pi) + math.log(0.5), rel=1e-6)  # z at the mean of k=1
+    uniform = (1 / 3, 1 / 3, 1 / 3)
+    assert categorical_regularizer(torch.zeros(1, 1, 3), uniform, valid, code_scale=False).item() == pytest.approx(0.0, abs=1e-7)
+    confident = torch.tensor([[[30.0, 0.0, 0.0]]])  # q ≈ (1, 0, 0)
+    assert categorical_regularizer(confident, uniform, valid, code_scale=False).item() == pytest.approx(math.log(3), rel=1e-5)
+    code = (math.log(3) + 2 * 1e-3 * math.log(3e-3)) / 3
+    assert categorical_regularizer(confident, uniform, valid, code_scale=True).item() == pytest.approx(code, rel=1e-5)
 
 
 def _pad_as_the_original(batch: dict, real: torch.Tensor) -> dict:
