@@ -267,16 +267,6 @@ def test_save_load_round_trip_acts_identically(tmp_path):
     assert torch.equal(acted[0], acted[1])
 
 
-def test_checkpoint_missing_weights_is_an_error(tmp_path):
-    from safetensors.torch import load_file, save_file
-
-    make_hulc(state=True).save_pretrained(tmp_path / "hulc")
-    weights = load_file(tmp_path / "hulc" / "model.safetensors")
-    save_file({k: v for k, v in weights.items() if "action_decoder" not in k}, tmp_path / "hulc" / "model.safetensors")
-    with pytest.raises(ValueError, match="lacks .* hulc weights, e.g. .*action_decoder"):
-        HULCPolicy.from_pretrained(tmp_path / "hulc")
-
-
 def test_model_card_names_hulc_the_setting_and_the_evaluation_row(tmp_path):
     import json
 

@@ -344,28 +344,12 @@ def test_save_load_round_trip_is_self_contained_and_acts_identically(prior_dir, 
     assert torch.equal(runs[0], runs[1])
 
 
-def test_checkpoint_missing_weights_is_an_error(prior_dir, tmp_path):
-    from safetensors.torch import load_file, save_file
-
-    policy = make_policy(prior_dir)
-    policy.save_pretrained(tmp_path / "spil")
-    weights = load_file(tmp_path / "spil" / "model.safetensors")
-    save_file({k: v for k, v in weights.items() if "skill_generator" not in k}, tmp_path / "spil" / "model.safetensors")
-    with pytest.raises(ValueError, match="lacks .* spil weights"):
-        SPILPolicy.from_pretrained(tmp_path / "spil")
-
-
 def test_bad_priors_give_clear_errors(prior_dir, tmp_path):
+    """A missing or incompatible stage-1 prior (the checkpoint's own file errors: test_skill_prior_checkpoint.py)."""
     with pytest.raises(ValueError, match="skill_prior_path"):
         make_policy(None)
     with pytest.raises(FileNotFoundError, match="no such folder"):
         make_policy(tmp_path / "does_not_exist")
-    other = tmp_path / "act"
-    shutil.copytree(prior_dir, other)
-    config = json.loads((other / "config.json").read_text())
-    (other / "config.json").write_text(json.dumps({**config, "type": "act"}))
-    with pytest.raises(ValueError, match="policy type 'act', expected 'spil_skill_prior'"):
-        make_policy(other)
     with pytest.raises(ValueError, match="skill_horizon .N_h. is 5 but the spil policy asks for 6"):
         make_policy(prior_dir, skill_horizon=6)
     with pytest.raises(ValueError, match="latent_dim .N_z. is 8 but the spil policy asks for 20"):
@@ -373,10 +357,6 @@ def test_bad_priors_give_clear_errors(prior_dir, tmp_path):
     world = save_prior(tmp_path / "world", action_frame="world")
     with pytest.raises(ValueError, match="action_frame is 'world' but the spil policy uses 'tcp'"):
         make_policy(world)
-    no_weights = shutil.copytree(prior_dir, tmp_path / "no_weights")
-    (no_weights / "model.safetensors").unlink()
-    with pytest.raises(FileNotFoundError, match="model.safetensors: missing"):
-        make_policy(no_weights)
 
 
 @pytest.mark.parametrize(

@@ -26,6 +26,9 @@ from _spil_helpers import (  # noqa: F401
     IMAGE, STATIC, one_thread, overfit, save_prior, sentence_vector, skill_windows, tiny_spil_config,
 )  # fmt: skip
 
+# Slow by its runtime: it collects play in the sim, fits a prior, trains SPIL and replays in the sim.
+pytestmark = pytest.mark.slow
+
 REPO = "local/spil_replay"
 N_H = 5
 SKILLS = 3  # replayed skills per episode: the whole training window (3 × N_h = 15 steps)

@@ -60,6 +60,7 @@ def test_state_is_normalised_with_the_dataset_stats_and_angles_do_not_jump(prior
     assert (e_below - e_above).abs().max() < 0.1 * (e_below - e_moved).abs().max()
 
 
+@pytest.mark.slow  # fits a prior and trains SPIL for a few hundred steps
 def test_state_only_spil_overfits_a_few_windows(tmp_path):
     """Stage 1 then stage 2 on the same windows, no cameras: the action loss falls by at least 90%."""
     batch = state_window_batch(3, 3, seed=5, observable=True)
