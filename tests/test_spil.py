@@ -1,6 +1,5 @@
 """SPIL stage 2 (policy type ``spil``): losses, frozen prior, inference queue, checkpoints, errors, Hub folder."""
 
-import copy
 import json
 import math
 import shutil

@@ -14,8 +14,10 @@ Loss (``Hulc.training_step``): L = mean over the play and language windows' grou
 (``gripper_control``), short windows padded as the original pads them (``window_padding``). Inference (``Hulc.step``): a plan from plan proposal
 every ``replan_every`` steps (the decoder's hidden state cleared), one sampled action per step.
 
-``HULCPolicy`` is the LeRobot wrapper: ``forward`` returns the loss, ``select_action`` one world-frame action per
-step, with the plan, goal and decoder state kept per sub-env of a lerobot-eval batch (``RolloutState``).
+``HULC`` (the network) computes: ``compute_loss`` gives the loss terms that :func:`hulc_objective` weighs,
+``next_action`` is the inference step. ``HULCPolicy`` is the LeRobot wrapper: ``select_action`` gives one
+world-frame action per step, with the plan, goal and decoder state kept per sub-env of a lerobot-eval batch
+(``RolloutState``).
 """
 
 import logging

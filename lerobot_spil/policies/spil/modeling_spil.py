@@ -24,6 +24,7 @@ import logging
 import numpy as np
 import torch
 import torch.nn.functional as F  # noqa: N812
+from lerobot.configs import PreTrainedConfig
 from torch import Tensor, nn
 from torch.distributions import Normal, kl_divergence
 
@@ -442,8 +443,6 @@ class SPILPolicy(HULCEncoderPolicy):
         A config given without the recorded stage-1 config (lerobot-train's resume passes the run's
         train_config.json) takes it from the checkpoint's own config.json."""
         if config is not None and config.skill_prior_config is None:
-            from lerobot.configs import PreTrainedConfig
-
             stored = PreTrainedConfig.from_pretrained(pretrained_name_or_path, revision=kwargs.get("revision"))
             config = copy.copy(config)
             config.skill_prior_config = getattr(stored, "skill_prior_config", None)
