@@ -108,6 +108,7 @@ def test_accelerate_ddp_on_play_only_batches(workdir):
     assert (workdir / "ddp" / "checkpoints" / "000002" / "pretrained_model" / "model.safetensors").is_file()
 
 
+@pytest.mark.slow  # fits a prior and trains SPIL for a few hundred steps (~20 s)
 def test_overfitting_a_few_windows_cuts_the_action_loss_by_90_percent(tmp_path):
     """Stage 1 then stage 2 on the same six play+language windows: SPIL's action loss (eval mode: no
     truncation, no shifts, the plan's mode) falls by at least 90% through the frozen generator."""
