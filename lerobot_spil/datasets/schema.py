@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-FPS = 30
+from lerobot_spil.envs.calvin.sim import FPS  # noqa: F401  (datasets are recorded at the sim's control rate)
 
 STATIC_IMAGE = "observation.images.static"
 GRIPPER_IMAGE = "observation.images.gripper"

@@ -25,6 +25,7 @@ from lerobot.robots import Robot
 from lerobot.utils.errors import DeviceAlreadyConnectedError, DeviceNotConnectedError
 
 from lerobot_spil.envs.calvin.chains import initial_condition_to_obs, initial_scene_states
+from lerobot_spil.envs.calvin.controller import GRIPPER_CLOSE, GRIPPER_OPEN
 from lerobot_spil.envs.calvin.sim import CalvinSim
 from lerobot_spil.envs.calvin.tasks import TASK_NAMES, TaskOracle
 from lerobot_spil.robots.config_calvin_sim_robot import CalvinSimRobotConfig
@@ -252,12 +253,12 @@ class CalvinSimRobot(Robot):
                 )
 
         if self.commander is None:
-            applied = np.concatenate([np.clip(rel[:6], -1.0, 1.0), [1.0 if rel[6] > 0 else -1.0]])
+            applied = np.concatenate([np.clip(rel[:6], -1.0, 1.0), [GRIPPER_OPEN if rel[6] > 0 else GRIPPER_CLOSE]])
             self.sim.step(rel, mode="rel")
         else:
             target = self.commander.command(rel_action_to_features(rel), robot_obs[:6])
             self.sim.step(
-                np.concatenate([target.position, target.euler, [-1.0 if target.gripper_close else 1.0]]),
+                np.concatenate([target.position, target.euler, [GRIPPER_CLOSE if target.gripper_close else GRIPPER_OPEN]]),
                 mode="abs",
             )
             applied = target.executed_action

@@ -42,6 +42,7 @@ from lerobot.processor import (
 from lerobot.processor.converters import robot_action_observation_to_transition, transition_to_robot_action
 from scipy.spatial.transform import Rotation
 
+from lerobot_spil.envs.calvin.controller import GRIPPER_CLOSE, GRIPPER_OPEN, MAX_REL_ORN, MAX_REL_POS
 from lerobot_spil.robots.robot_features import REL_ACTION_KEYS, action_value
 
 logger = logging.getLogger(__name__)
@@ -148,8 +149,8 @@ class ValidateRelativeActionStep(RobotActionProcessorStep):
 class ScaleRelativeActionStep(RobotActionProcessorStep):
     """Normalised relative action -> metric delta (CALVIN ``max_rel_pos`` / ``max_rel_orn``)."""
 
-    pos_step_m: float = 0.02  # metres per unit of a[0:3] (CALVIN max_rel_pos)
-    rot_step_rad: float = 0.05  # radians per unit of a[3:6] (CALVIN max_rel_orn)
+    pos_step_m: float = MAX_REL_POS  # metres per unit of a[0:3] (CALVIN max_rel_pos, 0.02)
+    rot_step_rad: float = MAX_REL_ORN  # radians per unit of a[3:6] (CALVIN max_rel_orn, 0.05)
 
     def __post_init__(self):
         if not (self.pos_step_m > 0 and self.rot_step_rad > 0):
@@ -354,8 +355,8 @@ class EESafetyConfig:
     ``--robot.safety.on_violation=refuse``.
     """
 
-    pos_step_m: float = 0.02  # metres per unit of relative action (CALVIN max_rel_pos)
-    rot_step_rad: float = 0.05  # radians per unit of relative action (CALVIN max_rel_orn)
+    pos_step_m: float = MAX_REL_POS  # metres per unit of relative action (CALVIN max_rel_pos, 0.02)
+    rot_step_rad: float = MAX_REL_ORN  # radians per unit of relative action (CALVIN max_rel_orn, 0.05)
     out_of_range: str = "clip"  # |a_i| > 1: "clip" (CALVIN) or "refuse"
     reference: str = "commanded"  # accumulate on the last commanded target (CALVIN) or the "measured" pose
     workspace_min: list[float] = field(default_factory=lambda: [-0.50, -0.60, 0.28])
@@ -485,7 +486,7 @@ class EETargetCommander:
             [
                 (pos - ref[:3]) / self.scale.pos_step_m,
                 (euler - ref[3:]) / self.scale.rot_step_rad,
-                [-1.0 if close else 1.0],
+                [GRIPPER_CLOSE if close else GRIPPER_OPEN],
             ]
         )
         return EETarget(pos, euler, width, close, executed)

@@ -32,7 +32,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm, trange
 
-from lerobot_spil.envs.calvin.scene_params import get_scene_params
+from lerobot_spil.envs.calvin.scene_geometry import block_support
+from lerobot_spil.envs.calvin.scene_params import SCENES, get_scene_params
 from lerobot_spil.envs.calvin.tasks import (
     COLORS,
     SYMBOLIC_KEYS,
@@ -45,7 +46,6 @@ from lerobot_spil.envs.calvin.tasks import (
 
 CHAIN_LENGTH = 5
 NUM_CALVIN_CHAINS = 1000
-SCENES = ("A", "B", "C", "D")
 
 # CALVIN's evaluation start pose (robot_obs of get_env_state_for_initial_condition): TCP pos, TCP euler xyz,
 # gripper width, 7 joints, last gripper action (open).
@@ -320,9 +320,10 @@ def initial_condition_to_obs(
 def symbolic_state_from_info(info: Mapping, scene: str = "D") -> SymbolicState:
     """The symbolic state of a sim ``info`` (contract §A), from joints, lights and block contacts.
 
-    A block touching only the robot is "grasped"; on the shelf plank it is on the cabinet side of the plank's
-    centre; in the drawer "drawer"; resting on blocks only "stacked_top" (and the block under it
-    "stacked_bottom"); anything else touching the desk top (or the floor) counts as "table".
+    Where a block rests is :func:`~lerobot_spil.envs.calvin.scene_geometry.block_support` (the expert's rule):
+    "grasped" and "drawer" as they are, the shelf plank is "slider_left"/"slider_right" by the side of the plank's
+    centre, resting on blocks is "stacked_top" (and the block under it "stacked_bottom"), and everything else (the
+    desk, the floor, nothing) counts as "table", CALVIN's only other place.
     """
     params = get_scene_params(check_scene(scene))
     si = info["scene_info"]
@@ -336,15 +337,14 @@ def symbolic_state_from_info(info: Mapping, scene: str = "D") -> SymbolicState:
     grasped = 0
     for color in COLORS:
         name = f"block_{color}"
-        contacts = {(str(b), str(link)) for b, link in blocks[name]["contacts"]}
-        bodies = {b for b, _ in contacts}
-        if bodies == {"robot"}:
+        support = block_support(blocks[name]["contacts"], blocks)
+        if support == "grasped":
             place, grasped = "grasped", 1
-        elif ("table", "drawer_link") in contacts:
+        elif support == "drawer":
             place = "drawer"
-        elif ("table", "plank_link") in contacts:
+        elif support == "slider":
             place = "slider_left" if float(blocks[name]["current_pos"][0]) < params.plank_x else "slider_right"
-        elif bodies and bodies <= set(blocks) | {"robot"} and bodies - {"robot"}:
+        elif support == "stacked":
             place = "stacked_top"
         else:
             place = "table"

@@ -21,16 +21,17 @@ from lerobot.envs.configs import EnvConfig
 from lerobot.envs.utils import _LazyAsyncVectorEnv, freeze_after_episode_end
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGES, OBS_STATE
 
-from lerobot_spil.envs.calvin.chains import NUM_CALVIN_CHAINS, SCENES, check_scene
+from lerobot_spil.envs.calvin.chains import NUM_CALVIN_CHAINS, check_scene
 from lerobot_spil.envs.calvin.env import (
     EP_LEN,
-    FPS,
     LH_MTLC,
     OBS_PIXELS,
     CalvinEnv,
     check_obs_type,
     check_protocol,
 )
+from lerobot_spil.envs.calvin.scene_params import SCENES
+from lerobot_spil.envs.calvin.sim import FPS, SUBSTEPS
 
 # env observation key -> policy feature key (LeRobot's preprocess_observation does the same renaming)
 ENV_TO_POLICY_KEYS = {
@@ -148,7 +149,7 @@ class CalvinEnvConfig(EnvConfig):
                 "(use --env.type=calvin --env.scene=... for another scene)"
             )
         if self.fps != FPS:
-            raise ValueError(f"CALVIN runs at {FPS} Hz (8 physics substeps of 1/240 s); got fps={self.fps}")
+            raise ValueError(f"CALVIN runs at {FPS} Hz ({SUBSTEPS} physics substeps per step); got fps={self.fps}")
         for name in ("subtask_steps", "num_chains", "static_size", "gripper_size", "render_scale"):
             if getattr(self, name) < 1:
                 raise ValueError(f"env.{name} must be >= 1, got {getattr(self, name)}")

@@ -30,6 +30,10 @@ EVAL_START_ROBOT_OBS = np.array([
     0.02586889, -0.2313129, 0.5712808, 3.09045411, -0.02908596, 1.50013585, 0.07999963,
     -1.21779124, 1.03987629, 2.11978254, -2.34205014, -0.87015899, 1.64119093, 0.55344928, 1.0,
 ])
+# CALVIN's relative action interface: |a| = 1 moves the target this far per step (calvin_env robot.py
+# max_rel_pos / max_rel_orn); the gripper entry is +1 to open and -1 to close.
+MAX_REL_POS = 0.02  # m
+MAX_REL_ORN = 0.05  # rad
 GRIPPER_OPEN = 1.0
 GRIPPER_CLOSE = -1.0
 
@@ -66,8 +70,8 @@ class ControlConfig:
         ik_null_space_gain: fraction of the distance to the initial joints removed per iteration in J's null space.
     """
 
-    max_rel_pos: float = 0.02
-    max_rel_orn: float = 0.05
+    max_rel_pos: float = MAX_REL_POS
+    max_rel_orn: float = MAX_REL_ORN
     position_gain: float = 0.082
     gripper_position_gain: float = 0.1
     max_joint_velocity: float = 2.0

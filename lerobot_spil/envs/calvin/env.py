@@ -49,6 +49,7 @@ from lerobot_spil.envs.calvin.chains import (
     task_preconditions_hold,
 )
 from lerobot_spil.envs.calvin.instructions import InstructionTable
+from lerobot_spil.envs.calvin.sim import FPS
 from lerobot_spil.envs.calvin.tasks import TASK_NAMES, TaskOracle
 
 LH_MTLC = "lh_mtlc"
@@ -57,7 +58,6 @@ OBS_STATE_ONLY = "state"  # CALVIN's state observations: robot_obs + scene_obs, 
 OBS_TYPES = (OBS_PIXELS, OBS_STATE_ONLY)
 PROTOCOLS = (LH_MTLC, *TASK_NAMES)
 EP_LEN = 360  # CALVIN's steps per subtask (12 s at 30 Hz)
-FPS = 30
 NOOP_OPEN = np.array([0, 0, 0, 0, 0, 0, 1], dtype=np.float64)  # hold the pose, gripper open
 SETUP_ATTEMPTS = 5  # single-task starts tried when the expert fails to set a precondition up
 

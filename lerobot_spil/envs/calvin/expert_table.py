@@ -20,11 +20,14 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from lerobot_spil.envs.calvin.chains import SCENES, check_scene, initial_condition_to_obs, initial_scene_states
+from lerobot_spil.envs.calvin.chains import check_scene, initial_condition_to_obs, initial_scene_states
+from lerobot_spil.envs.calvin.env import EP_LEN
 from lerobot_spil.envs.calvin.expert import ExpertConfig, ScriptedExpert, TaskNotFeasible
+from lerobot_spil.envs.calvin.scene_geometry import SceneGeometry
+from lerobot_spil.envs.calvin.scene_params import SCENES
 from lerobot_spil.envs.calvin.tasks import TASK_NAMES, TaskOracle, check_task_names, symbolic_preconditions_hold
 
-EPISODE_STEPS = 360  # CALVIN's EP_LEN per subtask
+EPISODE_STEPS = EP_LEN  # CALVIN's steps per subtask
 SETTLE_STEPS = 5  # zero-action steps after a reset, so blocks rest on their supports (contacts exist)
 HOLD = np.array([0, 0, 0, 0, 0, 0, 1.0])
 
@@ -102,8 +105,6 @@ def _prepare_once(sim, task: str, rng: np.random.Generator, expert_config: Exper
 
 def _put_block_in_drawer(sim, scene_obs: np.ndarray, block: str, rng: np.random.Generator) -> None:
     """Move ``block``'s pose in ``scene_obs`` to a free spot of the (open) drawer."""
-    from lerobot_spil.envs.calvin.expert import SceneGeometry
-
     sim.reset(None, scene_obs)  # the drawer's geometry at its state
     spot = SceneGeometry(sim).free_spot("drawer", block, rng)
     if spot is None:

@@ -35,6 +35,7 @@ from lerobot_spil.envs.calvin.controller import (
 from lerobot_spil.envs.calvin.scene_params import SceneParams, build_scene_xml, get_scene_params, load_model_assets
 
 PHYSICS_DT = 1.0 / 240.0
+FPS = 30  # env steps per second (calvin_env control_freq); datasets are recorded at this rate
 SUBSTEPS = 8  # int(240 // 30)
 CONTROL_HZ = 30
 ACTION_MODES = ("rel", "abs")

@@ -6,9 +6,9 @@ from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamConfig
 
 from lerobot_spil.action_frames import ACTION_FRAMES, EULER_CONVENTIONS
+from lerobot_spil.policies.layers import RNN_TYPES
 from lerobot_spil.skills import GRIPPER_MEASURES, LABEL_VARIANTS, MAGIC_WEIGHTS, ROTATION_EPS
 
-RNN_TYPES = ("rnn", "gru", "lstm")
 RECONSTRUCTION_LOSSES = ("huber", "mse")
 FRAME_REFERENCES = ("first", "per_step")
 

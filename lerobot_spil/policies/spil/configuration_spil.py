@@ -6,8 +6,8 @@ from typing import Any
 from lerobot.configs import PreTrainedConfig
 
 from lerobot_spil.policies.configuration_hulc_encoder import HULCEncoderConfig, SPILAdamConfig
+from lerobot_spil.policies.layers import RNN_TYPES
 
-SELECTOR_RNN_TYPES = ("rnn", "gru", "lstm")
 SKILL_REGULARIZERS = ("nll", "kl")
 
 __all__ = ["SPILAdamConfig", "SPILConfig"]
@@ -102,7 +102,7 @@ class SPILConfig(HULCEncoderConfig):
                 f"grasp), got {self.base_skill_prior}"
             )
         choices = {
-            "selector_rnn_type": (self.selector_rnn_type, SELECTOR_RNN_TYPES),
+            "selector_rnn_type": (self.selector_rnn_type, RNN_TYPES),
             "skill_regularizer": (self.skill_regularizer, SKILL_REGULARIZERS),
             "action_frame": (self.action_frame, ("tcp", "world")),
         }
