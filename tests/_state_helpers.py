@@ -20,7 +20,7 @@ from lerobot_spil.datasets.schema import (
     dataset_features,
     make_frame,
 )
-from lerobot_spil.datasets.synthetic import SKILL_INSTRUCTIONS, synthetic_episode
+from _synthetic import SKILL_INSTRUCTIONS, synthetic_episode
 from lerobot_spil.language import OBS_LANGUAGE_EMBEDDING
 from lerobot_spil.skills import BASE_SKILLS
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from lerobot_spil.datasets.synthetic import make_synthetic_play_dataset
+from _synthetic import make_synthetic_play_dataset
 
 STATIC, GRIPPER = 64, 32  # small cameras keep ACT and the renderer cheap; the env renders at the same sizes
 SUBTASK_STEPS = 8

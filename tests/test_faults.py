@@ -11,7 +11,8 @@ from _calvin_raw_factory import expected_frame, make_calvin_split, write_frame
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_spil.datasets import collect, convert_calvin, schema
-from lerobot_spil.datasets.writer import DatasetCardFacts, SpilDatasetWriter, interrupted_write, push_dataset_to_hub
+from lerobot_spil.datasets.hub_card import DatasetCardFacts, push_dataset_to_hub
+from lerobot_spil.datasets.writer import SpilDatasetWriter, interrupted_write
 
 REPO = "local/faults"
 SMALL_SEGMENTS = ((5000, 5003), (5010, 5012), (5020, 5024))

@@ -12,7 +12,7 @@ import yaml
 from safetensors.torch import load_file
 
 from lerobot_spil.datasets.schema import ENV_STATE, STATE
-from lerobot_spil.datasets.synthetic import make_synthetic_play_dataset
+from _synthetic import make_synthetic_play_dataset
 from lerobot_spil.language import OBS_LANGUAGE_EMBEDDING
 from lerobot_spil.policies.spil.encoders import STATE_OBS_NORMALISED
 

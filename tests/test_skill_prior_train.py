@@ -17,7 +17,7 @@ import pytest
 import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from lerobot_spil.datasets.synthetic import load_synthetic_segments, make_synthetic_play_dataset
+from _synthetic import load_synthetic_segments, make_synthetic_play_dataset
 from lerobot_spil.policies.skill_prior.modeling_skill_prior import SkillPriorPolicy
 from lerobot_spil.policies.skill_prior.windows import dataset_windows
 from lerobot_spil.skills import BASE_SKILLS

@@ -5,7 +5,7 @@ import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.datasets.sampler import EpisodeAwareSampler
 
-from lerobot_spil.datasets.synthetic import load_synthetic_segments, make_synthetic_play_dataset
+from _synthetic import load_synthetic_segments, make_synthetic_play_dataset
 from lerobot_spil.policies.skill_prior.configuration_skill_prior import SkillPriorConfig
 from lerobot_spil.policies.skill_prior.windows import dataset_windows
 

@@ -15,7 +15,7 @@ from lerobot.datasets.sampler import EpisodeAwareSampler
 
 from lerobot_spil.datasets import sampler as batches
 from lerobot_spil.datasets.schema import NO_INSTRUCTION
-from lerobot_spil.datasets.synthetic import make_synthetic_play_dataset
+from _synthetic import make_synthetic_play_dataset
 
 from _spil_helpers import one_thread, save_prior, tiny_spil_config, window_batch  # noqa: F401
 

@@ -12,7 +12,7 @@ import torch
 import yaml
 from safetensors.torch import load_file
 
-from lerobot_spil.datasets.synthetic import make_synthetic_play_dataset
+from _synthetic import make_synthetic_play_dataset
 
 from _spil_helpers import one_thread, overfit, save_prior, skill_windows, tiny_spil_config, window_batch  # noqa: F401
 

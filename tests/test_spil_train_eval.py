@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from lerobot_spil.datasets.synthetic import make_synthetic_play_dataset
+from _synthetic import make_synthetic_play_dataset
 
 from _spil_helpers import save_prior
 from test_spil_train import TINY_POLICY

@@ -5,7 +5,7 @@ import pytest
 from lerobot.configs import FeatureType, PolicyFeature
 from PIL import Image
 
-from lerobot_spil.datasets.synthetic import make_synthetic_play_dataset
+from _synthetic import make_synthetic_play_dataset
 from lerobot_spil.policies.skill_prior.configuration_skill_prior import SkillPriorConfig
 from lerobot_spil.policies.skill_prior.modeling_skill_prior import SkillPriorPolicy
 from lerobot_spil.policies.skill_prior.viz_skills import SKILL_COLORS, main, visualize_skills

@@ -14,13 +14,8 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_spil.datasets import schema
 from lerobot_spil.datasets.schema import NO_INSTRUCTION, make_frame
-from lerobot_spil.datasets.writer import (
-    DatasetCardFacts,
-    DatasetWriteInterrupted,
-    SpilDatasetWriter,
-    build_dataset_card,
-    push_dataset_to_hub,
-)
+from lerobot_spil.datasets.hub_card import DatasetCardFacts, build_dataset_card, push_dataset_to_hub
+from lerobot_spil.datasets.writer import DatasetWriteInterrupted, SpilDatasetWriter
 
 REPO = "local/writer_test"
 

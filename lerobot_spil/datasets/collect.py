@@ -59,7 +59,8 @@ from lerobot_spil.datasets.annotate import (
     find_candidates,
     num_window_starts,
 )
-from lerobot_spil.datasets.writer import DatasetCardFacts, DatasetWriteInterrupted, SpilDatasetWriter, push_dataset_to_hub
+from lerobot_spil.datasets.hub_card import DatasetCardFacts, push_dataset_to_hub
+from lerobot_spil.datasets.writer import DatasetWriteInterrupted, SpilDatasetWriter
 from lerobot_spil.envs.calvin.chains import check_scene, initial_condition_to_obs, initial_scene_states
 from lerobot_spil.envs.calvin.expert import ExpertConfig, ScriptedExpert, TaskNotFeasible
 from lerobot_spil.envs.calvin.instructions import InstructionTable

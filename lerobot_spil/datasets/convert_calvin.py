@@ -35,12 +35,8 @@ from tqdm import tqdm
 
 from lerobot_spil.datasets import calvin_raw, schema
 from lerobot_spil.datasets.calvin_raw import Annotation, CalvinFormatError, CalvinSplit
-from lerobot_spil.datasets.writer import (
-    DatasetCardFacts,
-    DatasetWriteInterrupted,
-    SpilDatasetWriter,
-    push_dataset_to_hub,
-)
+from lerobot_spil.datasets.hub_card import DatasetCardFacts, push_dataset_to_hub
+from lerobot_spil.datasets.writer import DatasetWriteInterrupted, SpilDatasetWriter
 
 logger = logging.getLogger(__name__)
 

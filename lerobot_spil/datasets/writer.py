@@ -9,7 +9,6 @@ need and LeRobot leaves to the caller:
 - one provenance record per episode (:class:`schema.PlayEpisodeRecord`,
   :class:`schema.LanguageEpisodeRecord`), appended right after the episode is saved;
 - survival of interruptions, see below;
-- a dataset card from caller-supplied facts when pushing to the Hub (LeRobot's own upload).
 
 Why checkpoints: LeRobot v3 keeps one ``pyarrow.ParquetWriter`` open per data file and per
 ``meta/episodes`` file (and appends episodes to the open MP4 of each camera); a parquet file gets its
@@ -35,8 +34,9 @@ Interruptions:
 
 Usage (the collector's loop)::
 
+    from lerobot_spil.datasets.hub_card import DatasetCardFacts, push_dataset_to_hub
     from lerobot_spil.datasets.schema import NO_INSTRUCTION, make_frame
-    from lerobot_spil.datasets.writer import DatasetCardFacts, SpilDatasetWriter, push_dataset_to_hub
+    from lerobot_spil.datasets.writer import SpilDatasetWriter
 
     with SpilDatasetWriter("local/calvin_d", root="data/calvin_d", use_videos=True, resume=args.resume) as w:
         print(w.resume_report)                      # how far an earlier run got (zeros for a new dataset)
@@ -64,7 +64,7 @@ import signal
 import threading
 import time
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
@@ -74,7 +74,6 @@ from datasets.fingerprint import generate_random_fingerprint
 from lerobot.datasets import dataset_writer as lerobot_dataset_writer
 from lerobot.configs.video import RGBEncoderConfig
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
-from lerobot.datasets.utils import create_lerobot_dataset_card
 
 from lerobot_spil.datasets import schema
 from lerobot_spil.datasets.schema import (
@@ -170,19 +169,6 @@ class ResumeReport:
                 f"dropped {self.dropped_records} records"
             )
         return text
-
-
-@dataclass
-class DatasetCardFacts:
-    """What the caller knows about the data, rendered into LeRobot's dataset card template."""
-
-    source: str  # where the frames come from, e.g. "CALVIN task_D_D, training split"
-    description: str = ""  # free text placed before the schema summary
-    url: str | None = None  # homepage of the source data
-    paper: str | None = None
-    citation_bibtex: str | None = None
-    license: str | None = "apache-2.0"  # a Hub license identifier
-    tags: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -574,11 +560,6 @@ class SpilDatasetWriter:
         self.close(interrupted=exc_type is not None and issubclass(exc_type, KeyboardInterrupt))
         return False
 
-    def push_to_hub(self, facts: DatasetCardFacts, **kwargs) -> None:
-        """Close the writer and upload the dataset with its card (see :func:`push_dataset_to_hub`)."""
-        self.close()
-        push_dataset_to_hub(self.repo_id, self.root, facts, **kwargs)
-
     # ── Internals ────────────────────────────────────────────────────────────────────────────
 
     def _require_no_open_episode(self) -> None:
@@ -780,74 +761,8 @@ class SpilDatasetWriter:
         self._old_handlers = {}
 
 
-def dataset_card_description(facts: DatasetCardFacts, repo_id: str) -> str:
-    """Markdown description of a dataset in the project schema, with the caller's facts."""
-    lines = [
-        facts.description.strip(),
-        "",
-        f"**Source:** {facts.source}",
-        "",
-        "Written by lerobot-spil in the SPIL dataset schema (LeRobotDataset v3, "
-        f"{FPS} fps). Two kinds of episodes share the dataset:",
-        "",
-        f"- *play episodes*: long continuous streams; every frame has `task = {NO_INSTRUCTION!r}`;",
-        "- *language episodes*: each language-annotated window copied as its own episode; its frames carry "
-        "the instruction as `task`.",
-        "",
-        f"`{schema.PLAY_RECORDS_FILE}` and `{schema.LANGUAGE_RECORDS_FILE}` record, one JSON line per episode, "
-        "the source frames each episode copies, the scene, and (language) the task id.",
-        "",
-        "| key | content |",
-        "|---|---|",
-        f"| `{schema.STATIC_IMAGE}` | static camera, CALVIN `rgb_static` |",
-        f"| `{schema.GRIPPER_IMAGE}` | gripper camera, CALVIN `rgb_gripper` |",
-        f"| `{schema.STATE}` | CALVIN `robot_obs` (15) |",
-        f"| `{schema.ENV_STATE}` | CALVIN `scene_obs` (24) |",
-        f"| `{schema.ACTION}` | CALVIN `rel_actions` (7, world frame, in [-1, 1], gripper ±1) |",
-        f"| `{schema.ABS_ACTION}` | CALVIN `actions` (7, absolute TCP pose + gripper) |",
-        "",
-        f"Load with `LeRobotDataset({repo_id!r})`.",
-    ]
-    return "\n".join(lines).strip()
-
-
 def check_finalized(root: str | Path) -> None:
     """Raise a RuntimeError with :func:`interrupted_write`'s advice before LeRobot fails on an unfinalized dataset."""
     problem = interrupted_write(root)
     if problem is not None:
         raise RuntimeError(problem)
-
-
-def build_dataset_card(repo_id: str, root: str | Path, facts: DatasetCardFacts):
-    """LeRobot's dataset card (``create_lerobot_dataset_card``) filled with the schema summary and ``facts``."""
-    check_finalized(root)
-    meta = LeRobotDataset(repo_id, root=root).meta
-    return create_lerobot_dataset_card(
-        tags=["spil", "calvin", *facts.tags],
-        dataset_info=meta.info,
-        license=facts.license,
-        repo_id=repo_id,
-        dataset_description=dataset_card_description(facts, repo_id),
-        url=facts.url,
-        paper=facts.paper,
-        citation_bibtex=facts.citation_bibtex,
-    )
-
-
-def push_dataset_to_hub(
-    repo_id: str, root: str | Path, facts: DatasetCardFacts, private: bool | None = None, **kwargs
-) -> None:
-    """Upload a finished dataset with ``LeRobotDataset.push_to_hub`` (files, card, version tag)."""
-    check_finalized(root)
-    dataset = LeRobotDataset(repo_id, root=root)
-    dataset.push_to_hub(
-        tags=["spil", "calvin", *facts.tags],
-        license=facts.license,
-        private=private,
-        dataset_description=dataset_card_description(facts, repo_id),
-        url=facts.url,
-        paper=facts.paper,
-        citation_bibtex=facts.citation_bibtex,
-        **kwargs,
-    )
-

@@ -1,4 +1,4 @@
-"""A small LeRobotDataset in the project schema with structured synthetic actions, for tests and demos.
+"""A small LeRobotDataset in the project schema with structured synthetic actions, for the tests.
 
 Every episode is a chain of *segments* of ``segment_len`` frames; each segment is one pure base skill:
 
@@ -35,6 +35,7 @@ from lerobot_spil.datasets.schema import (
     dataset_features,
     make_frame,
 )
+from lerobot_spil.envs.calvin.controller import MAX_REL_ORN, MAX_REL_POS
 from lerobot_spil.skills import BASE_SKILLS
 
 SEGMENTS_FILE = "meta/spil_synthetic_segments.json"
@@ -98,11 +99,11 @@ def synthetic_episode(
             a = np.zeros(7)
             if skill == "translation":
                 # Reflect so the TCP stays inside the box around the start position.
-                out = np.abs(pos + 0.02 * move - _START_POS) > _POS_BOX
+                out = np.abs(pos + MAX_REL_POS * move - _START_POS) > _POS_BOX
                 move[out] *= -1
                 a[0:3] = move
             elif skill == "rotation":
-                if abs(euler[1] + 0.05 * move[1]) > _PITCH_LIMIT:
+                if abs(euler[1] + MAX_REL_ORN * move[1]) > _PITCH_LIMIT:
                     move[1] *= -1
                 a[3:6] = move
             else:
@@ -111,8 +112,8 @@ def synthetic_episode(
             robot_obs.append(np.concatenate([pos, euler, [width], _JOINTS, [last_gripper]]))
             actions.append(a)
             last_gripper = a[6]
-            pos = pos + 0.02 * a[0:3]
-            euler = _wrap(euler + 0.05 * a[3:6])
+            pos = pos + MAX_REL_POS * a[0:3]
+            euler = _wrap(euler + MAX_REL_ORN * a[3:6])
             width = _GRIPPER_OPEN_WIDTH if a[6] > 0 else 0.0
             abs_actions.append(np.concatenate([pos, euler, [a[6]]]))
     return np.asarray(actions), np.asarray(robot_obs), np.asarray(abs_actions)
