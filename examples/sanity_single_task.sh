@@ -1,20 +1,12 @@
 #!/usr/bin/env bash
-# Single-task sanity check (issue 6, "What it must show"): SPIL trained on expert play of one easy task in scene
-# D, with small images and the robot state, must clearly beat an untrained policy under lerobot-eval's
-# single-task protocol.
+# Single-task sanity check: SPIL trained on expert play of one easy task in scene D, with small images and the
+# robot state, must clearly beat an untrained policy under lerobot-eval's single-task protocol (results: README).
 #   collect open_drawer play -> stage 1 -> SPIL -> lerobot-eval --env.task=open_drawer, trained vs untrained
 # Play episodes are short (100 frames) and start from CALVIN's initial states, as the evaluation does: half of
 # them start with the drawer closed and open it; in the others the expert can only move freely. SPIL sees the
 # TCP pose and gripper width besides the images (spil_sanity_cpu.yaml: state_features 16).
 # The "untrained" policy is the same SPIL config after 1 optimiser step on the same data and prior.
-# Measured on the 2-core CPU, one torch thread + 1 loader worker, another job on the second core (2026-12-14):
-#   bash examples/sanity_single_task.sh   (these defaults, SANITY_OUT=outputs/sanity_r2)
-#   23 min 18 s in all (collect 162 s: 120 play + 206 language episodes; stage 1 180 s; SPIL 1,600 steps 895 s;
-#   untrained 21 s; eval 41 s + 85 s). open_drawer success 68% (34/50) trained vs 0% (0/50) untrained.
-#   An earlier run of the same settings (20 episodes): 85% (17/20) vs 0% (0/20);
-#   episodes 0-19 of the run above: 11/20 (training is not bit-reproducible run to run).
-#   Images only, same data and prior (SANITY_SKIP_PRIOR=1 SANITY_SPIL_ARGS=--policy.state_features=0):
-#   6% (3/50) vs 0% (0/50), action loss 0.026 vs 0.014 with the state: the state input makes the margin.
+#   bash examples/sanity_single_task.sh
 # Re-run only some stages: SANITY_SKIP_COLLECT=1 (reuse the data), SANITY_SKIP_PRIOR=1 (reuse data and prior).
 set -euo pipefail
 OUT=${SANITY_OUT:-outputs/sanity_open_drawer}
@@ -24,13 +16,14 @@ FRAMES=${SANITY_FRAMES:-12000}  # 120 play episodes -> ~200 open_drawer language
 EPISODE_FRAMES=${SANITY_EPISODE_FRAMES:-100}
 LANG_FRACTION=${SANITY_LANG_FRACTION:-0.3}
 NOISE=${SANITY_ACTION_NOISE:-0.05}  # expert action noise (the collector's default 0.15 is play-like but slow to fit)
-PRIOR_STEPS=${SANITY_PRIOR_STEPS:-600}
-SPIL_STEPS=${SANITY_SPIL_STEPS:-1600}
+PRIOR_STEPS=${SANITY_PRIOR_STEPS:-}  # empty: the preset's steps (configs/policy/skill_prior_sanity_cpu.yaml)
+SPIL_STEPS=${SANITY_SPIL_STEPS:-}    # empty: the preset's steps (configs/policy/spil_sanity_cpu.yaml)
 EPISODES=${SANITY_EPISODES:-50}  # 50 of the 96 open_drawer starts (a success ends an episode early: cheap)
 STATIC=64   # static camera, px (the encoder's spatial softmax needs >= 64 for a 4x4 map)
 GRIPPER=48  # gripper camera, px (NatureCNN needs >= 36)
 DATA=$OUT/data/calvin_d_$TASK
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
+steps() { [[ -z $1 ]] || echo "--steps=$1 --save_freq=$1"; }  # a step count that overrides the preset's
 
 SKIP_COLLECT=${SANITY_SKIP_COLLECT:-0}  # 1: reuse $DATA from an earlier run (stage 1 and SPIL re-run)
 SKIP_PRIOR=${SANITY_SKIP_PRIOR:-0}      # 1: also reuse the stage-1 prior in $OUT/prior (only SPIL + eval re-run)
@@ -53,15 +46,15 @@ PRIOR=$OUT/prior/checkpoints/last/pretrained_model
 if [[ $SKIP_PRIOR != 1 ]]; then
 echo "== 2/5 stage 1: skill prior"
 lerobot-train --config_path=configs/policy/skill_prior_sanity_cpu.yaml --dataset.repo_id="local/calvin_d_$TASK" \
-  --dataset.root="$DATA" --steps="$PRIOR_STEPS" --save_freq="$PRIOR_STEPS" --output_dir="$OUT/prior" \
+  --dataset.root="$DATA" $(steps "$PRIOR_STEPS") --output_dir="$OUT/prior" \
   --job_name=sanity_prior
 echo "   stage 1 done: ${SECONDS}s"
 fi
 
-echo "== 3/5 stage 2: SPIL, $SPIL_STEPS steps, and the untrained reference (1 step)"
+echo "== 3/5 stage 2: SPIL, and the untrained reference (1 step)"
 for run in "spil:$SPIL_STEPS" "untrained:1"; do
   lerobot-train --config_path=configs/policy/spil_sanity_cpu.yaml --policy.skill_prior_path="$PRIOR" \
-    --dataset.repo_id="local/calvin_d_$TASK" --dataset.root="$DATA" --steps="${run#*:}" --save_freq="${run#*:}" \
+    --dataset.repo_id="local/calvin_d_$TASK" --dataset.root="$DATA" $(steps "${run#*:}") \
     --output_dir="$OUT/${run%%:*}" --job_name="sanity_${run%%:*}" $SPIL_ARGS
   echo "   ${run%%:*} done: ${SECONDS}s"
 done

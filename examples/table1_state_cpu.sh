@@ -6,14 +6,15 @@
 # Every stage resumes: a finished stage is skipped (its checkpoint / eval_info.json exists), an interrupted
 # training continues from its last checkpoint (lerobot-train --resume), the collector from its last episode.
 #   bash examples/table1_state_cpu.sh            (or: make table1-cpu)
-# Knobs (environment): TABLE1_OUT, TABLE1_FRAMES, TABLE1_PRIOR_STEPS, TABLE1_STEPS, TABLE1_CHAINS, TABLE1_SEEDS
-# ("0 1 2" for mean (std) over seeds), TABLE1_METHODS (subset of "spil spil_no_base hulc"), TABLE1_EVAL_BATCH.
+# Knobs (environment): TABLE1_OUT, TABLE1_FRAMES, TABLE1_CHAINS, TABLE1_SEEDS ("0 1 2" for mean (std) over
+# seeds), TABLE1_METHODS (subset of "spil spil_no_base hulc"), TABLE1_EVAL_BATCH; TABLE1_PRIOR_STEPS, TABLE1_STEPS
+# and TABLE1_SAVE_FREQ override the presets' step counts (skill_prior_state_cpu.yaml, spil_/hulc_state_cpu.yaml).
 set -euo pipefail
 OUT=${TABLE1_OUT:-outputs/table1_state}
 FRAMES=${TABLE1_FRAMES:-100000}
-PRIOR_STEPS=${TABLE1_PRIOR_STEPS:-3000}
-STEPS=${TABLE1_STEPS:-6000}
-SAVE_FREQ=${TABLE1_SAVE_FREQ:-1000}
+PRIOR_STEPS=${TABLE1_PRIOR_STEPS:-}  # empty: the preset's
+STEPS=${TABLE1_STEPS:-}
+SAVE_FREQ=${TABLE1_SAVE_FREQ:-}
 CHAINS=${TABLE1_CHAINS:-1000}
 SEEDS=${TABLE1_SEEDS:-0}
 METHODS=${TABLE1_METHODS:-spil spil_no_base hulc}
@@ -25,18 +26,22 @@ SECONDS=0
 mkdir -p "$OUT"
 stamp() { echo "   [$1 done at ${SECONDS}s]"; }
 
-# lerobot-train that resumes an interrupted run and skips a finished one (its last checkpoint has `steps` steps).
-train() {  # train <output dir> <steps> <lerobot-train args...>
+# lerobot-train that resumes an interrupted run and skips a finished one: its last checkpoint reached `steps`
+# (when given, else the steps its own train_config.json asks for).
+train() {  # train <output dir> <steps or ""> <lerobot-train args...>
   local dir=$1 steps=$2; shift 2
   local last=$dir/checkpoints/last
-  if [[ -f $last/training_state/training_step.json ]] && \
-     python -c "import json,sys; sys.exit(json.load(open('$last/training_state/training_step.json'))['step'] < $steps)"; then
-    echo "   $dir: already trained ($steps steps)"; return
+  if [[ -f $last/training_state/training_step.json ]] && python -c '
+import json, sys
+last, steps = sys.argv[1], sys.argv[2]
+total = int(steps) if steps else json.load(open(f"{last}/pretrained_model/train_config.json"))["steps"]
+sys.exit(json.load(open(f"{last}/training_state/training_step.json"))["step"] < total)' "$last" "$steps"; then
+    echo "   $dir: already trained"; return
   fi
   if [[ -d $last ]]; then
-    lerobot-train --config_path="$last/pretrained_model/train_config.json" --resume=true --steps="$steps"
+    lerobot-train --config_path="$last/pretrained_model/train_config.json" --resume=true ${steps:+--steps=$steps}
   else
-    lerobot-train "$@" --steps="$steps" --save_freq="$SAVE_FREQ" --output_dir="$dir"
+    lerobot-train "$@" ${steps:+--steps=$steps} ${SAVE_FREQ:+--save_freq=$SAVE_FREQ} --output_dir="$dir"
   fi
 }
 
@@ -51,7 +56,7 @@ train "$OUT/prior" "$PRIOR_STEPS" --config_path=configs/policy/skill_prior_state
 PRIOR=$OUT/prior/checkpoints/last/pretrained_model
 stamp "stage 1"
 
-echo "== 3/4 stage 2: ${METHODS} x seeds ${SEEDS}, $STEPS steps each"
+echo "== 3/4 stage 2: ${METHODS} x seeds ${SEEDS}"
 for seed in $SEEDS; do
   for method in $METHODS; do
     case $method in

@@ -8,6 +8,7 @@ from lerobot.envs.factory import make_env, make_env_config
 from lerobot.envs.utils import env_to_policy_features, preprocess_observation
 
 from lerobot_spil.envs.calvin.chains import Chain, initial_scene_states, sample_chains
+from lerobot_spil.envs.calvin.configuration_calvin import EnvOptionError
 from lerobot_spil.envs.calvin.env import CalvinEnv
 from lerobot_spil.envs.calvin.instructions import InstructionTable
 
@@ -228,9 +229,9 @@ def test_env_config_types_and_vector_env():
         assert cfg.scene == scene.upper() and cfg.task == "lh_mtlc" and cfg.subtask_steps == 360
     cfg = make_env_config("calvin", scene="b", task="turn_on_led", subtask_steps=3)
     assert cfg.scene == "B"
-    with pytest.raises(ValueError, match="env type calvin_d is scene D"):
+    with pytest.raises(EnvOptionError, match="env type calvin_d is scene D"):
         make_env_config("calvin_d", scene="A")
-    with pytest.raises(ValueError, match="unknown CALVIN task/protocol"):
+    with pytest.raises(EnvOptionError, match="--env.task: unknown CALVIN task/protocol"):
         make_env_config("calvin_d", task="fly")
     features = env_to_policy_features(make_env_config("calvin_d"))
     assert {k: tuple(v.shape) for k, v in features.items()} == {
@@ -344,7 +345,7 @@ def test_state_env_config_has_no_camera_features():
     }  # fmt: skip
     for scene in "abc":
         assert not any(k.startswith("pixels") for k in make_env_config(f"calvin_{scene}", obs_type="state").features)
-    with pytest.raises(ValueError, match="unknown CALVIN obs_type 'pixels'; expected 'pixels_agent_pos'.*'state'"):
+    with pytest.raises(EnvOptionError, match="unknown CALVIN obs_type 'pixels'; expected 'pixels_agent_pos'.*'state'"):
         make_env_config("calvin_d", obs_type="pixels")
     with pytest.raises(ValueError, match="unknown CALVIN obs_type"):
         CalvinEnv(obs_type="rgb")

@@ -3,6 +3,7 @@ poisoned, and errors that say what was wrong, where, and what to do (one line, n
 
 import json
 import shutil
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -219,14 +220,46 @@ def test_unknown_env_task_names_the_option_and_the_closest_tasks():
     from lerobot.configs.eval import EvalPipelineConfig
     from lerobot.envs.factory import make_env_config
 
-    with pytest.raises(ValueError) as info:
+    from lerobot_spil.envs.calvin.configuration_calvin import EnvOptionError
+
+    with pytest.raises(EnvOptionError) as info:
         make_env_config("calvin_d", task="open_drawr")
     message = str(info.value)
     assert message.startswith("--env.task: unknown CALVIN task/protocol 'open_drawr'; expected 'lh_mtlc'")
     assert "turn_on_led" in message and message.endswith("did you mean 'open_drawer' or 'close_drawer'?")
-    with pytest.raises(draccus.utils.ParsingError) as info:
+    # a DecodingError leaves draccus unwrapped: LeRobot's parser prints it as one line
+    with pytest.raises(draccus.utils.DecodingError) as info:
         draccus.parse(EvalPipelineConfig, args=["--env.type=calvin_d", "--env.task=not_a_task"])
-    assert str(info.value.__cause__).startswith("--env.task: unknown CALVIN task/protocol 'not_a_task'")
+    assert str(info.value).startswith("--env.task: unknown CALVIN task/protocol 'not_a_task'")
+
+
+@pytest.mark.parametrize(
+    ("option", "expected"),
+    [
+        ("--env.obs_type=rgb", "--env.obs_type: unknown CALVIN obs_type 'rgb'; expected 'pixels_agent_pos'"),
+        ("--env.scene=A", "env type calvin_d is scene D; got --env.scene='A'"),
+        ("--env.subtask_steps=0", "--env.subtask_steps must be >= 1, got 0"),
+    ],
+)
+def test_bad_env_options_are_decoding_errors(option, expected):
+    import draccus
+    from lerobot.configs.eval import EvalPipelineConfig
+
+    with pytest.raises(draccus.utils.DecodingError) as info:
+        draccus.parse(EvalPipelineConfig, args=["--env.type=calvin_d", option])
+    assert str(info.value).startswith(expected)
+
+
+def test_lerobot_eval_bad_env_task_is_one_line():
+    """The real lerobot-eval command: a bad --env.task ends in one line naming it and the choices, exit 1."""
+    result = subprocess.run(
+        ["lerobot-eval", "--env.type=calvin_d", "--env.task=bogus"], capture_output=True, text=True, timeout=300
+    )
+    assert result.returncode == 1, result.stderr[-2000:]
+    assert "Traceback" not in result.stderr
+    last = [line for line in result.stderr.splitlines() if line.strip()][-1]
+    assert last.startswith("error: --env.task: unknown CALVIN task/protocol 'bogus'; expected 'lh_mtlc'")
+    assert "open_drawer" in last
 
 
 # ── a dataset left by a hard kill: our commands say so, and that --resume repairs it ───────────────────────────

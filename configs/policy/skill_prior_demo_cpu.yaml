@@ -2,23 +2,17 @@
 #   lerobot-train --config_path=configs/policy/skill_prior_demo_cpu.yaml --dataset.repo_id=... --dataset.root=... --output_dir=...
 policy:
   type: spil_skill_prior
-  skill_horizon: 5
-  latent_dim: 20
-  action_frame: tcp
   rnn_type: gru             # learns faster than the code's ReLU RNN in few steps
-  encoder_hidden_dim: 128
+  encoder_hidden_dim: 128   # small nets for a few hundred CPU steps
   decoder_hidden_dim: 128
   locator_hidden_dim: 32
   optimizer_lr: 0.003
-  skill_beta: 0.003         # beta_2 large enough to shape the latent space in a few hundred steps (see README)
-  push_to_hub: false
-  device: cpu
+  skill_beta: 0.003         # β2 large enough to shape the latent space in a few hundred steps (see README)
+  device: cpu               # a CPU preset, also where a GPU is present
 batch_size: 64
 steps: 400
 save_freq: 400
 log_freq: 100
 num_workers: 0
-env_eval_freq: 0
+env_eval_freq: 0            # no env rollouts during stage 1: it has no policy to act with
 seed: 0
-wandb:
-  enable: false

@@ -4,15 +4,15 @@
 #   lerobot-train --config_path=configs/policy/spil_sanity_cpu.yaml --policy.skill_prior_path=... --dataset.repo_id=... --dataset.root=...
 policy:
   type: spil
-  max_window_size: 16     # 2-3 skills of N_h = 5: half the paper's 32/20, half the frames to decode per window
+  max_window_size: 16       # 2-3 skills of N_h = 5: half the paper's 32/20, half the frames to decode per window
   min_window_size: 10
   static_shift_pad: 3
   gripper_shift_pad: 2
-  visual_features: 32     # per camera, demo size
-  state_features: 16      # TCP pose + gripper width (HULC's proprio option): hooking the fixed handle needs a precise
-                          # TCP pose, which 64 px images give only coarsely (same data and prior: 68% of 50
-                          # open_drawer episodes with it, 6% without);
-                          # 2 x 32 + 16 = 80, divisible by the 8 plan-transformer heads
+  visual_features: 32       # per camera, demo size
+  # TCP pose + gripper width (HULC's proprio option): hooking the fixed handle needs a precise TCP pose, which
+  # 64 px images give only coarsely (see the README's sanity check); 2 x 32 + 16 = 80, divisible by the 8
+  # plan-transformer heads.
+  state_features: 16
   goal_hidden_dim: 128
   plan_transformer_feedforward: 128
   plan_sequence_features: 256
@@ -21,18 +21,15 @@ policy:
   base_skill_selector_hidden_dim: 64
   language_encoder_hidden_dim: 128
   language_encoder_dim: 64
-  optimizer_lr: 0.001     # 10x the paper's 1e-4: a small network and only 1,600 steps
-  replan_every: 15        # 3 skills: the selector RNN is trained on windows of 2-4 skills (16 frames)
-  play_batch_size: 8      # Algorithm 2: 8 play + 8 language windows a step
+  optimizer_lr: 0.001       # 10x the paper's 1e-4: a small network and only 1,600 steps
+  replan_every: 15          # 3 skills: the selector RNN is trained on windows of 2-4 skills (16 frames)
+  play_batch_size: 8        # Algorithm 2: 8 play + 8 language windows a step
   language_batch_size: 8
-  push_to_hub: false
-  device: cpu
-batch_size: 16          # = play_batch_size + language_batch_size; loading the frames (data_s ~0.43 s), not the update (~0.16 s), bounds a CPU step
-steps: 1600             # ~15 min on one core; action loss 0.014-0.018 at the end
+  device: cpu               # a CPU preset, also where a GPU is present
+batch_size: 16              # = play_batch_size + language_batch_size
+steps: 1600
 save_freq: 1600
 log_freq: 50
-num_workers: 1          # decodes the next batch's PNG frames while this one trains
-env_eval_freq: 0
+num_workers: 1              # decodes the next batch's PNG frames while this one trains
+env_eval_freq: 0            # the script evaluates the last checkpoint with lerobot-eval
 seed: 0
-wandb:
-  enable: false

@@ -16,6 +16,7 @@ from functools import partial
 from typing import Any, ClassVar
 
 import gymnasium as gym
+from draccus.utils import DecodingError
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 from lerobot.envs.utils import _LazyAsyncVectorEnv, freeze_after_episode_end
@@ -41,6 +42,15 @@ ENV_TO_POLICY_KEYS = {
     "pixels/static": f"{OBS_IMAGES}.static",
     "pixels/gripper": f"{OBS_IMAGES}.gripper",
 }
+
+
+class EnvOptionError(DecodingError):
+    """A bad ``--env.*`` value. A draccus ``DecodingError``, which LeRobot's command-line parser (lerobot-eval,
+    lerobot-train) prints as one line and exits 1 on; draccus wraps a ``ValueError`` from a config's
+    ``__post_init__`` into a traceback that hides the message."""
+
+    def __init__(self, message: str):
+        super().__init__((), message)
 
 
 class InstructionsFromInfo:
@@ -137,22 +147,22 @@ class CalvinEnvConfig(EnvConfig):
     preset_scene: ClassVar[str | None] = None
 
     def __post_init__(self):
-        try:
-            self.task = check_protocol(LH_MTLC if self.task is None else self.task)
-        except ValueError as e:
-            raise ValueError(f"--env.task: {e}") from None  # the option's name: draccus shows only this message
-        self.scene = check_scene(self.scene)
-        self.obs_type = check_obs_type(self.obs_type)
+        for name, check in (("task", check_protocol), ("scene", check_scene), ("obs_type", check_obs_type)):
+            value = LH_MTLC if name == "task" and self.task is None else getattr(self, name)
+            try:
+                setattr(self, name, check(value))
+            except ValueError as e:
+                raise EnvOptionError(f"--env.{name}: {e}") from None
         if self.preset_scene is not None and self.scene != self.preset_scene:
-            raise ValueError(
+            raise EnvOptionError(
                 f"env type {self.type} is scene {self.preset_scene}; got --env.scene={self.scene!r} "
                 "(use --env.type=calvin --env.scene=... for another scene)"
             )
         if self.fps != FPS:
-            raise ValueError(f"CALVIN runs at {FPS} Hz ({SUBSTEPS} physics substeps per step); got fps={self.fps}")
+            raise EnvOptionError(f"--env.fps: CALVIN runs at {FPS} Hz ({SUBSTEPS} physics substeps per step); got {self.fps}")
         for name in ("subtask_steps", "num_chains", "static_size", "gripper_size", "render_scale"):
             if getattr(self, name) < 1:
-                raise ValueError(f"env.{name} must be >= 1, got {getattr(self, name)}")
+                raise EnvOptionError(f"--env.{name} must be >= 1, got {getattr(self, name)}")
         # What the env observes, so that a policy built from (or checked against) the env sees no camera in the
         # state setting.
         self.features = {
