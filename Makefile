@@ -14,7 +14,7 @@ export WANDB_MODE ?= disabled
 export TOKENIZERS_PARALLELISM ?= false
 export OMP_NUM_THREADS ?= 2
 
-.PHONY: setup system-deps demo table1-cpu test test-fast bench clean
+.PHONY: setup system-deps demo table1-cpu lint test test-fast bench clean
 
 system-deps:
 	@missing=$$(for p in $(APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
@@ -39,7 +39,11 @@ demo: $(STAMP)
 table1-cpu: $(STAMP)
 	PATH=$(CURDIR)/$(BIN):$$PATH bash examples/table1_state_cpu.sh
 
-test: $(STAMP)
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+test: lint
 	PATH=$(CURDIR)/$(BIN):$$PATH $(BIN)/python -m pytest -q -rs tests
 
 test-fast: $(STAMP)

@@ -124,7 +124,7 @@ def time_ee_pipeline(n: int = 1000) -> list[float]:
         robot.connect()
         rng, times = np.random.default_rng(0), []
         for _ in range(n):
-            a = dict(zip(robot.action_features, np.clip(rng.normal(0, 0.3, 7), -1, 1).tolist()))
+            a = dict(zip(robot.action_features, np.clip(rng.normal(0, 0.3, 7), -1, 1).tolist(), strict=True))
             t = time.perf_counter()
             robot.send_action(a)
             times.append((time.perf_counter() - t) * 1e3)

@@ -177,7 +177,7 @@ def main() -> None:
           + (f", + {args.policy_ms:.1f} ms per select_action" if args.policy_ms else ""))
     print("| batch | envs | chains/hour | env steps/s | 1000 chains (min) | avg len | load |")
     print("|---:|---|---:|---:|---:|---:|---:|")
-    for c, batch, use_async, r, load in rows:
+    for _, batch, use_async, r, load in rows:
         per_hour = 3600 * args.chains / r["eval_s"]
         steps = args.chains * STEPS_PER_CHAIN * (1 + r["avg_len"])  # a chain runs until its first failed subtask
         print(f"| {batch} | {'async' if use_async else 'sync'} | {per_hour:.0f} | {steps / r['eval_s']:.0f} | "

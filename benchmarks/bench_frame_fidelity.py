@@ -101,7 +101,7 @@ def measure(name: str, encoder: dict | None, frames: list[dict], episode_frames:
     read_s = time.perf_counter() - t
     # What a training step reads: windows of `window` frames of both cameras from random starts (SPIL's items).
     windowed = LeRobotDataset("local/bench_fidelity", root=root, video_backend=video_backend, return_uint8=True,
-                              delta_timestamps={key: [i / schema.FPS for i in range(window)] for key in CAMERAS.values()})  # fmt: skip
+                              delta_timestamps={key: [i / schema.FPS for i in range(window)] for key in CAMERAS.values()})
     starts = np.random.default_rng(0).integers(0, len(windowed), windows)
     t = time.perf_counter()
     for i in starts:

@@ -63,7 +63,7 @@ def _build(policy: str, workdir: Path):
         prior_dir = workdir / "prior"
         if not prior_dir.exists():
             SkillPriorPolicy(SkillPriorConfig(input_features={"observation.state": inputs["observation.state"]},
-                                              output_features=outputs, device="cpu")).save_pretrained(prior_dir)  # fmt: skip
+                                              output_features=outputs, device="cpu")).save_pretrained(prior_dir)
         cfg = SPILConfig(input_features=inputs, output_features=outputs, device="cpu", skill_prior_path=str(prior_dir))
         return SPILPolicy(cfg), cfg
     if policy == "act":

@@ -7,8 +7,8 @@ import pytest
 import torch
 from lerobot.configs import FeatureType, PolicyFeature
 
-from lerobot_spil.datasets.schema import NO_INSTRUCTION
 from _synthetic import synthetic_episode
+from lerobot_spil.datasets.schema import NO_INSTRUCTION
 from lerobot_spil.language import OBS_LANGUAGE_EMBEDDING
 from lerobot_spil.policies.skill_prior.configuration_skill_prior import SkillPriorConfig
 from lerobot_spil.policies.skill_prior.modeling_skill_prior import SkillPriorPolicy

@@ -8,6 +8,8 @@ import torch
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+from _spil_helpers import EMB, sentence_vector, window_batch
+from _synthetic import SKILL_INSTRUCTIONS, synthetic_episode
 from lerobot_spil.datasets.schema import (
     ENV_STATE,
     FPS,
@@ -20,11 +22,8 @@ from lerobot_spil.datasets.schema import (
     dataset_features,
     make_frame,
 )
-from _synthetic import SKILL_INSTRUCTIONS, synthetic_episode
 from lerobot_spil.language import OBS_LANGUAGE_EMBEDDING
 from lerobot_spil.skills import BASE_SKILLS
-
-from _spil_helpers import EMB, sentence_vector, window_batch
 
 STATE_INPUT_FEATURES = {
     STATE: PolicyFeature(FeatureType.STATE, (15,)),

@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 
 from _lerobot_cli import train_tiny_skill_prior
-
 from lerobot_spil.datasets import schema
 from lerobot_spil.datasets.annotate import num_window_starts
 from lerobot_spil.datasets.collect import PlayConfig, main, parse_args, play_actions, random_start

@@ -9,10 +9,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _calvin_raw_factory import ANNOTATIONS, SEGMENTS, expected_frame, make_calvin_split, write_frame
-from _lerobot_cli import train_tiny_skill_prior
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+from _calvin_raw_factory import ANNOTATIONS, SEGMENTS, expected_frame, make_calvin_split, write_frame
+from _lerobot_cli import train_tiny_skill_prior
 from lerobot_spil.datasets import schema
 from lerobot_spil.datasets.calvin_raw import CalvinFormatError, CalvinSplit
 from lerobot_spil.datasets.convert_calvin import card_facts, convert_calvin, main, plan_episodes
@@ -69,8 +69,8 @@ def test_png_conversion_matches_raw_frame_by_frame(png_dataset):
     episodes = ds.meta.episodes
     assert list(episodes["length"]) == lengths
     assert list(episodes["dataset_from_index"]) == list(np.cumsum([0, *lengths[:-1]]))
-    for ep, frame_index in zip(range(len(lengths)), [0] * len(lengths)):
-        assert int(ds[int(episodes["dataset_from_index"][ep])]["frame_index"]) == frame_index
+    for ep in range(len(lengths)):
+        assert int(ds[int(episodes["dataset_from_index"][ep])]["frame_index"]) == 0
 
 
 def test_records_name_source_frames_scene_and_task(png_dataset):

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _calvin_raw_factory import expected_frame, make_calvin_split, write_frame
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+from _calvin_raw_factory import expected_frame, make_calvin_split, write_frame
 from lerobot_spil.datasets import collect, convert_calvin, schema
 from lerobot_spil.datasets.hub_card import DatasetCardFacts, push_dataset_to_hub
 from lerobot_spil.datasets.writer import SpilDatasetWriter, interrupted_write
@@ -174,7 +174,6 @@ def test_convert_names_a_garbage_language_file(tmp_path, capsys, content):
 
 def test_truncated_stage1_weights_name_the_file(tmp_path):
     from _spil_helpers import save_prior, tiny_spil_config
-
     from lerobot_spil.policies.spil.modeling_spil import load_skill_prior
 
     folder = save_prior(tmp_path / "prior")
@@ -332,7 +331,6 @@ def test_collect_without_resume_says_interrupted_then_resume_repairs(monkeypatch
 
 def test_viz_skills_and_hub_push_say_interrupted(killed_conversion, tmp_path, capsys):
     from _spil_helpers import save_prior
-
     from lerobot_spil.policies.skill_prior.viz_skills import main as viz_main
 
     prior = save_prior(tmp_path / "prior")

@@ -7,6 +7,8 @@ import pytest
 import torch
 from lerobot.policies.factory import get_policy_class
 
+from _spil_helpers import ACTION_FEATURE, EMB, WINDOW, observation, one_thread, spil_input_features, window_batch  # noqa: F401
+from _state_helpers import STATE_INPUT_FEATURES, state_observation, state_stats, state_window_batch
 from lerobot_spil.action_frames import tcp_to_world
 from lerobot_spil.datasets.schema import NO_INSTRUCTION, STATE
 from lerobot_spil.language import OBS_LANGUAGE_EMBEDDING
@@ -16,9 +18,6 @@ from lerobot_spil.policies.hulc.modeling_hulc import (
     logistic_mixture_log_prob,
     sample_logistic_mixture,
 )
-
-from _spil_helpers import ACTION_FEATURE, EMB, WINDOW, one_thread, observation, spil_input_features, window_batch  # noqa: F401
-from _state_helpers import STATE_INPUT_FEATURES, state_observation, state_stats, state_window_batch
 
 
 def tiny_hulc_config(state: bool = False, **overrides) -> HULCConfig:

@@ -6,13 +6,12 @@ import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 from lerobot.policies.factory import make_policy
 
+from _spil_helpers import observation, one_thread, save_prior, tiny_spil_config  # noqa: F401
+from _state_helpers import STATE_INPUT_FEATURES, make_state_dataset, state_observation
 from lerobot_spil.datasets.schema import ENV_STATE
 from lerobot_spil.policies.hulc.configuration_hulc import HULCConfig
 from lerobot_spil.policies.spil.configuration_spil import SPILConfig
 from lerobot_spil.policies.spil.modeling_spil import SPILPolicy
-
-from _spil_helpers import observation, one_thread, save_prior, tiny_spil_config  # noqa: F401
-from _state_helpers import STATE_INPUT_FEATURES, make_state_dataset, state_observation
 from test_hulc import make_hulc
 
 

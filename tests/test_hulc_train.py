@@ -11,12 +11,11 @@ import torch
 import yaml
 from safetensors.torch import load_file
 
-from lerobot_spil.datasets.schema import ENV_STATE, STATE
+from _state_helpers import make_state_dataset, state_observation
 from _synthetic import make_synthetic_play_dataset
+from lerobot_spil.datasets.schema import ENV_STATE, STATE
 from lerobot_spil.language import OBS_LANGUAGE_EMBEDDING
 from lerobot_spil.policies.spil.encoders import STATE_OBS_NORMALISED
-
-from _state_helpers import make_state_dataset, state_observation
 from test_spil_train import BIN, _env, _run
 
 STATIC, GRIPPER = 64, 36  # the smallest camera sizes the encoders take; the env renders at the same sizes

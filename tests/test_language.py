@@ -4,11 +4,10 @@ import pytest
 import torch
 from lerobot.processor import PolicyProcessorPipeline, ProcessorStepRegistry
 
+from _spil_helpers import one_thread, tiny_spil_config  # noqa: F401
 from lerobot_spil.datasets.schema import NO_INSTRUCTION
 from lerobot_spil.language import OBS_LANGUAGE_EMBEDDING, LanguageEmbeddingStep, SentenceEmbedder
 from lerobot_spil.policies.spil.processor_spil import make_spil_pre_post_processors
-
-from _spil_helpers import one_thread, tiny_spil_config  # noqa: F401
 
 SENTENCES = ["pull the handle to open the drawer", "push the handle to close the drawer"]
 

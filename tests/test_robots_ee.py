@@ -127,7 +127,7 @@ def test_per_step_speed_limits(on_violation):
         )
     )
     start = np.array([0.0, -0.2, 0.6, 3.0, 0.0, 1.5])
-    obs = dict(zip(MEASURED_POSE_KEYS, start.tolist()))
+    obs = dict(zip(MEASURED_POSE_KEYS, start.tolist(), strict=True))
     action = rel(1, 1, 0, 0, 0, 1, 1)
     if on_violation == "refuse":
         with pytest.raises(UnsafeActionError, match="translation step"):

@@ -13,7 +13,6 @@ from threading import Event
 import numpy as np
 import pytest
 import torch
-from _deploy_helpers import build_tiny_spil_checkpoint, run_console
 from lerobot.configs import PreTrainedConfig
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.policies import make_pre_post_processors
@@ -22,6 +21,7 @@ from lerobot.rollout.configs import BaseStrategyConfig
 from lerobot.rollout.inference.sync import SyncInferenceEngine
 from lerobot.utils.feature_utils import build_dataset_frame, hw_to_dataset_features
 
+from _deploy_helpers import build_tiny_spil_checkpoint, run_console
 from lerobot_spil.policies.spil.modeling_spil import SPILPolicy
 from lerobot_spil.robots import (
     CalvinSimRobot,

@@ -6,16 +6,15 @@ from unittest import mock
 
 import pytest
 import torch
-from lerobot.configs import FeatureType, PolicyFeature, PreTrainedConfig
+from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.policies.factory import get_policy_class
 
+from _spil_helpers import WINDOW, observation, one_thread, save_prior, tiny_spil_config, window_batch  # noqa: F401
 from lerobot_spil.action_frames import tcp_to_world
 from lerobot_spil.datasets.schema import NO_INSTRUCTION
 from lerobot_spil.language import OBS_LANGUAGE_EMBEDDING
 from lerobot_spil.policies.spil.configuration_spil import SPILAdamConfig, SPILConfig
 from lerobot_spil.policies.spil.modeling_spil import SPILPolicy
-
-from _spil_helpers import one_thread, WINDOW, observation, save_prior, tiny_spil_config, window_batch  # noqa: F401
 
 
 @pytest.fixture(scope="module")

@@ -13,11 +13,10 @@ import yaml
 from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 from lerobot.datasets.sampler import EpisodeAwareSampler
 
+from _spil_helpers import one_thread, save_prior, tiny_spil_config, window_batch  # noqa: F401
+from _synthetic import make_synthetic_play_dataset
 from lerobot_spil.datasets import sampler as batches
 from lerobot_spil.datasets.schema import NO_INSTRUCTION
-from _synthetic import make_synthetic_play_dataset
-
-from _spil_helpers import one_thread, save_prior, tiny_spil_config, window_batch  # noqa: F401
 
 REPO = "local/spil_batches"
 
@@ -110,10 +109,9 @@ def test_spil_registers_its_recipe_under_lerobot_train_and_checks_each_batch(met
 
 
 def test_datasets_without_a_needed_kind_are_refused_when_the_policy_is_built(tmp_path, registry):
+    from _spil_helpers import tiny_prior_config
     from lerobot_spil.policies.skill_prior.modeling_skill_prior import SkillPriorPolicy
     from lerobot_spil.policies.spil.modeling_spil import SPILPolicy
-
-    from _spil_helpers import tiny_prior_config
 
     prior = save_prior(tmp_path / "prior")
     play_only = _dataset(tmp_path / "play", language_fraction=0.0, num_episodes=2)
@@ -144,7 +142,6 @@ def test_lerobot_train_batches_are_half_language_on_a_collected_dataset(tmp_path
     in the batches (the policy's lang_share in the log line) is 0.5 over 50 steps; clip_windows is logged too.
     A dataset without language episodes is refused before the first step."""
     from lerobot_spil.datasets.collect import main as collect
-
     from test_spil_train import TINY_POLICY
 
     root = tmp_path / "play"

@@ -5,6 +5,7 @@ import pytest
 import torch
 import torch.nn.functional as F  # noqa: N812
 
+from _spil_helpers import one_thread  # noqa: F401
 from lerobot_spil.policies.spil.encoders import (
     FIRST_CONV_STRIDE,
     GripperImageEncoder,
@@ -13,8 +14,6 @@ from lerobot_spil.policies.spil.encoders import (
     StaticImageEncoder,
     gather_frames,
 )
-
-from _spil_helpers import one_thread  # noqa: F401
 
 
 def plain_spatial_softmax(features):

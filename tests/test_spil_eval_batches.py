@@ -10,10 +10,9 @@ import pytest
 import torch
 from safetensors.torch import load_file, save_file
 
+from _deploy_helpers import build_tiny_spil_checkpoint, run_console
 from lerobot_spil.envs.calvin.instructions import InstructionTable
 from lerobot_spil.envs.calvin.tasks import TASK_NAMES
-
-from _deploy_helpers import build_tiny_spil_checkpoint, run_console
 
 EPISODES = 4
 SUBTASK_STEPS = 12  # 3 skills (N_h = 5) and a replan (every 10 steps); the random policy completes nothing

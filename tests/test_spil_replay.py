@@ -17,14 +17,20 @@ import pytest
 import torch
 from lerobot.envs.utils import preprocess_observation
 
+from _spil_helpers import (  # noqa: F401
+    IMAGE,
+    STATIC,
+    one_thread,
+    overfit,
+    save_prior,
+    sentence_vector,
+    skill_windows,
+    tiny_spil_config,
+)  # fmt: skip
 from lerobot_spil.datasets import schema
 from lerobot_spil.datasets.collect import main as collect_main
 from lerobot_spil.envs.calvin.sim import CalvinSim
 from lerobot_spil.language import OBS_LANGUAGE_EMBEDDING
-
-from _spil_helpers import (  # noqa: F401
-    IMAGE, STATIC, one_thread, overfit, save_prior, sentence_vector, skill_windows, tiny_spil_config,
-)  # fmt: skip
 
 REPO = "local/spil_replay"
 N_H = 5

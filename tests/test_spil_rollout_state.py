@@ -7,12 +7,11 @@ from unittest import mock
 import pytest
 import torch
 
+from _spil_helpers import observation, one_thread, save_prior, tiny_spil_config  # noqa: F401
 from lerobot_spil.datasets.schema import STATE
 from lerobot_spil.language import OBS_LANGUAGE_EMBEDDING
 from lerobot_spil.policies.rollout_state import NonFiniteOutputError, RolloutState
 from lerobot_spil.policies.spil.modeling_spil import SPILPolicy
-
-from _spil_helpers import one_thread, observation, save_prior, tiny_spil_config  # noqa: F401
 
 STEPS = 24
 CHANGE = 7  # the step at which sub-env 0 moves on to its next instruction

@@ -5,12 +5,11 @@ import math
 import pytest
 import torch
 
+from _spil_helpers import one_thread, overfit, save_prior, skill_windows, tiny_spil_config  # noqa: F401
+from _state_helpers import STATE_INPUT_FEATURES, state_observation, state_stats, state_window_batch
 from lerobot_spil.datasets.schema import ENV_STATE, STATE
 from lerobot_spil.policies.spil.encoders import STATE_OBS_EULER, STATE_OBS_MIN_STD, STATE_OBS_NORMALISED
 from lerobot_spil.policies.spil.modeling_spil import SPILPolicy
-
-from _spil_helpers import one_thread, overfit, save_prior, skill_windows, tiny_spil_config  # noqa: F401
-from _state_helpers import STATE_INPUT_FEATURES, state_observation, state_stats, state_window_batch
 
 
 @pytest.fixture(scope="module")

@@ -12,9 +12,8 @@ import torch
 import yaml
 from safetensors.torch import load_file
 
-from _synthetic import make_synthetic_play_dataset
-
 from _spil_helpers import one_thread, overfit, save_prior, skill_windows, tiny_spil_config, window_batch  # noqa: F401
+from _synthetic import make_synthetic_play_dataset
 
 BIN = Path(sys.executable).parent
 TINY_POLICY = {  # the test-sized network of _spil_helpers.tiny_spil_config, as a preset file

@@ -14,9 +14,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from _synthetic import make_synthetic_play_dataset
-
 from _spil_helpers import save_prior
+from _synthetic import make_synthetic_play_dataset
 from test_spil_train import TINY_POLICY
 
 BIN = Path(sys.executable).parent

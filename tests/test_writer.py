@@ -13,8 +13,8 @@ import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_spil.datasets import schema
-from lerobot_spil.datasets.schema import NO_INSTRUCTION, make_frame
 from lerobot_spil.datasets.hub_card import DatasetCardFacts, build_dataset_card, push_dataset_to_hub
+from lerobot_spil.datasets.schema import NO_INSTRUCTION, make_frame
 from lerobot_spil.datasets.writer import DatasetWriteInterrupted, SpilDatasetWriter
 
 REPO = "local/writer_test"
@@ -181,16 +181,18 @@ def test_lean_episode_save_writes_the_same_rows(tmp_path):
 
 def test_exception_in_loop_drops_open_episode_and_keeps_saved_ones(tmp_path):
     root = tmp_path / "ds"
-    with pytest.raises(RuntimeError, match="corrupt source"):
-        with SpilDatasetWriter(REPO, root, use_videos=False, checkpoint_every=100) as w:
-            for e in range(2):
-                w.start_play_episode("unit", 10 * e)
-                for i in range(3):
-                    w.add_frame(frame(i))
-                w.end_episode()
-            w.start_play_episode("unit", 20)
-            w.add_frame(frame(5))
-            raise RuntimeError("corrupt source")
+    with (
+        pytest.raises(RuntimeError, match="corrupt source"),
+        SpilDatasetWriter(REPO, root, use_videos=False, checkpoint_every=100) as w,
+    ):
+        for e in range(2):
+            w.start_play_episode("unit", 10 * e)
+            for i in range(3):
+                w.add_frame(frame(i))
+            w.end_episode()
+        w.start_play_episode("unit", 20)
+        w.add_frame(frame(5))
+        raise RuntimeError("corrupt source")
     ds = LeRobotDataset(REPO, root=root)
     assert ds.num_episodes == 2 and ds.num_frames == 6
     assert not (root / "images").exists()
@@ -307,12 +309,14 @@ def test_sigkill_rolls_back_to_last_checkpoint_on_resume(tmp_path, cameras):
 def test_sigint_in_process_raises_in_loop(tmp_path):
     root = tmp_path / "ds"
     previous = signal.getsignal(signal.SIGINT)
-    with pytest.raises(DatasetWriteInterrupted) as info:
-        with SpilDatasetWriter(REPO, root, use_videos=False, on_interrupt="save") as w:
-            w.start_play_episode("unit", 0)
-            w.add_frame(frame(0))
-            os.kill(os.getpid(), signal.SIGINT)
-            w.add_frame(frame(1))  # not reached: outside a save, the handler raises at once
+    with (
+        pytest.raises(DatasetWriteInterrupted) as info,
+        SpilDatasetWriter(REPO, root, use_videos=False, on_interrupt="save") as w,
+    ):
+        w.start_play_episode("unit", 0)
+        w.add_frame(frame(0))
+        os.kill(os.getpid(), signal.SIGINT)
+        w.add_frame(frame(1))  # not reached: outside a save, the handler raises at once
     assert info.value.exit_code == 130
     ds = LeRobotDataset(REPO, root=root)  # on_interrupt="save" kept the open play episode
     assert ds.num_episodes == 1 and ds.num_frames == 1

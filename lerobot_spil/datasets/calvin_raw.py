@@ -14,6 +14,7 @@ Layout (facts: ``mees/calvin`` ``dataset/README.md`` and HULC's ``DiskDataset``)
 Every check raises :class:`CalvinFormatError` naming the file or entry and what was expected.
 """
 
+import itertools
 import pickle
 import re
 import zipfile
@@ -237,7 +238,7 @@ class CalvinSplit:
                     f"ep_start_end_ids.npy: row {seg.index} is [{seg.start}, {seg.end}], expected 0 <= start <= end"
                 )
         ordered = sorted(segments, key=lambda s: s.start)
-        for a, b in zip(ordered, ordered[1:]):
+        for a, b in itertools.pairwise(ordered):
             if b.start <= a.end:
                 raise CalvinFormatError(
                     f"ep_start_end_ids.npy: rows {a.index} [{a.start}, {a.end}] and {b.index} "
@@ -293,7 +294,7 @@ class CalvinSplit:
                 "expected equal lengths"
             )
         annotations = []
-        for i, (sentence, task, rng) in enumerate(zip(anns, tasks, indx)):
+        for i, (sentence, task, rng) in enumerate(zip(anns, tasks, indx, strict=True)):
             if not isinstance(sentence, str) or not sentence.strip() or not isinstance(task, str):
                 raise CalvinFormatError(
                     f"{name}: entry {i} has sentence {sentence!r} and task {task!r}, expected strings"

@@ -36,10 +36,10 @@ from __future__ import annotations
 
 import argparse
 import logging
-import re
 import multiprocessing
 import os
 import queue as queue_module
+import re
 import signal
 import sys
 import traceback
@@ -412,7 +412,7 @@ class BackgroundPlay:
                 kind, payload = self._out.get(timeout=_POLL_S)
             except queue_module.Empty:
                 if not self._process.is_alive():
-                    raise RuntimeError(f"the play simulation process died (exit code {self._process.exitcode})")
+                    raise RuntimeError(f"the play simulation process died (exit code {self._process.exitcode})") from None
                 continue
             if kind == "done":
                 return

@@ -71,8 +71,8 @@ from typing import Literal
 from datasets import arrow_dataset
 from datasets.features.features import require_storage_embed
 from datasets.fingerprint import generate_random_fingerprint
-from lerobot.datasets import dataset_writer as lerobot_dataset_writer
 from lerobot.configs.video import RGBEncoderConfig
+from lerobot.datasets import dataset_writer as lerobot_dataset_writer
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_spil.datasets import schema

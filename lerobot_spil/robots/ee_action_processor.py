@@ -89,7 +89,7 @@ def reference_pose(observation: dict[str, Any] | None, reference: str) -> np.nda
         raise UnsafeActionError(f"observation lacks {missing}; got keys {sorted(observation)}")
     pose = np.array([float(observation[k]) for k in keys])
     if not np.all(np.isfinite(pose)):
-        raise UnsafeActionError(f"reference pose {dict(zip(keys, pose.tolist()))} is not finite")
+        raise UnsafeActionError(f"reference pose {dict(zip(keys, pose.tolist(), strict=True))} is not finite")
     return pose
 
 
@@ -124,11 +124,11 @@ class ValidateRelativeActionStep(RobotActionProcessorStep):
             raise UnsafeActionError(f"relative action lacks {missing}; got {sorted(action)}")
         values = np.array([action_value(action, k, UnsafeActionError) for k in REL_ACTION_KEYS])
         if not np.all(np.isfinite(values)):
-            bad = {k: v for k, v in zip(REL_ACTION_KEYS, values.tolist()) if not np.isfinite(v)}
+            bad = {k: v for k, v in zip(REL_ACTION_KEYS, values.tolist(), strict=True) if not np.isfinite(v)}
             raise UnsafeActionError(f"relative action has non-finite values {bad}; nothing was sent")
         beyond = np.abs(values) > 1.0 + self.tolerance
         if beyond.any():
-            bad = {k: v for k, v, b in zip(REL_ACTION_KEYS, values.tolist(), beyond) if b}
+            bad = {k: v for k, v, b in zip(REL_ACTION_KEYS, values.tolist(), beyond, strict=True) if b}
             if self.out_of_range == "refuse":
                 raise UnsafeActionError(f"relative action {bad} outside [-1, 1] (out_of_range='refuse')")
             logger.debug("clipping relative action %s to [-1, 1]", bad)

@@ -12,6 +12,7 @@ markdown.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from collections.abc import Sequence
@@ -136,10 +137,8 @@ def _scene_cells(scene: str, tasks: Sequence[str], episodes: int, seed: int, exp
     for task in tasks:
         wins = 0
         for e in range(episodes):
-            try:
+            with contextlib.suppress(TaskNotFeasible):  # a failed preparation counts as a failure of the expert
                 wins += run_episode(sim, task, episode_seed(seed, scene, task, e), expert_config, oracle)
-            except TaskNotFeasible:
-                pass  # a failed preparation counts as a failure of the expert
             if queue is not None:
                 queue.put(1)
         rates[task] = wins / episodes

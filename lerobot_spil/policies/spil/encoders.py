@@ -211,7 +211,7 @@ class GripperImageEncoder(nn.Module):
         super().__init__()
         self.convs = _nature_convs()
         with torch.no_grad():
-            self.feature_shape = tuple(self.convs(gather_frames(torch.zeros(1, *image_shape), space_to_depth=FIRST_CONV_STRIDE)).shape[1:])  # fmt: skip
+            self.feature_shape = tuple(self.convs(gather_frames(torch.zeros(1, *image_shape), space_to_depth=FIRST_CONV_STRIDE)).shape[1:])
         c, h, w = self.feature_shape
         self.head = nn.Sequential(
             nn.Flatten(), nn.Linear(c * h * w, 128), nn.ReLU(), nn.Linear(128, 512), nn.ReLU(),
