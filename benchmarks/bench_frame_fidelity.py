@@ -155,7 +155,7 @@ def main() -> None:
     rows = list(rows.values())
 
     print(f"\n{args.frames} frames of scene-D play, static {args.static_size}² and gripper {args.gripper_size}² cameras "
-          f"(PSNR: mean / min over frames, 99 = identical; speeds: best of {args.repeats})")  # fmt: skip
+          f"(PSNR: mean / min over frames, 99 = identical; speeds: best of {args.repeats})")
     print(f"| setting | static PSNR dB | gripper PSNR dB | bytes/frame | write frames/s | read frames/s | "
           f"{args.window}-frame windows/s | decoder |")
     print("|---|---:|---:|---:|---:|---:|---:|---|")

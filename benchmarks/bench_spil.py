@@ -250,7 +250,8 @@ def main() -> None:
                   f"{ORIGINAL['ms_per_action']})")  # fmt: skip
             for base in policies[1:]:
                 if other := results.get((base, "infer", 1, prec)):
-                    print(f"  {prec} inference: {base} ms/action ÷ SPIL = {other['ms_per_action'] / spil['ms_per_action']:.2f}")
+                    ratio = other["ms_per_action"] / spil["ms_per_action"]
+                    print(f"  {prec} inference: {base} ms/action ÷ SPIL = {ratio:.2f}")
 
 
 if __name__ == "__main__":

@@ -57,7 +57,10 @@ def _axis_rotations(angles: Tensor) -> tuple[Tensor, Tensor, Tensor]:
 
 
 def euler_to_matrix(euler: Tensor, convention: str = "xyz") -> Tensor:
-    """Rotation matrices (…,3,3) of Euler angles (…,3): ``"xyz"`` extrinsic (Rz·Ry·Rx), ``"XYZ"`` intrinsic (Rx·Ry·Rz)."""
+    """Rotation matrices (…,3,3) of Euler angles (…,3).
+
+    ``"xyz"``: extrinsic (Rz·Ry·Rx); ``"XYZ"``: intrinsic (Rx·Ry·Rz).
+    """
     _check_convention(convention)
     rx, ry, rz = _axis_rotations(euler)
     return rz @ ry @ rx if convention == "xyz" else rx @ ry @ rz

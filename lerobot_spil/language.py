@@ -168,7 +168,8 @@ class LanguageEmbeddingStep(ObservationProcessorStep):
         if n != len(sentences) or (emb is not None and emb.shape[1] != self.embedding_dim):
             raise ValueError(
                 f"spil_language_embedding state: {len(sentences)} cached sentences in the config but embeddings "
-                f"of shape {None if emb is None else tuple(emb.shape)}, expected ({len(sentences)}, {self.embedding_dim})"
+                f"of shape {None if emb is None else tuple(emb.shape)}, "
+                f"expected ({len(sentences)}, {self.embedding_dim})"
             )
         for sentence, vec in zip(sentences, [] if emb is None else emb, strict=True):
             self.embedder.cache[sentence] = vec.float().clone()

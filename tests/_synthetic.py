@@ -213,7 +213,10 @@ def make_synthetic_play_dataset(
 
 
 def load_synthetic_segments(root: str | Path) -> list[dict]:
-    """The segment plan of a synthetic dataset: per episode ``{"episode_index", "segment_len", "skills", "language"}``."""
+    """The segment plan of a synthetic dataset (``SEGMENTS_FILE``).
+
+    One dict per episode: ``{"episode_index", "segment_len", "skills", "language"}``.
+    """
     path = Path(root) / SEGMENTS_FILE
     if not path.exists():
         raise FileNotFoundError(f"{path}: not a dataset made by make_synthetic_play_dataset (no segment plan)")

@@ -18,7 +18,7 @@ WINDOW = [-3, -1, 0, 1, 5, 31]  # frames: before the episode start, inside, past
 def blind_dataset(tmp_path_factory):
     root = tmp_path_factory.mktemp("fast") / "blind"
     assert collect(["--scene", "D", "--frames", "240", "--episode-frames", "80", "--no-cameras", "--lang-fraction", "0.05",
-                    "--repo-id", "local/fast_blind", "--root", str(root), "--seed", "0"]) == 0  # fmt: skip
+                    "--repo-id", "local/fast_blind", "--root", str(root), "--seed", "0"]) == 0
     return root
 
 

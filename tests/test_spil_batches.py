@@ -147,7 +147,7 @@ def test_lerobot_train_batches_are_half_language_on_a_collected_dataset(tmp_path
     root = tmp_path / "play"
     assert collect(["--scene", "D", "--frames", "2000", "--episode-frames", "500", "--repo-id", REPO, "--root", str(root),
                     "--lang-fraction", "0.01", "--no-videos", "--static-size", "48", "--gripper-size", "36",
-                    "--seed", "3"]) == 0  # fmt: skip
+                    "--seed", "3"]) == 0
     meta = LeRobotDatasetMetadata(REPO, root=root)
     lengths = np.asarray(meta.episodes["length"])
     is_language = batches.language_episodes(meta.episodes["tasks"], REPO)

@@ -701,8 +701,8 @@ class SpilDatasetWriter:
                 + (f"the dataset has camera features ({', '.join(has_cameras)}); cannot add frames without cameras "
                    "to it: resume without --no-cameras (cameras=True), or write a camera-less dataset to another root"
                    if has_cameras else
-                   "the dataset has no camera features (it was written with --no-cameras, cameras=False); cannot add "
-                   "camera frames to it: resume with --no-cameras, or write camera frames to another root")
+                   "the dataset has no camera features (it was written with --no-cameras, cameras=False); "
+                   "cannot add camera frames to it: resume with --no-cameras, or write camera frames to another root")
             )
         expected = schema.dataset_features(use_videos, static_shape, gripper_shape, cameras=cameras)
         for key, ft in expected.items():

@@ -269,7 +269,8 @@ class HULCEncoderConfig(PreTrainedConfig):
                 )
             elif self.state_features and state.shape[-1] < 7:
                 problems.append(
-                    f"state_features={self.state_features} reads the gripper width at {STATE}[6]; got {tuple(state.shape)}"
+                    f"state_features={self.state_features} reads the gripper width at {STATE}[6]; "
+                    f"got {tuple(state.shape)}"
                 )
         else:
             env_state = self.input_features.get(ENV_STATE)

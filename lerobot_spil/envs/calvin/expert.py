@@ -99,7 +99,8 @@ class ExpertConfig:
                 raise ValueError(f"ExpertConfig.speed_range must satisfy 0 < low <= high <= 1, got {self.speed_range}")
         if self.action_noise < 0 or self.path_variation < 0:
             raise ValueError(
-                f"ExpertConfig.action_noise and path_variation must be >= 0, got {self.action_noise}, {self.path_variation}"
+                "ExpertConfig.action_noise and path_variation must be >= 0, "
+                f"got {self.action_noise}, {self.path_variation}"
             )
         if not 0.0 <= self.noise_correlation < 1.0:
             raise ValueError(f"ExpertConfig.noise_correlation must be in [0, 1), got {self.noise_correlation}")

@@ -24,8 +24,8 @@ class HULCConfig(HULCEncoderConfig):
     as ``spil`` (cameras, or CALVIN's state setting when the dataset has no camera feature). The loss is HULC's:
     the negative log-likelihood of the actions under a discretised logistic mixture (6 pose dims) plus a
     cross-entropy on the gripper (two classes) and the plan KL, weighed over the play and language windows as
-    ``loss_weighting`` says, and on language windows the contrastive vision–language loss. Defaults are HULC's released code (``hulc_default.yaml``,
-    ``loss/default.yaml``, ``default_training.yaml``).
+    ``loss_weighting`` says, and on language windows the contrastive vision–language loss. Defaults are HULC's
+    released code (``hulc_default.yaml``, ``loss/default.yaml``, ``default_training.yaml``).
 
     Args (grouped as the fields below):
         action_frame: "tcp" (HULC's gripper_control: actions are learnt in the gripper frame of each step and

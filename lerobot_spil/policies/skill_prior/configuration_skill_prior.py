@@ -1,4 +1,4 @@
-"""Configuration of SPIL stage 1: continuous skill embeddings with base skill priors (policy type ``spil_skill_prior``)."""
+"""Configuration of SPIL stage 1: continuous skill embeddings with base skill priors (type ``spil_skill_prior``)."""
 
 from dataclasses import dataclass, field
 
@@ -169,7 +169,8 @@ class SkillPriorConfig(PreTrainedConfig):
         action = self.output_features.get("action")
         if action is None:
             raise ValueError(
-                f"spil_skill_prior needs an 'action' feature; the dataset/policy features are {sorted(self.output_features)}"
+                "spil_skill_prior needs an 'action' feature; the dataset/policy features are "
+                f"{sorted(self.output_features)}"
             )
         if tuple(action.shape) != (self.action_dim,):
             raise ValueError(

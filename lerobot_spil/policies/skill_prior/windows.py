@@ -82,7 +82,8 @@ def prepare_windows(batch: dict[str, Tensor], config: SkillPriorConfig) -> tuple
     if bad.any():
         rows = bad.any(-1).any(-1).nonzero().squeeze(-1)
         raise ValueError(
-            f"'{ACTION}' holds NaN/inf values in {len(rows)} window(s) of this batch ({_describe_frames(batch, rows)}); "
+            f"'{ACTION}' holds NaN/inf values in {len(rows)} window(s) of this batch "
+            f"({_describe_frames(batch, rows)}); "
             "the skill prior cannot train on them — clean the dataset's actions"
         )
     x = torch.nan_to_num(actions, nan=0.0, posinf=0.0, neginf=0.0)  # padded steps only; replaced below
@@ -105,7 +106,8 @@ def dataset_windows(
     """Every full action window of a LeRobotDataset as one batch, read from its table (no image decoding).
 
     Args:
-        dataset: a loaded dataset (any ``delta_timestamps``; only its ``action``/``observation.state`` columns are read).
+        dataset: a loaded dataset (any ``delta_timestamps``; only its ``action``/``observation.state`` columns are
+            read).
         skill_horizon: window length N_h.
         episodes: episode indices to take windows from (default: all episodes of ``dataset``).
         stride: frames between window starts within an episode (1: every start frame).

@@ -47,13 +47,15 @@ def spil_card_section(config: SPILConfig, dataset_repo_id: str | None, dataset_m
     prior = config.skill_prior_config or {}
     lines.append(f"- Source: `{config.skill_prior_path}`" + (f" @ `{config.skill_prior_revision}`" if config.skill_prior_revision else ""))
     lines.append(
-        f"- N_h = {prior.get('skill_horizon')}, N_z = {prior.get('latent_dim')}, action frame `{prior.get('action_frame')}`."
+        f"- N_h = {prior.get('skill_horizon')}, N_z = {prior.get('latent_dim')}, "
+        f"action frame `{prior.get('action_frame')}`."
     )
     lines += ["", "### Hyper-parameters", ""]
     lines.append(
         f"γ1 = {config.gamma_1}, γ2 = {config.gamma_2}, plan KL β = {config.kl_beta}, CLIP β = {config.clip_beta}, "
         f"base skills {'on' if config.use_base_skills else 'off (ablation w/o base skills)'}, windows "
-        f"{config.min_window_size}–{config.max_window_size} frames, replan every {config.replan_every} steps, lr {config.optimizer_lr}."
+        f"{config.min_window_size}–{config.max_window_size} frames, replan every {config.replan_every} steps, "
+        f"lr {config.optimizer_lr}."
     )
     lines += ["", *_evaluation_lines(config)]
     return "\n".join(lines) + "\n"
