@@ -1,6 +1,6 @@
 """End to end: LeRobot's own ``lerobot-rollout`` drives ``calvin_sim`` with a (tiny) SPIL checkpoint.
 
-What must hold (issue 7): the command runs, actions reach the simulator, and the ``--task`` instruction
+What must hold: the command runs, actions reach the simulator, and the ``--task`` instruction
 reaches the policy. The robot's summary JSON records every action the simulator received; the test then
 replays the first observation through LeRobot's own inference engine in-process, which reproduces those
 actions with the same instruction and not with another one — so the instruction the policy acted on was

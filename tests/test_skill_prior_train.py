@@ -1,6 +1,6 @@
 """End to end: the real `lerobot-train --policy.type=spil_skill_prior` on a synthetic LeRobotDataset.
 
-Checks what stage 1 must show (issue 2): on held-out episodes, (a) the reloaded prior reconstructs action
+Checks what stage 1 must show: on held-out episodes, (a) the reloaded prior reconstructs action
 windows far better than the zero-action baseline, and (b) the latent space has the three base-skill clusters
 of the paper's Figure 3 — windows of each base skill encode closer to their own locator mean than to the others.
 """

@@ -1,4 +1,4 @@
-"""Overfit replay (issue 6, "What it must show"): SPIL overfit on a few collected language episodes, replayed
+"""Overfit replay: SPIL overfit on a few collected language episodes, replayed
 in the MuJoCo sim from each episode's recorded initial state with its recorded instruction, reproduces the
 recorded TCP trajectory over the first skills, far better than the same policy before training.
 
