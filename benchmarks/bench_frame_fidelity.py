@@ -101,7 +101,7 @@ def measure(name: str, encoder: dict | None, frames: list[dict], episode_frames:
     read_s = time.perf_counter() - t
     # What a training step reads: windows of `window` frames of both cameras from random starts (SPIL's items).
     windowed = LeRobotDataset("local/bench_fidelity", root=root, video_backend=video_backend, return_uint8=True,
-                              delta_timestamps={key: [i / schema.FPS for i in range(window)] for key in CAMERAS.values()})  # fmt: skip
+                              delta_timestamps={key: [i / schema.FPS for i in range(window)] for key in CAMERAS.values()})
     starts = np.random.default_rng(0).integers(0, len(windowed), windows)
     t = time.perf_counter()
     for i in starts:
@@ -155,7 +155,7 @@ def main() -> None:
     rows = list(rows.values())
 
     print(f"\n{args.frames} frames of scene-D play, static {args.static_size}² and gripper {args.gripper_size}² cameras "
-          f"(PSNR: mean / min over frames, 99 = identical; speeds: best of {args.repeats})")  # fmt: skip
+          f"(PSNR: mean / min over frames, 99 = identical; speeds: best of {args.repeats})")
     print(f"| setting | static PSNR dB | gripper PSNR dB | bytes/frame | write frames/s | read frames/s | "
           f"{args.window}-frame windows/s | decoder |")
     print("|---|---:|---:|---:|---:|---:|---:|---|")

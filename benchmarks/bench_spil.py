@@ -63,7 +63,7 @@ def _build(policy: str, workdir: Path):
         prior_dir = workdir / "prior"
         if not prior_dir.exists():
             SkillPriorPolicy(SkillPriorConfig(input_features={"observation.state": inputs["observation.state"]},
-                                              output_features=outputs, device="cpu")).save_pretrained(prior_dir)  # fmt: skip
+                                              output_features=outputs, device="cpu")).save_pretrained(prior_dir)
         cfg = SPILConfig(input_features=inputs, output_features=outputs, device="cpu", skill_prior_path=str(prior_dir))
         return SPILPolicy(cfg), cfg
     if policy == "act":
@@ -250,7 +250,8 @@ def main() -> None:
                   f"{ORIGINAL['ms_per_action']})")  # fmt: skip
             for base in policies[1:]:
                 if other := results.get((base, "infer", 1, prec)):
-                    print(f"  {prec} inference: {base} ms/action ÷ SPIL = {other['ms_per_action'] / spil['ms_per_action']:.2f}")
+                    ratio = other["ms_per_action"] / spil["ms_per_action"]
+                    print(f"  {prec} inference: {base} ms/action ÷ SPIL = {ratio:.2f}")
 
 
 if __name__ == "__main__":

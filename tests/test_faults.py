@@ -3,15 +3,17 @@ poisoned, and errors that say what was wrong, where, and what to do (one line, n
 
 import json
 import shutil
+import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
-from _calvin_raw_factory import expected_frame, make_calvin_split, write_frame
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+from _calvin_raw_factory import expected_frame, make_calvin_split, write_frame
 from lerobot_spil.datasets import collect, convert_calvin, schema
-from lerobot_spil.datasets.writer import DatasetCardFacts, SpilDatasetWriter, interrupted_write, push_dataset_to_hub
+from lerobot_spil.datasets.hub_card import DatasetCardFacts, push_dataset_to_hub
+from lerobot_spil.datasets.writer import SpilDatasetWriter, interrupted_write
 
 REPO = "local/faults"
 SMALL_SEGMENTS = ((5000, 5003), (5010, 5012), (5020, 5024))
@@ -172,7 +174,6 @@ def test_convert_names_a_garbage_language_file(tmp_path, capsys, content):
 
 def test_truncated_stage1_weights_name_the_file(tmp_path):
     from _spil_helpers import save_prior, tiny_spil_config
-
     from lerobot_spil.policies.spil.modeling_spil import load_skill_prior
 
     folder = save_prior(tmp_path / "prior")
@@ -218,14 +219,46 @@ def test_unknown_env_task_names_the_option_and_the_closest_tasks():
     from lerobot.configs.eval import EvalPipelineConfig
     from lerobot.envs.factory import make_env_config
 
-    with pytest.raises(ValueError) as info:
+    from lerobot_spil.envs.calvin.configuration_calvin import EnvOptionError
+
+    with pytest.raises(EnvOptionError) as info:
         make_env_config("calvin_d", task="open_drawr")
     message = str(info.value)
     assert message.startswith("--env.task: unknown CALVIN task/protocol 'open_drawr'; expected 'lh_mtlc'")
     assert "turn_on_led" in message and message.endswith("did you mean 'open_drawer' or 'close_drawer'?")
-    with pytest.raises(draccus.utils.ParsingError) as info:
+    # a DecodingError leaves draccus unwrapped: LeRobot's parser prints it as one line
+    with pytest.raises(draccus.utils.DecodingError) as info:
         draccus.parse(EvalPipelineConfig, args=["--env.type=calvin_d", "--env.task=not_a_task"])
-    assert str(info.value.__cause__).startswith("--env.task: unknown CALVIN task/protocol 'not_a_task'")
+    assert str(info.value).startswith("--env.task: unknown CALVIN task/protocol 'not_a_task'")
+
+
+@pytest.mark.parametrize(
+    ("option", "expected"),
+    [
+        ("--env.obs_type=rgb", "--env.obs_type: unknown CALVIN obs_type 'rgb'; expected 'pixels_agent_pos'"),
+        ("--env.scene=A", "env type calvin_d is scene D; got --env.scene='A'"),
+        ("--env.subtask_steps=0", "--env.subtask_steps must be >= 1, got 0"),
+    ],
+)
+def test_bad_env_options_are_decoding_errors(option, expected):
+    import draccus
+    from lerobot.configs.eval import EvalPipelineConfig
+
+    with pytest.raises(draccus.utils.DecodingError) as info:
+        draccus.parse(EvalPipelineConfig, args=["--env.type=calvin_d", option])
+    assert str(info.value).startswith(expected)
+
+
+def test_lerobot_eval_bad_env_task_is_one_line():
+    """The real lerobot-eval command: a bad --env.task ends in one line naming it and the choices, exit 1."""
+    result = subprocess.run(
+        ["lerobot-eval", "--env.type=calvin_d", "--env.task=bogus"], capture_output=True, text=True, timeout=300
+    )
+    assert result.returncode == 1, result.stderr[-2000:]
+    assert "Traceback" not in result.stderr
+    last = [line for line in result.stderr.splitlines() if line.strip()][-1]
+    assert last.startswith("error: --env.task: unknown CALVIN task/protocol 'bogus'; expected 'lh_mtlc'")
+    assert "open_drawer" in last
 
 
 # ── a dataset left by a hard kill: our commands say so, and that --resume repairs it ───────────────────────────
@@ -298,7 +331,6 @@ def test_collect_without_resume_says_interrupted_then_resume_repairs(monkeypatch
 
 def test_viz_skills_and_hub_push_say_interrupted(killed_conversion, tmp_path, capsys):
     from _spil_helpers import save_prior
-
     from lerobot_spil.policies.skill_prior.viz_skills import main as viz_main
 
     prior = save_prior(tmp_path / "prior")

@@ -1,4 +1,4 @@
-"""Overfit replay (issue 6, "What it must show"): SPIL overfit on a few collected language episodes, replayed
+"""Overfit replay: SPIL overfit on a few collected language episodes, replayed
 in the MuJoCo sim from each episode's recorded initial state with its recorded instruction, reproduces the
 recorded TCP trajectory over the first skills, far better than the same policy before training.
 
@@ -17,14 +17,20 @@ import pytest
 import torch
 from lerobot.envs.utils import preprocess_observation
 
+from _spil_helpers import (  # noqa: F401
+    IMAGE,
+    STATIC,
+    one_thread,
+    overfit,
+    save_prior,
+    sentence_vector,
+    skill_windows,
+    tiny_spil_config,
+)  # fmt: skip
 from lerobot_spil.datasets import schema
 from lerobot_spil.datasets.collect import main as collect_main
 from lerobot_spil.envs.calvin.sim import CalvinSim
 from lerobot_spil.language import OBS_LANGUAGE_EMBEDDING
-
-from _spil_helpers import (  # noqa: F401
-    IMAGE, STATIC, one_thread, overfit, save_prior, sentence_vector, skill_windows, tiny_spil_config,
-)  # fmt: skip
 
 # Slow by its runtime: it collects play in the sim, fits a prior, trains SPIL and replays in the sim.
 pytestmark = pytest.mark.slow

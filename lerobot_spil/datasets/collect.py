@@ -36,10 +36,10 @@ from __future__ import annotations
 
 import argparse
 import logging
-import re
 import multiprocessing
 import os
 import queue as queue_module
+import re
 import signal
 import sys
 import traceback
@@ -59,7 +59,8 @@ from lerobot_spil.datasets.annotate import (
     find_candidates,
     num_window_starts,
 )
-from lerobot_spil.datasets.writer import DatasetCardFacts, DatasetWriteInterrupted, SpilDatasetWriter, push_dataset_to_hub
+from lerobot_spil.datasets.hub_card import DatasetCardFacts, push_dataset_to_hub
+from lerobot_spil.datasets.writer import DatasetWriteInterrupted, SpilDatasetWriter
 from lerobot_spil.envs.calvin.chains import check_scene, initial_condition_to_obs, initial_scene_states
 from lerobot_spil.envs.calvin.expert import ExpertConfig, ScriptedExpert, TaskNotFeasible
 from lerobot_spil.envs.calvin.instructions import InstructionTable
@@ -411,7 +412,7 @@ class BackgroundPlay:
                 kind, payload = self._out.get(timeout=_POLL_S)
             except queue_module.Empty:
                 if not self._process.is_alive():
-                    raise RuntimeError(f"the play simulation process died (exit code {self._process.exitcode})")
+                    raise RuntimeError(f"the play simulation process died (exit code {self._process.exitcode})") from None
                 continue
             if kind == "done":
                 return

@@ -1,4 +1,4 @@
-"""Configuration of SPIL stage 1: continuous skill embeddings with base skill priors (policy type ``spil_skill_prior``)."""
+"""Configuration of SPIL stage 1: continuous skill embeddings with base skill priors (type ``spil_skill_prior``)."""
 
 from dataclasses import dataclass, field
 
@@ -6,9 +6,9 @@ from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamConfig
 
 from lerobot_spil.action_frames import ACTION_FRAMES, EULER_CONVENTIONS
+from lerobot_spil.policies.layers import RNN_TYPES
 from lerobot_spil.skills import GRIPPER_MEASURES, LABEL_VARIANTS, MAGIC_WEIGHTS, ROTATION_EPS
 
-RNN_TYPES = ("rnn", "gru", "lstm")
 RECONSTRUCTION_LOSSES = ("huber", "mse")
 FRAME_REFERENCES = ("first", "per_step")
 
@@ -169,7 +169,8 @@ class SkillPriorConfig(PreTrainedConfig):
         action = self.output_features.get("action")
         if action is None:
             raise ValueError(
-                f"spil_skill_prior needs an 'action' feature; the dataset/policy features are {sorted(self.output_features)}"
+                "spil_skill_prior needs an 'action' feature; the dataset/policy features are "
+                f"{sorted(self.output_features)}"
             )
         if tuple(action.shape) != (self.action_dim,):
             raise ValueError(
