@@ -77,27 +77,47 @@ def main() -> None:
     play = rate(lambda: (sim.step(next(actions)), sim.get_info()), args.steps)
     sim.close()
 
-    rows = [("raw env step (physics only)", raw), ("env step + render (both cameras)", rendered),
-            ("scripted play step + info (no render)", play)]
-    runs = [("no cameras, background simulation", False, True, args.blind_frames, False),
-            ("no cameras, --in-process", False, True, args.blind_frames, True)]
+    rows = [
+        ("raw env step (physics only)", raw),
+        ("env step + render (both cameras)", rendered),
+        ("scripted play step + info (no render)", play),
+    ]
+    runs = [
+        ("no cameras, background simulation", False, True, args.blind_frames, False),
+        ("no cameras, --in-process", False, True, args.blind_frames, True),
+    ]
     if not args.skip_cameras:
         runs = [("MP4 videos", True, True, args.frames, False), ("PNG images", True, False, args.frames, False), *runs]
     for name, cameras, videos, frames, in_process in runs:
         with tempfile.TemporaryDirectory() as tmp:
-            cfg = CollectConfig(scenes=("D",), frames=frames, repo_id="local/bench_collect",
-                                root=Path(tmp) / "ds", use_videos=videos, cameras=cameras,
-                                static_size=args.static_size, gripper_size=args.gripper_size,
-                                episode_frames=min(1800, frames), in_process=in_process)
+            cfg = CollectConfig(
+                scenes=("D",),
+                frames=frames,
+                repo_id="local/bench_collect",
+                root=Path(tmp) / "ds",
+                use_videos=videos,
+                cameras=cameras,
+                static_size=args.static_size,
+                gripper_size=args.gripper_size,
+                episode_frames=min(1800, frames),
+                in_process=in_process,
+            )
             collector = Collector(cfg)
             t, cpu = time.perf_counter(), cpu_seconds()
             assert collector.run() == 0
             wall, cpu = time.perf_counter() - t, cpu_seconds() - cpu
-            rows.append((f"collector frames/s ({name}, {frames} frames, {collector.annotator.labelled} language "
-                         f"episodes, load {os.getloadavg()[0]:.1f})", (frames / wall, 1e3 * cpu / frames)))
+            rows.append(
+                (
+                    f"collector frames/s ({name}, {frames} frames, {collector.annotator.labelled} language "
+                    f"episodes, load {os.getloadavg()[0]:.1f})",
+                    (frames / wall, 1e3 * cpu / frames),
+                )
+            )
 
-    print(f"\nscene D, cameras {args.static_size}x{args.static_size} + {args.gripper_size}x{args.gripper_size}, "
-          f"{os.cpu_count()} CPUs, MUJOCO_GL={os.environ.get('MUJOCO_GL')}")
+    print(
+        f"\nscene D, cameras {args.static_size}x{args.static_size} + {args.gripper_size}x{args.gripper_size}, "
+        f"{os.cpu_count()} CPUs, MUJOCO_GL={os.environ.get('MUJOCO_GL')}"
+    )
     print("| measurement | per second (wall) | ratio to raw step rate | CPU ms per frame (all processes) |")
     print("|---|---:|---:|---:|")
     for name, (value, cpu_ms) in rows:

@@ -41,8 +41,7 @@ BUDGET_MS = 1000.0 / 30.0
 def stats(ms: list[float]) -> str:
     a = np.asarray(ms)
     return (
-        f"mean {a.mean():6.2f}  p50 {np.percentile(a, 50):6.2f}  p95 {np.percentile(a, 95):6.2f}  "
-        f"max {a.max():7.2f} ms"
+        f"mean {a.mean():6.2f}  p50 {np.percentile(a, 50):6.2f}  p95 {np.percentile(a, 95):6.2f}  max {a.max():7.2f} ms"
     )
 
 
@@ -54,9 +53,7 @@ def build_context(policy_path: str, robot_cfg, task: str, device: str):
     policy_cfg = PreTrainedConfig.from_pretrained(policy_path)
     policy_cfg.pretrained_path = policy_path
     policy_cfg.device = device
-    cfg = RolloutConfig(
-        robot=robot_cfg, policy=policy_cfg, strategy=BaseStrategyConfig(), task=task, device=device
-    )
+    cfg = RolloutConfig(robot=robot_cfg, policy=policy_cfg, strategy=BaseStrategyConfig(), task=task, device=device)
     return build_rollout_context(cfg, Event())
 
 
@@ -133,16 +130,10 @@ def time_ee_pipeline(n: int = 1000) -> list[float]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--policy-path", help="a SPIL checkpoint; default: build one with random weights")
-    parser.add_argument(
-        "--size", choices=("paper", "tiny"), default="paper", help="size of the built checkpoint"
-    )
-    parser.add_argument(
-        "--control", choices=("rel", "ee_pipeline"), default="rel", help="calvin_sim --robot.control"
-    )
+    parser.add_argument("--size", choices=("paper", "tiny"), default="paper", help="size of the built checkpoint")
+    parser.add_argument("--control", choices=("rel", "ee_pipeline"), default="rel", help="calvin_sim --robot.control")
     parser.add_argument("--ticks", type=int, default=300)
     parser.add_argument(
         "--warmup", type=int, default=10, help="untimed first ticks (sentence model load, first skills)"
@@ -178,9 +169,7 @@ def main() -> None:
 
     which = policy_path if args.policy_path else f"{args.size}-size SPIL, random weights"
     allocator = os.environ.get("LD_PRELOAD") or "glibc (no LD_PRELOAD)"
-    print(
-        f"\ncalvin_sim control loop, {args.ticks} ticks after {args.warmup} warm-up, control={args.control}"
-    )
+    print(f"\ncalvin_sim control loop, {args.ticks} ticks after {args.warmup} warm-up, control={args.control}")
     print(f"policy: {which} ({n_params / 1e6:.2f} M params)")
     print(f"device {args.device}, torch threads {args.threads}, load average {os.getloadavg()[0]:.1f}")
     print(f"allocator: {allocator}, MUJOCO_GL={os.environ.get('MUJOCO_GL')}")
@@ -191,9 +180,7 @@ def main() -> None:
     for part in ("observe", "policy", "send", "tick"):
         print(f"  {part:8s}{stats(full[part])}")
     horizon = getattr(ctx.policy.policy.config, "skill_horizon", None)
-    if (
-        horizon
-    ):  # SPIL decodes one skill of N_h actions on the first of every N_h ticks (warm-up is a multiple)
+    if horizon:  # SPIL decodes one skill of N_h actions on the first of every N_h ticks (warm-up is a multiple)
         idx = np.arange(len(full["policy"])) + args.warmup
         policy_ms = np.asarray(full["policy"])
         print(f"  policy, new-skill ticks (1 in {horizon}): {stats(policy_ms[idx % horizon == 0].tolist())}")

@@ -102,18 +102,24 @@ def main() -> None:
         sim.reset()
         return _rate(lambda i: (i % 150 == 0 and sim.reset()) or fn(i), args.steps, args.repeats)
 
-    rows = [("physics only (8 mj_step)", timed(physics), ""),
-            ("sim, no cameras", timed(env_blind), ""),
-            ("sim, both cameras", timed(env_cameras), "")]
+    rows = [
+        ("physics only (8 mj_step)", timed(physics), ""),
+        ("sim, no cameras", timed(env_blind), ""),
+        ("sim, both cameras", timed(env_cameras), ""),
+    ]
     sim.close()
-    for obs_type, label, target in (("state", "vector env, no cameras", ">= 2000"),
-                                    ("pixels_agent_pos", "vector env, both cameras", ">= 300")):
+    for obs_type, label, target in (
+        ("state", "vector env, no cameras", ">= 2000"),
+        ("pixels_agent_pos", "vector env, both cameras", ">= 300"),
+    ):
         rows.append((label, _vector_env_rate(args.scene, obs_type, actions, args.repeats), target))
 
     physics_cpu = rows[0][1][0]
-    print(f"CALVIN scene {args.scene}: {args.steps} steps x best of {args.repeats}, reset every 150 steps, "
-          f"random relative actions; load average {os.getloadavg()[0]:.1f}, LP_NUM_THREADS="
-          f"{os.environ.get('LP_NUM_THREADS')}")
+    print(
+        f"CALVIN scene {args.scene}: {args.steps} steps x best of {args.repeats}, reset every 150 steps, "
+        f"random relative actions; load average {os.getloadavg()[0]:.1f}, LP_NUM_THREADS="
+        f"{os.environ.get('LP_NUM_THREADS')}"
+    )
     print(f"{'':28s}{'steps/s (1 core)':>18s}{'vs physics':>12s}{'wall steps/s':>14s}{'target':>10s}")
     for label, (cpu, wall), target in rows:
         print(f"{label:28s}{cpu:18.0f}{cpu / physics_cpu:12.2f}{wall:14.0f}{target:>10s}")

@@ -70,8 +70,17 @@ def make_stand_in(folder: Path) -> Path:
         for _ in range(2):
             w.start_play_episode("random")
             for _ in range(12):
-                w.add_frame(make_frame(None, None, rng.normal(size=15), rng.normal(size=24), rng.uniform(-1, 1, 7),
-                                       rng.normal(size=7), NO_INSTRUCTION))
+                w.add_frame(
+                    make_frame(
+                        None,
+                        None,
+                        rng.normal(size=15),
+                        rng.normal(size=24),
+                        rng.uniform(-1, 1, 7),
+                        rng.normal(size=7),
+                        NO_INSTRUCTION,
+                    )
+                )
             w.end_episode()
     out = folder / "train"
     cmd = [
@@ -122,8 +131,9 @@ def stand_in_cost_ms(checkpoint: Path, obs_type: str, steps: int = 200) -> float
     return 1e3 * (time.perf_counter() - t) / steps
 
 
-def run_eval(checkpoint: Path, out: Path, obs_type: str, chains: int, batch: int, use_async: bool,
-             policy_ms: float) -> dict:
+def run_eval(
+    checkpoint: Path, out: Path, obs_type: str, chains: int, batch: int, use_async: bool, policy_ms: float
+) -> dict:
     """One ``lerobot-eval`` run; its eval_info.json plus the wall time of the whole command."""
     cmd = [
         _exe("lerobot-eval"), f"--policy.path={checkpoint}", "--policy.device=cpu", "--env.type=calvin_d",
@@ -151,8 +161,12 @@ def main() -> None:
     p.add_argument("--obs-type", default="state", choices=["state", "pixels_agent_pos"])
     p.add_argument("--chains", type=int, default=20, help="chains per configuration (the first 10 make videos)")
     p.add_argument("--configs", default="1,2s,2a", help=f"comma-separated, of {list(CONFIGS)}")
-    p.add_argument("--policy-ms", type=float, default=0.0,
-                   help="extra cost per select_action call (ms), so the figures hold for a policy that slow")
+    p.add_argument(
+        "--policy-ms",
+        type=float,
+        default=0.0,
+        help="extra cost per select_action call (ms), so the figures hold for a policy that slow",
+    )
     p.add_argument("--keep", type=Path, default=None, help="keep the checkpoint and eval outputs here")
     args = p.parse_args()
     configs = [c.strip() for c in args.configs.split(",") if c.strip()]
@@ -172,16 +186,20 @@ def main() -> None:
     if args.keep is None:
         shutil.rmtree(folder, ignore_errors=True)
 
-    print(f"\nlerobot-eval --env.type=calvin_d --env.obs_type={args.obs_type}, {args.chains} chains per row "
-          f"(first 10 with video), {os.cpu_count()} CPUs; stand-in tiny ACT {cost:.2f} ms a step alone"
-          + (f", + {args.policy_ms:.1f} ms per select_action" if args.policy_ms else ""))
+    print(
+        f"\nlerobot-eval --env.type=calvin_d --env.obs_type={args.obs_type}, {args.chains} chains per row "
+        f"(first 10 with video), {os.cpu_count()} CPUs; stand-in tiny ACT {cost:.2f} ms a step alone"
+        + (f", + {args.policy_ms:.1f} ms per select_action" if args.policy_ms else "")
+    )
     print("| batch | envs | chains/hour | env steps/s | 1000 chains (min) | avg len | load |")
     print("|---:|---|---:|---:|---:|---:|---:|")
     for _, batch, use_async, r, load in rows:
         per_hour = 3600 * args.chains / r["eval_s"]
         steps = args.chains * STEPS_PER_CHAIN * (1 + r["avg_len"])  # a chain runs until its first failed subtask
-        print(f"| {batch} | {'async' if use_async else 'sync'} | {per_hour:.0f} | {steps / r['eval_s']:.0f} | "
-              f"{60000 / per_hour:.1f} | {r['avg_len']:.2f} | {load:.1f} |")
+        print(
+            f"| {batch} | {'async' if use_async else 'sync'} | {per_hour:.0f} | {steps / r['eval_s']:.0f} | "
+            f"{60000 / per_hour:.1f} | {r['avg_len']:.2f} | {load:.1f} |"
+        )
 
 
 if __name__ == "__main__":

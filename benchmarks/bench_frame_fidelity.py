@@ -100,8 +100,13 @@ def measure(name: str, encoder: dict | None, frames: list[dict], episode_frames:
             decoded[cam].append((item[key].permute(1, 2, 0) * 255).round().clamp(0, 255).to(torch.uint8).numpy())
     read_s = time.perf_counter() - t
     # What a training step reads: windows of `window` frames of both cameras from random starts (SPIL's items).
-    windowed = LeRobotDataset("local/bench_fidelity", root=root, video_backend=video_backend, return_uint8=True,
-                              delta_timestamps={key: [i / schema.FPS for i in range(window)] for key in CAMERAS.values()})
+    windowed = LeRobotDataset(
+        "local/bench_fidelity",
+        root=root,
+        video_backend=video_backend,
+        return_uint8=True,
+        delta_timestamps={key: [i / schema.FPS for i in range(window)] for key in CAMERAS.values()},
+    )
     starts = np.random.default_rng(0).integers(0, len(windowed), windows)
     t = time.perf_counter()
     for i in starts:
@@ -120,7 +125,9 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--frames", type=int, default=600, help="rendered play frames (scene D)")
     p.add_argument("--episode-frames", type=int, default=300, help="frames per written episode")
-    p.add_argument("--settings", default=",".join(["default", *SETTINGS]), help=f"comma-separated of default,{','.join(SETTINGS)}")
+    p.add_argument(
+        "--settings", default=",".join(["default", *SETTINGS]), help=f"comma-separated of default,{','.join(SETTINGS)}"
+    )
     p.add_argument("--static-size", type=int, default=200)
     p.add_argument("--gripper-size", type=int, default=84)
     p.add_argument("--video-backend", default=None, help="decoder: torchcodec or pyav (default: LeRobot's choice)")
@@ -154,10 +161,14 @@ def main() -> None:
                   f"write {r['write_fps']:.0f} frames/s", flush=True)  # fmt: skip
     rows = list(rows.values())
 
-    print(f"\n{args.frames} frames of scene-D play, static {args.static_size}² and gripper {args.gripper_size}² cameras "
-          f"(PSNR: mean / min over frames, 99 = identical; speeds: best of {args.repeats})")
-    print(f"| setting | static PSNR dB | gripper PSNR dB | bytes/frame | write frames/s | read frames/s | "
-          f"{args.window}-frame windows/s | decoder |")
+    print(
+        f"\n{args.frames} frames of scene-D play, static {args.static_size}² and gripper {args.gripper_size}² cameras "
+        f"(PSNR: mean / min over frames, 99 = identical; speeds: best of {args.repeats})"
+    )
+    print(
+        f"| setting | static PSNR dB | gripper PSNR dB | bytes/frame | write frames/s | read frames/s | "
+        f"{args.window}-frame windows/s | decoder |"
+    )
     print("|---|---:|---:|---:|---:|---:|---:|---|")
     for r in rows:
         print(f"| {r['setting']} | {r['static'][0]:.1f} / {r['static'][1]:.1f} | {r['gripper'][0]:.1f} / "

@@ -62,8 +62,13 @@ def _build(policy: str, workdir: Path):
 
         prior_dir = workdir / "prior"
         if not prior_dir.exists():
-            SkillPriorPolicy(SkillPriorConfig(input_features={"observation.state": inputs["observation.state"]},
-                                              output_features=outputs, device="cpu")).save_pretrained(prior_dir)
+            SkillPriorPolicy(
+                SkillPriorConfig(
+                    input_features={"observation.state": inputs["observation.state"]},
+                    output_features=outputs,
+                    device="cpu",
+                )
+            ).save_pretrained(prior_dir)
         cfg = SPILConfig(input_features=inputs, output_features=outputs, device="cpu", skill_prior_path=str(prior_dir))
         return SPILPolicy(cfg), cfg
     if policy == "act":
@@ -76,9 +81,16 @@ def _build(policy: str, workdir: Path):
     from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
     from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
 
-    cfg = DiffusionConfig(input_features=inputs, output_features=outputs, device="cpu", horizon=WINDOW,
-                          n_action_steps=5, crop_shape=(184, 184), pretrained_backbone_weights=None,
-                          use_group_norm=True)  # fmt: skip  (random weights, no download; group norm as without them)
+    cfg = DiffusionConfig(
+        input_features=inputs,
+        output_features=outputs,
+        device="cpu",
+        horizon=WINDOW,
+        n_action_steps=5,
+        crop_shape=(184, 184),
+        pretrained_backbone_weights=None,
+        use_group_norm=True,
+    )  # fmt: skip  (random weights, no download; group norm as without them)
     torch.manual_seed(0)
     return DiffusionPolicy(cfg), cfg
 
@@ -178,8 +190,9 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2, help="torch intra-op threads per process")
     parser.add_argument("--train-steps", type=int, default=3, help="timed training steps (median reported)")
     parser.add_argument("--inference-steps", type=int, default=300, help="timed select_action calls (10 plans)")
-    parser.add_argument("--batches", default="8,32",
-                        help="windows per type (play = language) per step; '' times inference only")
+    parser.add_argument(
+        "--batches", default="8,32", help="windows per type (play = language) per step; '' times inference only"
+    )
     parser.add_argument("--policies", default="spil,act,diffusion")
     parser.add_argument("--precisions", default="fp32,bf16", help="fp32 and/or bf16 (autocast, as use_amp)")
     parser.add_argument("--worker", nargs=4, metavar=("POLICY", "MODE", "N", "PRECISION"), help=argparse.SUPPRESS)
@@ -223,7 +236,9 @@ def main() -> None:
     print("|---|---|---|---|---|---|")
     for (policy, mode, n, prec), r in results.items():
         if mode == "train":
-            print(f"| {policy} | {prec} | {n}+{n} | {r['step_s']:.2f} | {r['windows_per_s']:.1f} | {r['peak_gb']:.2f} |")
+            print(
+                f"| {policy} | {prec} | {n}+{n} | {r['step_s']:.2f} | {r['windows_per_s']:.1f} | {r['peak_gb']:.2f} |"
+            )
     print("\n| policy | precision | select_action ms/action (median block) | mean |\n|---|---|---|---|")
     for (policy, mode, _, prec), r in results.items():
         if mode == "infer":

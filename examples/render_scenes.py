@@ -31,8 +31,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=Path("docs/calvin_renders_mujoco_vs_original.png"))
     parser.add_argument("--originals", type=Path, default=Path("/work/shared/reference/calvin-renders"))
-    parser.add_argument("--fast", action=argparse.BooleanOptionalAction, default=True,
-                        help="fast render path (no shadows/reflections); --no-fast for the full one")
+    parser.add_argument(
+        "--fast",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="fast render path (no shadows/reflections); --no-fast for the full one",
+    )
     args = parser.parse_args()
 
     header = 18

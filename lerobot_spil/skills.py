@@ -84,9 +84,7 @@ def label_base_skills(
     if variant == "paper":
         # eq. 1 (base-skill label): p(y|x) ∝ w_y Σ_i |a_i^y|.
         grasp = gripper_change if gripper_measure == "change" else a[..., 6].abs().sum(-1)
-        mass = torch.stack(
-            [a[..., 0:3].norm(dim=-1).sum(-1), a[..., 3:6].norm(dim=-1).sum(-1), grasp], dim=-1
-        ) * w
+        mass = torch.stack([a[..., 0:3].norm(dim=-1).sum(-1), a[..., 3:6].norm(dim=-1).sum(-1), grasp], dim=-1) * w
         total = mass.sum(-1, keepdim=True)
         uniform = torch.full_like(mass, 1.0 / 3.0)
         return torch.where(total > 0, mass / total.clamp_min(torch.finfo(mass.dtype).tiny), uniform)

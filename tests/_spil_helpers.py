@@ -65,9 +65,7 @@ def skill_windows(batch: dict, n_h: int = 5) -> tuple[torch.Tensor, torch.Tensor
     return x, obs
 
 
-def save_prior(
-    folder: Path, train_steps: int = 0, lr: float = 3e-3, windows: tuple | None = None, **overrides
-) -> Path:
+def save_prior(folder: Path, train_steps: int = 0, lr: float = 3e-3, windows: tuple | None = None, **overrides) -> Path:
     """A stage-1 checkpoint folder; with ``train_steps`` the prior is first fitted to action windows
     (``windows`` = (actions (N, 5, 7), robot_obs (N, 1, 15)), default: all windows of a synthetic stream)."""
     torch.manual_seed(0)
@@ -84,7 +82,9 @@ def save_prior(
         opt = torch.optim.Adam(policy.parameters(), lr)
         policy.train()
         for _ in range(train_steps):
-            loss, _ = policy.forward({"action": x, "observation.state": obs, "action_is_pad": torch.zeros(x.shape[:2], dtype=torch.bool)})
+            loss, _ = policy.forward(
+                {"action": x, "observation.state": obs, "action_is_pad": torch.zeros(x.shape[:2], dtype=torch.bool)}
+            )
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -112,6 +112,7 @@ def informative_images(action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Camera frames from which the action can be read by HULC's encoders: the static camera's spatial
     softmax sees positions (a bright blob placed by the translation), the gripper camera's MLP head sees
     colours (rotation and gripper) and a blob placed by the remaining two pose dims."""
+
     def blob(u: float, v: float, image: int) -> np.ndarray:
         grid, c = np.arange(image, dtype=np.float32), (image - 1) / 2
         y, x = c + 0.35 * image * v, c + 0.35 * image * u
@@ -165,7 +166,9 @@ def window_batch(n_play: int, n_lang: int, seed: int = 0, window: int = WINDOW, 
         "action": act,
         "action_is_pad": torch.zeros(b, window, dtype=torch.bool),
         "task": tasks,
-        OBS_LANGUAGE_EMBEDDING: torch.stack([torch.zeros(EMB) if t == NO_INSTRUCTION else sentence_vector(t) for t in tasks]),
+        OBS_LANGUAGE_EMBEDDING: torch.stack(
+            [torch.zeros(EMB) if t == NO_INSTRUCTION else sentence_vector(t) for t in tasks]
+        ),
     }
 
 

@@ -46,7 +46,9 @@ def state_window_batch(n_play: int, n_lang: int, seed: int = 0, observable: bool
     """``_spil_helpers.window_batch`` in the state setting: the cameras dropped, scene_obs added."""
     batch = window_batch(n_play, n_lang, seed=seed, observable=observable)
     del batch[STATIC_IMAGE], batch[GRIPPER_IMAGE]
-    batch[ENV_STATE] = torch.from_numpy(scene_obs_of(batch["action"].flatten(0, 1).numpy())).view(*batch["action"].shape[:2], 24)
+    batch[ENV_STATE] = torch.from_numpy(scene_obs_of(batch["action"].flatten(0, 1).numpy())).view(
+        *batch["action"].shape[:2], 24
+    )
     return batch
 
 

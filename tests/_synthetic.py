@@ -189,14 +189,10 @@ def make_synthetic_play_dataset(
             plan = [BASE_SKILLS[i] for i in np.concatenate([rng.permutation(3) for _ in range(num_segments // 3 + 1)])]
             plan = plan[:num_segments]
             task = NO_INSTRUCTION
-        actions, robot_obs, abs_actions = synthetic_episode(
-            rng, plan, segment_len, directions=directions
-        )
+        actions, robot_obs, abs_actions = synthetic_episode(rng, plan, segment_len, directions=directions)
         for t in range(episode_len):
             static, grip = _images(actions[t], static_hw, gripper_hw)
-            dataset.add_frame(
-                make_frame(static, grip, robot_obs[t], np.zeros(24), actions[t], abs_actions[t], task)
-            )
+            dataset.add_frame(make_frame(static, grip, robot_obs[t], np.zeros(24), actions[t], abs_actions[t], task))
         dataset.save_episode()
         if language:
             append_language_record(

@@ -44,7 +44,9 @@ def test_round_trip_is_exact(convention, dtype):
     tcp = world_to_tcp(actions, obs, convention)
     assert tcp.dtype == dtype and tcp.shape == actions.shape
     torch.testing.assert_close(tcp_to_world(tcp, obs, convention), actions, atol=tol, rtol=0)
-    torch.testing.assert_close(world_to_tcp(tcp_to_world(actions, obs, convention), obs, convention), actions, atol=tol, rtol=0)
+    torch.testing.assert_close(
+        world_to_tcp(tcp_to_world(actions, obs, convention), obs, convention), actions, atol=tol, rtol=0
+    )
     assert not torch.allclose(tcp[..., :6], actions[..., :6], atol=1e-3)  # it really changed frame
 
 

@@ -101,8 +101,17 @@ def state_act_checkpoint(tmp_path_factory) -> Path:
         for _ in range(2):
             w.start_play_episode("random")
             for _ in range(12):
-                w.add_frame(make_frame(None, None, rng.normal(size=15), rng.normal(size=24), rng.uniform(-1, 1, 7),
-                                       rng.normal(size=7), NO_INSTRUCTION))
+                w.add_frame(
+                    make_frame(
+                        None,
+                        None,
+                        rng.normal(size=15),
+                        rng.normal(size=24),
+                        rng.uniform(-1, 1, 7),
+                        rng.normal(size=7),
+                        NO_INSTRUCTION,
+                    )
+                )
             w.end_episode()
     proc = _run([
         _exe("lerobot-train"), "--policy.type=act", "--policy.device=cpu", "--policy.push_to_hub=false",

@@ -81,7 +81,7 @@ def move_to(sim, goal, gripper=-1.0, max_steps=40, speed=0.5, tol=0.003, yaw=Non
 def test_robot_grasps_and_lifts_a_block_off_the_table(sim):
     sim.reset()
     red = sim.block_names.index("block_red")
-    x, y, _, _, _, block_yaw = sim.scene_obs()[6 + 6 * red: 12 + 6 * red]
+    x, y, _, _, _, block_yaw = sim.scene_obs()[6 + 6 * red : 12 + 6 * red]
     assert sim.get_info()["scene_info"]["movable_objects"]["block_red"]["contacts"] == {("table", "base_link")}
     # fingers open along the hand's y = world (sin yaw, -cos yaw): turn them across the block's 0.04 m sides
     grasp_yaw = (block_yaw + np.pi + np.pi) % (2 * np.pi) - np.pi
@@ -97,7 +97,7 @@ def test_robot_grasps_and_lifts_a_block_off_the_table(sim):
     assert block["contacts"] == {("robot", "base_link")}  # ... touching only the robot
     assert ("block_red", "base_link") in info["robot_info"]["contacts"]
     move_to(sim, [x + 0.15, y + 0.03, 0.56], gripper=-1.0, yaw=grasp_yaw)  # carried along
-    assert np.linalg.norm(sim.scene_obs()[6 + 6 * red: 8 + 6 * red] - [x + 0.15, y + 0.03]) < 0.02
+    assert np.linalg.norm(sim.scene_obs()[6 + 6 * red : 8 + 6 * red] - [x + 0.15, y + 0.03]) < 0.02
 
 
 def test_robot_presses_button_and_led_toggles(sim):

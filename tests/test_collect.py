@@ -160,7 +160,7 @@ def test_collected_dataset_labels_its_windows_and_trains(tmp_path):
     for rec in language:
         sel = cols["episode_index"] == rec.episode_index
         src = cols["episode_index"] == int(rec.source.split(":")[1])
-        src_frames = np.flatnonzero(src)[rec.source_start: rec.source_end + 1]
+        src_frames = np.flatnonzero(src)[rec.source_start : rec.source_end + 1]
         # a language episode is a verbatim copy of its play window, with the instruction as its task
         np.testing.assert_array_equal(cols[schema.STATE][sel], cols[schema.STATE][src_frames])
         np.testing.assert_array_equal(cols[schema.ENV_STATE][sel], cols[schema.ENV_STATE][src_frames])
@@ -175,8 +175,10 @@ def test_collected_dataset_labels_its_windows_and_trains(tmp_path):
         exact += done == {rec.task_id}
     assert verified >= 0.9 * len(language), (verified, len(language))
     assert exact >= 0.8 * len(language), (exact, len(language))
-    assert np.all(cols["task_index"][np.isin(cols["episode_index"], [r.episode_index for r in play])]
-                  == index_of[schema.NO_INSTRUCTION])
+    assert np.all(
+        cols["task_index"][np.isin(cols["episode_index"], [r.episode_index for r in play])]
+        == index_of[schema.NO_INSTRUCTION]
+    )
 
     # the dataset trains under the real lerobot-train (stage 1)
     train_tiny_skill_prior(REPO, root, tmp_path / "train", steps=3)
@@ -223,8 +225,9 @@ def test_killed_collector_leaves_a_loadable_dataset_and_resumes(tmp_path):
     _wait_for_play_episodes(root, len(schema.load_play_records(root)) + 1, proc)
     proc.kill()
     proc.wait(timeout=60)
-    done = subprocess.run(_collector_cmd(root, total, resume=True), env=env, capture_output=True, text=True,
-                          timeout=600)
+    done = subprocess.run(
+        _collector_cmd(root, total, resume=True), env=env, capture_output=True, text=True, timeout=600
+    )
     assert done.returncode == 0, done.stderr[-3000:]
     ds = LeRobotDataset(REPO, root=root)
     play = schema.load_play_records(root)

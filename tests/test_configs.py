@@ -76,8 +76,11 @@ def test_decoding_equals_lerobot_train_parsing(tmp_path, monkeypatch):
     """``_train_config`` gives what lerobot-train itself builds (TrainPipelineConfig.from_pretrained, as its
     parser.wrap does for --config_path), checked on the preset with the most fields."""
     path = CONFIGS / "policy" / "spil_sanity_cpu.yaml"
-    cli = [f"--dataset.repo_id=local/{path.stem}", f"--dataset.root={tmp_path / 'data'}",
-           f"--output_dir={tmp_path / 'out'}"]
+    cli = [
+        f"--dataset.repo_id=local/{path.stem}",
+        f"--dataset.root={tmp_path / 'data'}",
+        f"--output_dir={tmp_path / 'out'}",
+    ]
     monkeypatch.setattr(sys, "argv", ["lerobot-train", f"--config_path={path}", *cli])
     parsed = TrainPipelineConfig.from_pretrained(str(path), cli_args=cli)
     assert draccus.encode(parsed) == draccus.encode(_train_config(path, tmp_path))

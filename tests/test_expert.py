@@ -110,8 +110,16 @@ def test_success_is_judged_by_the_oracle(sim):
     assert not TaskOracle().completed(sim.get_info(), sim.get_info(), ["open_drawer"])
 
 
-@pytest.mark.parametrize("kwargs", [{"speed": 0.0}, {"speed_range": (0.8, 0.2)}, {"action_noise": -1.0},
-                                    {"noise_correlation": 1.0}, {"waypoint_steps": 0}])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"speed": 0.0},
+        {"speed_range": (0.8, 0.2)},
+        {"action_noise": -1.0},
+        {"noise_correlation": 1.0},
+        {"waypoint_steps": 0},
+    ],
+)
 def test_config_validation(kwargs):
     with pytest.raises(ValueError, match="ExpertConfig"):
         ExpertConfig(**kwargs)
@@ -119,7 +127,10 @@ def test_config_validation(kwargs):
 
 def test_table_command_prints_markdown(capsys, tmp_path):
     out = tmp_path / "table.md"
-    assert main(["--episodes", "1", "--scenes", "D", "--tasks", "turn_on_led,move_slider_right", "--output", str(out)]) == 0
+    assert (
+        main(["--episodes", "1", "--scenes", "D", "--tasks", "turn_on_led,move_slider_right", "--output", str(out)])
+        == 0
+    )
     text = capsys.readouterr().out
     assert "| turn_on_led | 100 |" in text and "| move_slider_right | 100 |" in text
     assert "| turn_on_led | 100 |" in out.read_text() and out.with_suffix(".json").exists()

@@ -34,8 +34,10 @@ def test_command_line(tmp_path, capsys):
     assert main(["--out", str(tmp_path / "out"), "--scenes", "a,d"]) == 0
     printed = capsys.readouterr().out
     assert scene_file_name("A") in printed and "mujoco.viewer" in printed
-    assert sorted(p.name for p in (tmp_path / "out").glob("calvin_scene_*.xml")) == ["calvin_scene_A.xml",
-                                                                                  "calvin_scene_D.xml"]
+    assert sorted(p.name for p in (tmp_path / "out").glob("calvin_scene_*.xml")) == [
+        "calvin_scene_A.xml",
+        "calvin_scene_D.xml",
+    ]
     with pytest.raises(SystemExit) as exc:
         main(["--out", str(tmp_path / "bad"), "--scenes", "E"])
     assert exc.value.code == 2
@@ -45,7 +47,9 @@ def test_command_line(tmp_path, capsys):
 def test_runs_as_a_module(tmp_path):
     result = subprocess.run(
         [sys.executable, "-m", "lerobot_spil.envs.calvin.export_scenes", "--out", str(tmp_path), "--scenes", "B"],
-        capture_output=True, text=True, timeout=120,
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert result.returncode == 0, result.stderr
     assert mujoco.MjModel.from_xml_path(str(tmp_path / "calvin_scene_B.xml")).nbody > 10

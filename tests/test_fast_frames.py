@@ -17,8 +17,28 @@ WINDOW = [-3, -1, 0, 1, 5, 31]  # frames: before the episode start, inside, past
 @pytest.fixture(scope="module")
 def blind_dataset(tmp_path_factory):
     root = tmp_path_factory.mktemp("fast") / "blind"
-    assert collect(["--scene", "D", "--frames", "240", "--episode-frames", "80", "--no-cameras", "--lang-fraction", "0.05",
-                    "--repo-id", "local/fast_blind", "--root", str(root), "--seed", "0"]) == 0
+    assert (
+        collect(
+            [
+                "--scene",
+                "D",
+                "--frames",
+                "240",
+                "--episode-frames",
+                "80",
+                "--no-cameras",
+                "--lang-fraction",
+                "0.05",
+                "--repo-id",
+                "local/fast_blind",
+                "--root",
+                str(root),
+                "--seed",
+                "0",
+            ]
+        )
+        == 0
+    )
     return root
 
 
@@ -65,4 +85,6 @@ def test_a_replaced_hf_dataset_is_read_afresh(blind_dataset):
     reader.hf_dataset = reader.hf_dataset.select(range(len(reader.hf_dataset)))
     ds[0]
     assert getattr(reader, fast_frames._CACHE_ATTR) is not before
-    np.testing.assert_array_equal(ds[7]["action"].numpy(), DatasetReader.get_item._lerobot_get_item(reader, 7)["action"].numpy())
+    np.testing.assert_array_equal(
+        ds[7]["action"].numpy(), DatasetReader.get_item._lerobot_get_item(reader, 7)["action"].numpy()
+    )

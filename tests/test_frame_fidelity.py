@@ -17,7 +17,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _bench():
-    spec = importlib.util.spec_from_file_location("bench_frame_fidelity", ROOT / "benchmarks" / "bench_frame_fidelity.py")
+    spec = importlib.util.spec_from_file_location(
+        "bench_frame_fidelity", ROOT / "benchmarks" / "bench_frame_fidelity.py"
+    )
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module

@@ -100,7 +100,12 @@ def test_factory_finds_hulc_and_its_defaults_are_the_original_codes():
     assert get_policy_class("hulc") is HULCPolicy
     config = HULCConfig()
     assert (config.kl_beta, config.clip_beta, config.optimizer_lr, config.replan_every) == (0.01, 3.0, 2e-4, 30)
-    assert (config.n_mixtures, config.action_bins, config.log_scale_min, config.decoder_hidden_dim) == (10, 10, -7.0, 2048)
+    assert (config.n_mixtures, config.action_bins, config.log_scale_min, config.decoder_hidden_dim) == (
+        10,
+        10,
+        -7.0,
+        2048,
+    )
 
 
 def test_loss_terms_and_every_parameter_joins_the_graph():
@@ -142,14 +147,16 @@ def test_code_weighting_averages_the_play_and_language_windows_losses():
 
 @pytest.mark.parametrize("padding", ["mask", "repeat"])
 def test_gripper_loss_is_the_cross_entropy_of_the_gripper_class(padding):
-    """"mask": over the real steps only; "repeat" (the original's padding): over every step, the padded ones with
+    """ "mask": over the real steps only; "repeat" (the original's padding): over every step, the padded ones with
     the last real gripper command held."""
     policy = make_hulc(state=True, window_padding=padding, loss_weighting="pooled").eval()
     batch = state_window_batch(1, 1)
     batch["action_is_pad"][:, 7:] = True
     captured = {}
     decoder = policy.model.action_decoder
-    with mock.patch.object(decoder, "forward", side_effect=lambda *a: captured.setdefault("out", type(decoder).forward(decoder, *a))):
+    with mock.patch.object(
+        decoder, "forward", side_effect=lambda *a: captured.setdefault("out", type(decoder).forward(decoder, *a))
+    ):
         _, logs = policy.forward(batch)
     logits = captured["out"][3]
     gripper = batch["action"][..., 6].clone()
@@ -164,7 +171,9 @@ def test_gripper_loss_is_the_cross_entropy_of_the_gripper_class(padding):
 @pytest.mark.parametrize("state", [True, False], ids=["state", "images"])
 def test_overfitting_a_tiny_batch_cuts_the_action_loss(state):
     batch = state_window_batch(2, 2, seed=3) if state else window_batch(2, 2, seed=3)
-    policy = make_hulc(state, state_stats(batch) if state else None, min_window_size=WINDOW, plan_transformer_dropout=0.0)
+    policy = make_hulc(
+        state, state_stats(batch) if state else None, min_window_size=WINDOW, plan_transformer_dropout=0.0
+    )
     optimizer = torch.optim.Adam(policy.get_optim_params(), 3e-3)
     policy.eval()
     start = policy.forward(batch)[1]["action_loss"]
@@ -225,7 +234,9 @@ def test_each_sub_env_keeps_its_own_plan_goal_and_decoder_state():
     steps = [_two_envs("open the drawer", task, seed=s) for s, task in enumerate(tasks_1)]
     hidden, plans, replanned = [], [], []
     propose = policy.model.propose_plan
-    with mock.patch.object(policy.model, "propose_plan", side_effect=lambda e, g: replanned.append(len(e)) or propose(e, g)):
+    with mock.patch.object(
+        policy.model, "propose_plan", side_effect=lambda e, g: replanned.append(len(e)) or propose(e, g)
+    ):
         for obs in steps:
             policy.select_action(obs)
             hidden.append(policy._rollout.get("hidden").clone())

@@ -39,7 +39,9 @@ def test_a_state_dataset_without_scene_obs_is_refused_when_the_policy_is_built(p
                             plan_transformer_heads=2, state_obs_features=16)  # fmt: skip
     else:
         config = HULCConfig(device="cpu", plan_transformer_heads=2, state_obs_features=16)
-    with pytest.raises(ValueError, match=r"state setting, which needs 'observation.environment_state' \(CALVIN scene_obs"):
+    with pytest.raises(
+        ValueError, match=r"state setting, which needs 'observation.environment_state' \(CALVIN scene_obs"
+    ):
         make_policy(config, ds_meta=meta)
 
 

@@ -122,7 +122,10 @@ def test_lerobot_eval_hulc_in_each_setting_and_refusing_the_other(state_run, ima
 
     wrong = _eval(image_checkpoint, tmp_path / "image_on_state", "--env.obs_type=state")
     assert wrong.returncode != 0 and not (tmp_path / "image_on_state" / "eval_info.json").exists()
-    assert "the input has no 'observation.images.static'" in wrong.stderr and "--env.obs_type=pixels_agent_pos" in wrong.stderr
+    assert (
+        "the input has no 'observation.images.static'" in wrong.stderr
+        and "--env.obs_type=pixels_agent_pos" in wrong.stderr
+    )
     wrong = _eval(state_checkpoint, tmp_path / "state_on_images")
     assert wrong.returncode != 0 and not (tmp_path / "state_on_images" / "eval_info.json").exists()
     assert "carries camera images" in wrong.stderr and "--env.obs_type=state" in wrong.stderr

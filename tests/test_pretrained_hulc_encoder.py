@@ -7,10 +7,9 @@ import pytest
 import torch
 from safetensors.torch import load_file, save_file
 
+from _spil_helpers import observation, one_thread, save_prior, tiny_spil_config  # noqa: F401
 from lerobot_spil.policies.hulc.modeling_hulc import HULCPolicy
 from lerobot_spil.policies.spil.modeling_spil import SPILPolicy
-
-from _spil_helpers import observation, one_thread, save_prior, tiny_spil_config  # noqa: F401
 from test_hulc import tiny_hulc_config
 
 

@@ -35,9 +35,7 @@ def make_sim(tmp_path):
 
 def test_registered_features_and_lerobot_state_layout(tmp_path):
     assert RobotConfig.get_choice_class("calvin_sim") is CalvinSimRobotConfig
-    robot = make_robot_from_config(
-        CalvinSimRobotConfig(static_size=96, gripper_size=48, calibration_dir=tmp_path)
-    )
+    robot = make_robot_from_config(CalvinSimRobotConfig(static_size=96, gripper_size=48, calibration_dir=tmp_path))
     assert isinstance(robot, CalvinSimRobot) and not robot.is_connected
     feats = robot.observation_features
     assert list(feats)[:15] == STATE_KEYS and all(feats[k] is float for k in STATE_KEYS)
@@ -53,9 +51,7 @@ def test_observation_matches_the_sim(make_sim):
     obs = robot.get_observation()
     assert obs["static"].shape == (200, 200, 3) and obs["static"].dtype == np.uint8
     assert obs["gripper"].shape == (84, 84, 3) and obs["gripper"].std() > 0  # a real rendering, not a blank
-    frame = build_dataset_frame(
-        hw_to_dataset_features(robot.observation_features, "observation"), obs, "observation"
-    )
+    frame = build_dataset_frame(hw_to_dataset_features(robot.observation_features, "observation"), obs, "observation")
     np.testing.assert_allclose(frame["observation.state"], robot.sim.robot_obs(), atol=1e-6)
     # CALVIN's evaluation start: the eval reset pose (TCP by FK to within 1e-5 m, same joints)
     np.testing.assert_allclose(frame["observation.state"][:3], EVAL_ROBOT_OBS[:3], atol=1e-5)
@@ -238,12 +234,8 @@ def test_reset_on_return_judges_one_episode_per_attempt(make_sim, tmp_path):
     robot.send_action(rel(0, 0, 0, 0, 0, 0, 1))  # episode 0: open_drawer done at step 4
     for _ in range(5):  # reset phase: the first state-keyed action resets the scene
         robot.send_action(start)
-    expected_robot, expected_scene = initial_condition_to_obs(
-        initial_scene_states()[1], "D", robot.sim.block_names
-    )
-    np.testing.assert_allclose(
-        robot.sim.scene_obs()[:2], expected_scene[:2], atol=1e-3
-    )  # CALVIN state 1, drawer shut
+    expected_robot, expected_scene = initial_condition_to_obs(initial_scene_states()[1], "D", robot.sim.block_names)
+    np.testing.assert_allclose(robot.sim.scene_obs()[:2], expected_scene[:2], atol=1e-3)  # CALVIN state 1, drawer shut
     np.testing.assert_allclose(robot.sim.robot_obs()[7:14], expected_robot[7:14], atol=0.05)
     for _ in range(2):
         robot.send_action(rel(0, 0, 1, 0, 0, 0, 1))  # episode 1: nothing done

@@ -31,9 +31,7 @@ def rel(*values) -> dict[str, float]:
 def make_arm(tmp_path, still: bool = False, **kwargs) -> FrankaEE:
     """A connected arm on the fake client; ``still=True``: the fake never moves (targets only recorded)."""
     options = {"track": "false"} if still else {}
-    cfg = FrankaEEConfig(
-        client_factory=FAKE, client_options=options, calibration_dir=tmp_path / "calib", **kwargs
-    )
+    cfg = FrankaEEConfig(client_factory=FAKE, client_options=options, calibration_dir=tmp_path / "calib", **kwargs)
     robot = make_robot_from_config(cfg)
     robot.connect()
     return robot
@@ -137,9 +135,7 @@ def test_per_step_speed_limits(on_violation):
     target = np.array([out[f"ee.{a}"] for a in ("x", "y", "z", "ex", "ey", "ez")])
     step = target[:3] - start[:3]
     assert np.linalg.norm(step) == pytest.approx(0.03)
-    np.testing.assert_allclose(
-        step / np.linalg.norm(step), [2**-0.5, 2**-0.5, 0], atol=1e-9
-    )  # direction kept
+    np.testing.assert_allclose(step / np.linalg.norm(step), [2**-0.5, 2**-0.5, 0], atol=1e-9)  # direction kept
     assert same_rotation(start[3:], target[3:]) == pytest.approx(0.1, rel=1e-4)
 
 
@@ -229,9 +225,7 @@ def test_pipeline_save_load_round_trip(tmp_path):
         np.testing.assert_allclose(c1.position, c2.position)
         np.testing.assert_allclose(c1.quaternion, c2.quaternion)
         assert (c1.gripper_width, c1.gripper_close) == (c2.gripper_width, c2.gripper_close)
-    assert command_world_pose(from_file.client.commands[2])[0] == pytest.approx(
-        0.04
-    )  # the saved workspace applies
+    assert command_world_pose(from_file.client.commands[2])[0] == pytest.approx(0.04)  # the saved workspace applies
 
 
 def test_loading_a_pipeline_without_safety_steps_is_refused(tmp_path):
@@ -249,9 +243,7 @@ def test_client_factory_errors(tmp_path):
         FrankaEE(FrankaEEConfig(client_factory="no_colon", calibration_dir=tmp_path)).connect()
     with pytest.raises(AttributeError, match="has no attribute"):
         FrankaEE(
-            FrankaEEConfig(
-                client_factory="lerobot_spil.robots.fake_ee_arm_client:Nope", calibration_dir=tmp_path
-            )
+            FrankaEEConfig(client_factory="lerobot_spil.robots.fake_ee_arm_client:Nope", calibration_dir=tmp_path)
         ).connect()
 
 
@@ -308,9 +300,7 @@ def test_return_to_initial_position_follows_position_and_holds_orientation(tmp_p
     assert robot.client.commands[-1].gripper_close is False  # start had the gripper open
     for _ in range(5):
         robot.send_action(target)
-    np.testing.assert_allclose(
-        command_world_pose(robot.client.commands[-1])[:3], CALVIN_START_TCP_WORLD, atol=1e-9
-    )
+    np.testing.assert_allclose(command_world_pose(robot.client.commands[-1])[:3], CALVIN_START_TCP_WORLD, atol=1e-9)
     robot.disconnect()
 
 

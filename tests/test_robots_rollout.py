@@ -55,9 +55,7 @@ def first_actions(checkpoint, task: str, n: int, tmp_path) -> np.ndarray:
     """The first ``n`` actions LeRobot's SyncInferenceEngine computes on the twin's first observation."""
     policy = SPILPolicy.from_pretrained(checkpoint)
     pre, post = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
-    robot = CalvinSimRobot(
-        CalvinSimRobotConfig(initial_state="eval", eval_state_index=3, calibration_dir=tmp_path)
-    )
+    robot = CalvinSimRobot(CalvinSimRobotConfig(initial_state="eval", eval_state_index=3, calibration_dir=tmp_path))
     robot.connect()
     try:
         features = {
@@ -120,9 +118,7 @@ def test_lerobot_rollout_episodic_records_the_attempt_as_a_dataset(checkpoint, t
     assert {f["task"] for f in frames} == {INSTRUCTION}
     recorded = torch.stack([f["action"] for f in frames]).numpy()
     np.testing.assert_allclose(recorded, np.array(summary["actions"]), atol=1e-6)  # what was saved was sent
-    np.testing.assert_allclose(
-        frames[0]["observation.state"].numpy(), summary["initial_robot_obs"], atol=1e-5
-    )
+    np.testing.assert_allclose(frames[0]["observation.state"].numpy(), summary["initial_robot_obs"], atol=1e-5)
 
 
 @pytest.mark.slow
@@ -159,9 +155,7 @@ def test_refused_action_stops_lerobots_rollout_loop_before_anything_is_sent(chec
     on_violation=refuse raises before the client is called, and the teardown's return move is refused too."""
     robot_cfg = FrankaEEConfig(
         client_factory="lerobot_spil.robots.fake_ee_arm_client:FakeEEArmClient",
-        safety=EESafetyConfig(
-            workspace_min=[0.1, -0.2, 0.3], workspace_max=[0.4, 0.1, 0.8], on_violation="refuse"
-        ),
+        safety=EESafetyConfig(workspace_min=[0.1, -0.2, 0.3], workspace_max=[0.4, 0.1, 0.8], on_violation="refuse"),
         calibration_dir=tmp_path,
     )  # the fake starts at CALVIN's start pose, x = 0.026: outside this box
     policy_cfg = PreTrainedConfig.from_pretrained(checkpoint)

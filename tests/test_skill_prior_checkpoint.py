@@ -7,6 +7,7 @@ import shutil
 import pytest
 import torch
 
+from _spil_helpers import one_thread, save_prior  # noqa: F401
 from lerobot_spil.policies.skill_prior.checkpoint import (
     load_skill_networks,
     read_skill_prior_config,
@@ -15,8 +16,6 @@ from lerobot_spil.policies.skill_prior.checkpoint import (
     skill_prior_config_to_dict,
 )
 from lerobot_spil.policies.skill_prior.modeling_skill_prior import SkillPriorPolicy
-
-from _spil_helpers import one_thread, save_prior  # noqa: F401
 
 
 @pytest.fixture(scope="module")

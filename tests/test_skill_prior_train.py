@@ -103,7 +103,10 @@ def test_base_skill_windows_encode_next_to_their_locator_mean(trained_prior):
     batch = dataset_windows(dataset, horizon, episodes=held_out)
     offset = batch["index"] - batch["episode_index"] * EPISODE_LEN
     inside = (offset % SEGMENT_LEN) <= SEGMENT_LEN - horizon
-    skill = [BASE_SKILLS.index(plans[int(e)]["skills"][int(f) // SEGMENT_LEN]) for e, f in zip(batch["episode_index"], offset, strict=True)]
+    skill = [
+        BASE_SKILLS.index(plans[int(e)]["skills"][int(f) // SEGMENT_LEN])
+        for e, f in zip(batch["episode_index"], offset, strict=True)
+    ]
     truth = torch.as_tensor(skill)
     # A window inside a grasp segment between the close and the reopen shows no skill at all: leave it out.
     a = batch["action"]

@@ -100,7 +100,11 @@ def test_pooled_weighting_adds_the_base_skill_terms_and_the_ablation_removes_the
     assert not any("base_skill_selector" in k for k in ablated.state_dict())
     loss_a, logs_a = ablated.forward(batch)
     assert "skill_loss" not in logs_a and "cat_loss" not in logs_a
-    rest_a = logs_a["action_loss"] + ablated.config.kl_beta * logs_a["plan_kl"] + ablated.config.clip_beta * logs_a["clip_loss"]
+    rest_a = (
+        logs_a["action_loss"]
+        + ablated.config.kl_beta * logs_a["plan_kl"]
+        + ablated.config.clip_beta * logs_a["clip_loss"]
+    )
     assert loss_a.item() == pytest.approx(rest_a, rel=1e-5)
 
 
@@ -149,7 +153,9 @@ def _captured_outputs(policy, batch: dict) -> tuple[dict, dict]:
 
 
 @pytest.mark.parametrize(("regularizer", "weighting"), [("nll", "code"), ("nll", "pooled"), ("kl", "pooled")])
-def test_eq4_base_skill_and_categorical_terms_from_the_known_gaussians_and_categoricals(prior_dir, regularizer, weighting):
+def test_eq4_base_skill_and_categorical_terms_from_the_known_gaussians_and_categoricals(
+    prior_dir, regularizer, weighting
+):
     """L_skill and L_cat of eq. 4 computed here in float64 from the networks' outputs: the skill embeddings z of
     f_λ (a point, or the paper's Gaussian), the categorical q_ω(y|c) of f_ω's logits and the Gaussians p_κ(z|y=k)
     of f_κ; mean over the language windows' skills (all take part with "repeat" padding)."""
@@ -191,9 +197,13 @@ def test_the_regularisers_of_known_distributions():
     nll = base_skill_regularizer(one_hot, z, None, z, mu, scale, valid)
     assert nll.item() == pytest.approx(0.5 * math.log(2 * math.pi) + math.log(0.5), rel=1e-6)  # z at the mean of k=1
     uniform = (1 / 3, 1 / 3, 1 / 3)
-    assert categorical_regularizer(torch.zeros(1, 1, 3), uniform, valid, code_scale=False).item() == pytest.approx(0.0, abs=1e-7)
+    assert categorical_regularizer(torch.zeros(1, 1, 3), uniform, valid, code_scale=False).item() == pytest.approx(
+        0.0, abs=1e-7
+    )
     confident = torch.tensor([[[30.0, 0.0, 0.0]]])  # q ≈ (1, 0, 0)
-    assert categorical_regularizer(confident, uniform, valid, code_scale=False).item() == pytest.approx(math.log(3), rel=1e-5)
+    assert categorical_regularizer(confident, uniform, valid, code_scale=False).item() == pytest.approx(
+        math.log(3), rel=1e-5
+    )
     code = (math.log(3) + 2 * 1e-3 * math.log(3e-3)) / 3
     assert categorical_regularizer(confident, uniform, valid, code_scale=True).item() == pytest.approx(code, rel=1e-5)
 
@@ -484,7 +494,9 @@ def test_contrastive_loss_uses_the_last_windows_of_each_language_episode(prior_d
 def test_state_input_is_normalised_with_the_dataset_stats_and_steers_the_actions(prior_dir, tmp_path):
     mean, std = torch.arange(15.0) / 10, torch.full((15,), 0.5)
     torch.manual_seed(0)
-    policy = SPILPolicy(tiny_spil_config(prior_dir, state_features=8), dataset_stats={"observation.state": {"mean": mean, "std": std}})
+    policy = SPILPolicy(
+        tiny_spil_config(prior_dir, state_features=8), dataset_stats={"observation.state": {"mean": mean, "std": std}}
+    )
     assert policy.config.perceptual_dim == 24
     encoder = policy.model.state_encoder
     assert torch.equal(encoder.mean, mean[[0, 1, 2, 6]]) and torch.equal(encoder.std, std[[0, 1, 2, 6]])
@@ -500,7 +512,9 @@ def test_state_input_is_normalised_with_the_dataset_stats_and_steers_the_actions
     # Inference: same images, another TCP pose → only the state part of the embedding moves; a checkpoint keeps
     # the normalisation and acts identically.
     obs = observation()
-    far = dict(obs, **{"observation.state": obs["observation.state"] + torch.tensor([0.2, -0.2, 0.1, 0, 0, 0, 0.04] + [0] * 8)})
+    far = dict(
+        obs, **{"observation.state": obs["observation.state"] + torch.tensor([0.2, -0.2, 0.1, 0, 0, 0, 0.04] + [0] * 8)}
+    )
     with torch.no_grad():
         (near_emb, _), (far_emb, _) = policy.model.observe(obs), policy.model.observe(far)
     assert torch.equal(near_emb[:, :16], far_emb[:, :16])

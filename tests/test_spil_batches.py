@@ -86,7 +86,9 @@ def test_other_datasets_and_play_only_settings_get_lerobots_sampler(meta, regist
     for play, language in ((4, 0), (None, 0)):  # SPIL without language windows; stage 1
         batches.register_batch_recipe(batches.BatchRecipe.for_dataset(meta, "x", play, language))
         sampler = batches.recipe_sampler(eps["dataset_from_index"], eps["dataset_to_index"], drop_n_last_frames=4)
-        assert type(sampler) is EpisodeAwareSampler and set(sampler.indices) == {f + k for f in (0, 30, 60) for k in range(26)}
+        assert type(sampler) is EpisodeAwareSampler and set(sampler.indices) == {
+            f + k for f in (0, 30, 60) for k in range(26)
+        }
 
 
 def test_spil_registers_its_recipe_under_lerobot_train_and_checks_each_batch(meta, registry, tmp_path):
@@ -129,7 +131,9 @@ def test_datasets_without_a_needed_kind_are_refused_when_the_policy_is_built(tmp
 
 
 def _env() -> dict:
-    env = dict(os.environ, HF_HUB_OFFLINE="1", WANDB_MODE="disabled", OMP_NUM_THREADS="1", TOKENIZERS_PARALLELISM="false")
+    env = dict(
+        os.environ, HF_HUB_OFFLINE="1", WANDB_MODE="disabled", OMP_NUM_THREADS="1", TOKENIZERS_PARALLELISM="false"
+    )
     env["PATH"] = f"{Path(sys.executable).parent}:{env.get('PATH', '')}"
     return env
 
@@ -145,9 +149,32 @@ def test_lerobot_train_batches_are_half_language_on_a_collected_dataset(tmp_path
     from test_spil_train import TINY_POLICY
 
     root = tmp_path / "play"
-    assert collect(["--scene", "D", "--frames", "2000", "--episode-frames", "500", "--repo-id", REPO, "--root", str(root),
-                    "--lang-fraction", "0.01", "--no-videos", "--static-size", "48", "--gripper-size", "36",
-                    "--seed", "3"]) == 0
+    assert (
+        collect(
+            [
+                "--scene",
+                "D",
+                "--frames",
+                "2000",
+                "--episode-frames",
+                "500",
+                "--repo-id",
+                REPO,
+                "--root",
+                str(root),
+                "--lang-fraction",
+                "0.01",
+                "--no-videos",
+                "--static-size",
+                "48",
+                "--gripper-size",
+                "36",
+                "--seed",
+                "3",
+            ]
+        )
+        == 0
+    )
     meta = LeRobotDatasetMetadata(REPO, root=root)
     lengths = np.asarray(meta.episodes["length"])
     is_language = batches.language_episodes(meta.episodes["tasks"], REPO)
@@ -170,8 +197,10 @@ def test_lerobot_train_batches_are_half_language_on_a_collected_dataset(tmp_path
     clip_windows = [float(v) for v in re.findall(r"clip_windows:([0-9.]+)", log)]
     assert len(shares) == 50 and len(clip_windows) == 50
     assert abs(np.mean(shares) - 0.5) <= 0.02 and set(shares) == {0.5}, shares
-    print(f"{is_language.sum()} language episodes; uniform language share {uniform_share:.3f}; lang_share "
-          f"{np.mean(shares):.3f} over {len(shares)} steps; clip_windows {np.mean(clip_windows):.2f} a step")
+    print(
+        f"{is_language.sum()} language episodes; uniform language share {uniform_share:.3f}; lang_share "
+        f"{np.mean(shares):.3f} over {len(shares)} steps; clip_windows {np.mean(clip_windows):.2f} a step"
+    )
 
     play_only = tmp_path / "play_only"
     make_synthetic_play_dataset(play_only, REPO, num_episodes=2, episode_len=30, static_size=36, gripper_size=36)

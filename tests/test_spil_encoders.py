@@ -65,7 +65,6 @@ def test_random_shift_is_a_replicate_padded_crop():
     assert not torch.allclose(many, gather_frames(images, torch.arange(4).repeat(8)))  # frames really move
 
 
-
 @pytest.mark.parametrize("size", [64, 66, 84])
 def test_gather_frames_space_to_depth_is_pixel_unshuffle_of_the_frames(size):
     images = torch.rand(3, 3, size, size)
@@ -94,7 +93,9 @@ def test_space_to_depth_conv_is_normalise_then_strided_convolution(size):
         torch.testing.assert_close(conv(packed), expected, rtol=1e-4, atol=1e-4)
         conv.weight.mul_(-1.0)
         conv.bias.add_(1.0)
-        torch.testing.assert_close(conv(packed), F.conv2d(frames * 2 - 1, conv.weight, conv.bias, stride=4), rtol=1e-4, atol=1e-4)
+        torch.testing.assert_close(
+            conv(packed), F.conv2d(frames * 2 - 1, conv.weight, conv.bias, stride=4), rtol=1e-4, atol=1e-4
+        )
     assert set(conv.state_dict()) == {"weight", "bias"} and conv.weight.shape == (5, 3, 8, 8)
     with pytest.raises(ValueError, match="expected space-to-depth frames with 48 channels"):
         conv(frames)
@@ -135,7 +136,9 @@ def test_encoders_compute_hulcs_plain_networks_forward_and_backward(encoder_cls)
     out = plain(images)
     (out * weights).sum().backward()
     with torch.no_grad():
-        torch.testing.assert_close(encoder(gather_frames(images, space_to_depth=FIRST_CONV_STRIDE)), out, rtol=1e-4, atol=1e-5)
+        torch.testing.assert_close(
+            encoder(gather_frames(images, space_to_depth=FIRST_CONV_STRIDE)), out, rtol=1e-4, atol=1e-5
+        )
     for name, p in encoder.named_parameters():
         torch.testing.assert_close(fast[name], p.grad, rtol=1e-3, atol=1e-5, msg=name)
 

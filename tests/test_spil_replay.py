@@ -88,8 +88,11 @@ def _replay(sim: CalvinSim, episode: dict, act) -> tuple[np.ndarray, np.ndarray]
     sim.reset(episode["robot_obs"][0].astype(np.float64), episode["scene_obs"][0].astype(np.float64))
     tcp, actions = [], []
     for t in range(WINDOW):
-        raw = {"pixels": sim.render(), "agent_pos": sim.robot_obs().astype(np.float32),
-               "environment_state": sim.scene_obs().astype(np.float32)}  # CalvinEnv's observation
+        raw = {
+            "pixels": sim.render(),
+            "agent_pos": sim.robot_obs().astype(np.float32),
+            "environment_state": sim.scene_obs().astype(np.float32),
+        }  # CalvinEnv's observation
         obs = preprocess_observation(raw)
         obs["task"] = [episode["instruction"]]
         obs[OBS_LANGUAGE_EMBEDDING] = sentence_vector(episode["instruction"])[None]

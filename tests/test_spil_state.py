@@ -110,11 +110,19 @@ def test_lerobot_train_on_a_no_camera_dataset(tmp_path):
     preset = {"policy": policy, "batch_size": 8, "num_workers": 0, "log_freq": 1, "env_eval_freq": 0, "seed": 3,
               "wandb": {"enable": False}}  # fmt: skip
     (tmp_path / "tiny.yaml").write_text(yaml.safe_dump(preset))
-    result = _run([
-        str(BIN / "lerobot-train"), f"--config_path={tmp_path / 'tiny.yaml'}", f"--policy.skill_prior_path={tmp_path / 'prior'}",
-        "--dataset.repo_id=local/state_synthetic", f"--dataset.root={tmp_path / 'data'}",
-        f"--output_dir={tmp_path / 'out'}", "--steps=60", "--save_freq=60",
-    ], tmp_path)
+    result = _run(
+        [
+            str(BIN / "lerobot-train"),
+            f"--config_path={tmp_path / 'tiny.yaml'}",
+            f"--policy.skill_prior_path={tmp_path / 'prior'}",
+            "--dataset.repo_id=local/state_synthetic",
+            f"--dataset.root={tmp_path / 'data'}",
+            f"--output_dir={tmp_path / 'out'}",
+            "--steps=60",
+            "--save_freq=60",
+        ],
+        tmp_path,
+    )
     losses = [float(x) for x in re.findall(r"\bloss:([0-9.]+)", result.stdout + result.stderr)]
     assert len(losses) >= 30, (result.stdout + result.stderr)[-3000:]
     assert sum(losses[-10:]) < 0.7 * sum(losses[:10]), losses

@@ -27,7 +27,9 @@ TINY_POLICY = {  # the test-sized network of _spil_helpers.tiny_spil_config, as 
 
 
 def _env() -> dict:
-    env = dict(os.environ, HF_HUB_OFFLINE="1", WANDB_MODE="disabled", OMP_NUM_THREADS="1", TOKENIZERS_PARALLELISM="false")
+    env = dict(
+        os.environ, HF_HUB_OFFLINE="1", WANDB_MODE="disabled", OMP_NUM_THREADS="1", TOKENIZERS_PARALLELISM="false"
+    )
     env["PATH"] = f"{BIN}:{env.get('PATH', '')}"
     return env
 
@@ -41,7 +43,9 @@ def _run(cmd: list[str], cwd: Path) -> subprocess.CompletedProcess:
 @pytest.fixture(scope="module")
 def workdir(tmp_path_factory):
     root = tmp_path_factory.mktemp("spil_train")
-    make_synthetic_play_dataset(root / "data", num_episodes=4, episode_len=40, static_size=36, gripper_size=36, language_fraction=0.5)
+    make_synthetic_play_dataset(
+        root / "data", num_episodes=4, episode_len=40, static_size=36, gripper_size=36, language_fraction=0.5
+    )
     save_prior(root / "prior")
     preset = {"policy": TINY_POLICY, "batch_size": 2, "num_workers": 0, "log_freq": 1, "env_eval_freq": 0,
               "seed": 7, "wandb": {"enable": False}}  # fmt: skip
@@ -63,7 +67,9 @@ def test_lerobot_train_and_exact_resume(workdir):
     _run([str(BIN / "lerobot-train"), *_train_args(workdir, "full", 4)], workdir)
     ckpt = workdir / "full" / "checkpoints"
     model = ckpt / "000004" / "pretrained_model"
-    assert {"config.json", "model.safetensors", "train_config.json", "policy_preprocessor.json"} <= {p.name for p in model.iterdir()}
+    assert {"config.json", "model.safetensors", "train_config.json", "policy_preprocessor.json"} <= {
+        p.name for p in model.iterdir()
+    }
     assert any("spil_language_embedding" in p.name for p in model.iterdir())
 
     # An interrupted run: the same output dir as it was after step 2.

@@ -56,4 +56,3 @@ def test_episode_selection_and_bad_flags(prior_and_dataset, capsys):
     with pytest.raises(SystemExit):
         main([f"--dataset.root={root}"])  # --policy.path is required
     assert "--policy.path" in capsys.readouterr().err
-

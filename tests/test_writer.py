@@ -141,8 +141,11 @@ def test_dataset_without_cameras_and_resume_refuses_the_other_kind(tmp_path):
         with pytest.raises(ValueError, match="has no camera images, but this dataset has cameras"):
             w.add_frame(blind(frame(1)))
         w.end_episode()
-    with pytest.raises(ValueError, match=r"has camera features \(observation.images.static, observation.images."
-                                         r"gripper\); cannot add frames without cameras"):
+    with pytest.raises(
+        ValueError,
+        match=r"has camera features \(observation.images.static, observation.images."
+        r"gripper\); cannot add frames without cameras",
+    ):
         SpilDatasetWriter(REPO, cams, cameras=False, resume=True)
     with SpilDatasetWriter(REPO, root, cameras=False, resume=True) as w:  # the same choice resumes
         assert w.num_episodes == 2

@@ -43,7 +43,9 @@ class AnnotationConfig:
             raise ValueError(f"AnnotationConfig.lang_fraction must be in [0, 1], got {self.lang_fraction}")
         low, high = self.prior_steps
         if not 0 <= low < high <= self.window:
-            raise ValueError(f"AnnotationConfig.prior_steps must satisfy 0 <= low < high <= window, got {self.prior_steps}")
+            raise ValueError(
+                f"AnnotationConfig.prior_steps must satisfy 0 <= low < high <= window, got {self.prior_steps}"
+            )
         if not 0 < self.end_margin < self.window - high + 1:
             raise ValueError(
                 f"AnnotationConfig.end_margin={self.end_margin} must be in (0, window - prior_steps[1] + 1)"

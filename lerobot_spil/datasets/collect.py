@@ -111,15 +111,20 @@ def random_start(sim, rng: np.random.Generator, block_jitter: float) -> None:
     robot_obs, scene_obs = initial_condition_to_obs(state, sim.scene, sim.block_names)
     for i, name in enumerate(sim.block_names):
         if state[name.replace("block_", "") + "_block"] == "table" and block_jitter > 0:
-            scene_obs[6 + 6 * i: 8 + 6 * i] += rng.normal(0.0, block_jitter, 2)
+            scene_obs[6 + 6 * i : 8 + 6 * i] += rng.normal(0.0, block_jitter, 2)
             scene_obs[11 + 6 * i] += rng.normal(0.0, 0.3)
     sim.reset(robot_obs, scene_obs)
     for _ in range(SETTLE_STEPS):
         sim.step(HOLD.copy())
 
 
-def play_actions(expert: ScriptedExpert, rng: np.random.Generator, config: PlayConfig,
-                 task_counts: Counter, tasks: Sequence[str] = TASK_NAMES) -> Iterator[np.ndarray]:
+def play_actions(
+    expert: ScriptedExpert,
+    rng: np.random.Generator,
+    config: PlayConfig,
+    task_counts: Counter,
+    tasks: Sequence[str] = TASK_NAMES,
+) -> Iterator[np.ndarray]:
     """An endless stream of play actions: random feasible tasks with pauses and free motions in between.
 
     Tasks (of ``tasks``, default all 34) are drawn without replacement with weights 1 / (1 + times tried), so
@@ -190,8 +195,9 @@ class CollectConfig:
         if not 0.0 <= self.lang_fraction <= 1.0:
             raise ValueError(f"--lang-fraction must be in [0, 1], got {self.lang_fraction}")
         if self.static_size < 8 or self.gripper_size < 8:
-            raise ValueError(f"image sizes must be >= 8, got --static-size {self.static_size} "
-                             f"--gripper-size {self.gripper_size}")
+            raise ValueError(
+                f"image sizes must be >= 8, got --static-size {self.static_size} --gripper-size {self.gripper_size}"
+            )
         self.root = Path(self.root)
 
 
@@ -281,8 +287,18 @@ class PlayEpisode:
     def frames(self) -> list[dict]:
         """The frames in the schema (``task`` = no instruction)."""
         images = (self.static, self.gripper) if self.static is not None else ([None] * self.num_frames,) * 2
-        return [schema.make_frame(images[0][t], images[1][t], self.robot_obs[t], self.scene_obs[t], self.actions[t],
-                                  self.abs_actions[t], task=schema.NO_INSTRUCTION) for t in range(self.num_frames)]
+        return [
+            schema.make_frame(
+                images[0][t],
+                images[1][t],
+                self.robot_obs[t],
+                self.scene_obs[t],
+                self.actions[t],
+                self.abs_actions[t],
+                task=schema.NO_INSTRUCTION,
+            )
+            for t in range(self.num_frames)
+        ]
 
 
 def annotation_rng(config: CollectConfig, episode: int) -> np.random.Generator:
@@ -290,8 +306,9 @@ def annotation_rng(config: CollectConfig, episode: int) -> np.random.Generator:
     return np.random.default_rng([config.seed, episode, 1])
 
 
-def simulate_play_episode(sim, config: CollectConfig, episode: int, num_frames: int, task_counts: Counter,
-                          oracle: TaskOracle) -> PlayEpisode:
+def simulate_play_episode(
+    sim, config: CollectConfig, episode: int, num_frames: int, task_counts: Counter, oracle: TaskOracle
+) -> PlayEpisode:
     """Play episode ``episode`` (``num_frames`` frames) in ``sim``, and its annotation candidates."""
     cfg = config
     rng = np.random.default_rng([cfg.seed, episode])
@@ -315,8 +332,9 @@ def simulate_play_episode(sim, config: CollectConfig, episode: int, num_frames: 
         columns["abs_actions"].append(np.concatenate([target_pos, target_euler, [action[6]]]))
         sim.step(action, mode="rel")
     rng = annotation_rng(cfg, episode)
-    candidates = find_candidates(infos, oracle.completed, rng, AnnotationConfig(lang_fraction=cfg.lang_fraction),
-                                 cfg.tasks)
+    candidates = find_candidates(
+        infos, oracle.completed, rng, AnnotationConfig(lang_fraction=cfg.lang_fraction), cfg.tasks
+    )
     stack = lambda key, dtype: np.asarray(columns[key], dtype=dtype)  # noqa: E731
     return PlayEpisode(
         episode=episode, scene=sim.scene, robot_obs=stack("robot_obs", np.float32),
@@ -341,8 +359,13 @@ def simulate_play(config: CollectConfig, first_episode: int, frames_done: int) -
             n = min(config.episode_frames, config.frames - done)
             scene = config.scenes[episode % len(config.scenes)]
             if scene not in sims:
-                sims[scene] = CalvinSim(scene, static_size=config.static_size, gripper_size=config.gripper_size,
-                                        render=config.cameras, fast_render=True)
+                sims[scene] = CalvinSim(
+                    scene,
+                    static_size=config.static_size,
+                    gripper_size=config.gripper_size,
+                    render=config.cameras,
+                    fast_render=True,
+                )
             yield simulate_play_episode(sims[scene], config, episode, n, task_counts, oracle)
             done += n
             episode += 1
@@ -401,8 +424,12 @@ class BackgroundPlay:
             raise ValueError("BackgroundPlay simulates without cameras only (a forked process must not render)")
         ctx = multiprocessing.get_context("fork")
         self._start, self._out = ctx.Queue(maxsize=1), ctx.Queue(maxsize=1)
-        self._process = ctx.Process(target=_play_process, args=(config, self._start, self._out, os.getpid()),
-                                    name="spil-collect-play", daemon=True)
+        self._process = ctx.Process(
+            target=_play_process,
+            args=(config, self._start, self._out, os.getpid()),
+            name="spil-collect-play",
+            daemon=True,
+        )
         self._process.start()
 
     def episodes(self, first_episode: int, frames_done: int) -> Iterator[PlayEpisode]:
@@ -412,7 +439,9 @@ class BackgroundPlay:
                 kind, payload = self._out.get(timeout=_POLL_S)
             except queue_module.Empty:
                 if not self._process.is_alive():
-                    raise RuntimeError(f"the play simulation process died (exit code {self._process.exitcode})") from None
+                    raise RuntimeError(
+                        f"the play simulation process died (exit code {self._process.exitcode})"
+                    ) from None
                 continue
             if kind == "done":
                 return
@@ -437,11 +466,13 @@ class Collector:
         self.instructions = InstructionTable.default_train()
         self.annotator = StreamAnnotator(AnnotationConfig(lang_fraction=config.lang_fraction))
 
-    def write_play_episode(self, writer: SpilDatasetWriter, play: PlayEpisode, progress: tqdm | None = None
-                           ) -> tuple[int, list[dict]]:
+    def write_play_episode(
+        self, writer: SpilDatasetWriter, play: PlayEpisode, progress: tqdm | None = None
+    ) -> tuple[int, list[dict]]:
         """Write a simulated play episode; returns its episode index in the dataset and its frames."""
-        writer.start_play_episode(source=play_source(play.scene, self.config.seed, play.episode),
-                                  source_start=0, scene=play.scene)
+        writer.start_play_episode(
+            source=play_source(play.scene, self.config.seed, play.episode), source_start=0, scene=play.scene
+        )
         frames = play.frames()
         for frame in frames:
             writer.add_frame(frame)
@@ -449,8 +480,9 @@ class Collector:
                 progress.update(1)
         return writer.end_episode(), frames
 
-    def write_language_episodes(self, writer: SpilDatasetWriter, play_index: int, play: PlayEpisode,
-                                frames: list[dict]) -> int:
+    def write_language_episodes(
+        self, writer: SpilDatasetWriter, play_index: int, play: PlayEpisode, frames: list[dict]
+    ) -> int:
         """Choose the windows to label among the play episode's candidates; write each as a language episode."""
         rng = annotation_rng(self.config, play.episode)
         rng.bit_generator.state = play.annotation_rng_state  # continue where the candidate search left it
@@ -458,7 +490,7 @@ class Collector:
         for cand in chosen:
             instruction = self.instructions.sample(cand.task, rng)
             writer.write_language_episode(
-                ({**f, "task": instruction} for f in frames[cand.start: cand.end + 1]),
+                ({**f, "task": instruction} for f in frames[cand.start : cand.end + 1]),
                 task_id=cand.task,
                 instruction=instruction,
                 source=f"play_episode:{play_index}",
@@ -478,26 +510,43 @@ class Collector:
         background = None if cfg.in_process or cfg.cameras else BackgroundPlay(cfg)
         try:
             # a root that cannot take these frames raises here; main() prints its message in one line
-            writer = SpilDatasetWriter(cfg.repo_id, cfg.root, use_videos=cfg.use_videos, cameras=cfg.cameras,
-                                       resume=cfg.resume, static_shape=shape(cfg.static_size),
-                                       gripper_shape=shape(cfg.gripper_size), checkpoint_every=cfg.checkpoint_every,
-                                       image_writer_threads=cfg.image_writer_threads)
+            writer = SpilDatasetWriter(
+                cfg.repo_id,
+                cfg.root,
+                use_videos=cfg.use_videos,
+                cameras=cfg.cameras,
+                resume=cfg.resume,
+                static_shape=shape(cfg.static_size),
+                gripper_shape=shape(cfg.gripper_size),
+                checkpoint_every=cfg.checkpoint_every,
+                image_writer_threads=cfg.image_writer_threads,
+            )
             with writer:
                 done = _restore_annotator(cfg.root, self.annotator) if cfg.resume else 0
                 if cfg.resume:
                     logger.info("resuming %s: %s", cfg.root, writer.resume_report)
                 first = writer.num_play_episodes
                 plays = simulate_play(cfg, first, done) if background is None else background.episodes(first, done)
-                with tqdm(total=cfg.frames, initial=min(done, cfg.frames), unit="frame", desc="play frames",
-                          dynamic_ncols=True, smoothing=0.1) as bar:
+                with tqdm(
+                    total=cfg.frames,
+                    initial=min(done, cfg.frames),
+                    unit="frame",
+                    desc="play frames",
+                    dynamic_ncols=True,
+                    smoothing=0.1,
+                ) as bar:
                     for play in plays:
                         play_index, frames = self.write_play_episode(writer, play, bar)
                         self.write_language_episodes(writer, play_index, play, frames)
-                        bar.set_postfix(episodes=writer.num_episodes, lang=writer.num_language_episodes,
-                                        lang_frac=f"{self.annotator.fraction:.4f}")
+                        bar.set_postfix(
+                            episodes=writer.num_episodes,
+                            lang=writer.num_language_episodes,
+                            lang_frac=f"{self.annotator.fraction:.4f}",
+                        )
         except DatasetWriteInterrupted as e:
-            print(f"interrupted ({e}); {cfg.root} holds every finished episode — continue with --resume",
-                  file=sys.stderr)
+            print(
+                f"interrupted ({e}); {cfg.root} holds every finished episode — continue with --resume", file=sys.stderr
+            )
             return e.exit_code
         finally:
             if background is not None:
@@ -528,52 +577,85 @@ class Collector:
 
     def report(self) -> None:
         a = self.annotator
-        print(f"{self.config.root}: {a.window_starts} window starts, {a.labelled} language episodes "
-              f"(fraction {a.fraction:.4f}, requested {self.config.lang_fraction}); per task: "
-              f"{dict(sorted(a.counts.items()))}")
+        print(
+            f"{self.config.root}: {a.window_starts} window starts, {a.labelled} language episodes "
+            f"(fraction {a.fraction:.4f}, requested {self.config.lang_fraction}); per task: "
+            f"{dict(sorted(a.counts.items()))}"
+        )
 
 
 def parse_args(argv: Sequence[str] | None = None) -> CollectConfig:
-    p = argparse.ArgumentParser(prog="lerobot-spil-collect", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="lerobot-spil-collect",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     p.add_argument("--scene", default="D", help="scene, or comma-separated scenes used in turn per episode (A,B,C)")
     p.add_argument("--frames", type=int, required=True, help="play frames to record (language copies not counted)")
     p.add_argument("--repo-id", required=True, help="dataset id, e.g. local/calvin_d")
     p.add_argument("--root", type=Path, required=True, help="dataset folder")
     p.add_argument("--lang-fraction", type=float, default=0.01, help="share of 64-frame window starts labelled")
-    p.add_argument("--tasks", default="all",
-                   help="comma-separated task names to play and label (e.g. open_drawer,close_drawer), or 'all'")
+    p.add_argument(
+        "--tasks",
+        default="all",
+        help="comma-separated task names to play and label (e.g. open_drawer,close_drawer), or 'all'",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--episode-frames", type=int, default=1800, help="frames per play episode (60 s at 30 fps)")
     p.add_argument("--no-videos", action="store_true", help="store the cameras as PNG instead of MP4")
-    p.add_argument("--no-cameras", action="store_true",
-                   help="no camera features, nothing rendered: robot_obs + scene_obs only (CALVIN's state setting)")
+    p.add_argument(
+        "--no-cameras",
+        action="store_true",
+        help="no camera features, nothing rendered: robot_obs + scene_obs only (CALVIN's state setting)",
+    )
     p.add_argument("--static-size", type=int, default=200, help="static camera size (CALVIN: 200)")
     p.add_argument("--gripper-size", type=int, default=84, help="gripper camera size (CALVIN: 84)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted collection in --root")
     p.add_argument("--push-to-hub", action="store_true", help="upload with LeRobot's push_to_hub when done")
     p.add_argument("--private", action="store_true", help="with --push-to-hub: a private dataset repo")
-    p.add_argument("--checkpoint-every", type=int, default=20,
-                   help="finalize a loadable checkpoint every N saved episodes (bounds the loss on a hard kill)")
-    p.add_argument("--image-writer-threads", type=int, default=2,
-                   help="threads writing frames' images in the background (0: in the recording loop)")
-    p.add_argument("--in-process", action="store_true",
-                   help="with --no-cameras: simulate in the writing process (by default a second process "
-                        "simulates the next episode while this one writes)")
+    p.add_argument(
+        "--checkpoint-every",
+        type=int,
+        default=20,
+        help="finalize a loadable checkpoint every N saved episodes (bounds the loss on a hard kill)",
+    )
+    p.add_argument(
+        "--image-writer-threads",
+        type=int,
+        default=2,
+        help="threads writing frames' images in the background (0: in the recording loop)",
+    )
+    p.add_argument(
+        "--in-process",
+        action="store_true",
+        help="with --no-cameras: simulate in the writing process (by default a second process "
+        "simulates the next episode while this one writes)",
+    )
     p.add_argument("--action-noise", type=float, default=0.15, help="expert action noise (action units)")
     args = p.parse_args(argv)
     try:
-        play = PlayConfig(expert=ExpertConfig(speed_range=(0.5, 1.0), action_noise=args.action_noise,
-                                              path_variation=0.01))
+        play = PlayConfig(
+            expert=ExpertConfig(speed_range=(0.5, 1.0), action_noise=args.action_noise, path_variation=0.01)
+        )
         return CollectConfig(
-            scenes=tuple(args.scene.split(",")), frames=args.frames, repo_id=args.repo_id, root=args.root,
-            lang_fraction=args.lang_fraction, seed=args.seed,
+            scenes=tuple(args.scene.split(",")),
+            frames=args.frames,
+            repo_id=args.repo_id,
+            root=args.root,
+            lang_fraction=args.lang_fraction,
+            seed=args.seed,
             tasks=TASK_NAMES if args.tasks == "all" else tuple(t.strip() for t in args.tasks.split(",") if t.strip()),
             episode_frames=args.episode_frames,
-            use_videos=not args.no_videos, cameras=not args.no_cameras, static_size=args.static_size,
+            use_videos=not args.no_videos,
+            cameras=not args.no_cameras,
+            static_size=args.static_size,
             gripper_size=args.gripper_size,
-            resume=args.resume, push_to_hub=args.push_to_hub, private=args.private,
-            checkpoint_every=args.checkpoint_every, image_writer_threads=args.image_writer_threads, play=play,
+            resume=args.resume,
+            push_to_hub=args.push_to_hub,
+            private=args.private,
+            checkpoint_every=args.checkpoint_every,
+            image_writer_threads=args.image_writer_threads,
+            play=play,
             in_process=args.in_process,
         )
     except ValueError as e:

@@ -91,4 +91,3 @@ def push_dataset_to_hub(
         citation_bibtex=facts.citation_bibtex,
         **kwargs,
     )
-

@@ -124,7 +124,8 @@ class BatchRecipe:
         if not missing:
             return
         per_batch = {
-            "play": "as many as --batch_size: stage 1 learns its skills from play" if self.play is None
+            "play": "as many as --batch_size: stage 1 learns its skills from play"
+            if self.play is None
             else f"play_batch_size={self.play} per batch",
             "language": f"language_batch_size={self.language} per batch",
         }
@@ -132,14 +133,18 @@ class BatchRecipe:
             "language": "a dataset with annotated windows (lerobot-spil-collect --lang-fraction > 0, or a CALVIN split "
             "with lang_annotations), or --policy.language_batch_size=0 to train on play windows only",
             "play": "a dataset with play episodes (lerobot-spil-collect, lerobot-spil-convert-calvin), or "
-            + ("--policy.play_only=false to learn skills from every episode" if self.play is None
-               else "--policy.play_batch_size=0 to train on language windows only"),
+            + (
+                "--policy.play_only=false to learn skills from every episode"
+                if self.play is None
+                else "--policy.play_batch_size=0 to train on language windows only"
+            ),
         }
         raise ValueError(
             f"{where} holds {found['play']} play episodes (task {NO_INSTRUCTION!r}) and {found['language']} language "
             f"episodes among the {len(used)} used; {self.policy} trains on "
             + " and ".join(f"{kind} windows ({per_batch[kind]})" for kind in self.needs)
-            + ". Use " + "; or ".join(hint[kind] for kind in missing)
+            + ". Use "
+            + "; or ".join(hint[kind] for kind in missing)
         )
 
     def matches(self, from_index: Sequence[int], to_index: Sequence[int]) -> bool:
@@ -249,7 +254,9 @@ def recipe_sampler(
                   absolute_to_relative_idx=absolute_to_relative_idx)  # fmt: skip
     recipe = _RECIPE
     if recipe is None or not recipe.matches(dataset_from_indices, dataset_to_indices):
-        return EpisodeAwareSampler(dataset_from_indices, dataset_to_indices, episode_indices_to_use, seed=seed, **frames)
+        return EpisodeAwareSampler(
+            dataset_from_indices, dataset_to_indices, episode_indices_to_use, seed=seed, **frames
+        )
     used = np.arange(len(recipe.is_language)) if episode_indices_to_use is None else np.asarray(episode_indices_to_use)
     recipe.check_kinds(used, f"dataset {recipe.repo_id!r}")
     lengths = recipe.to_index - recipe.from_index - drop_n_first_frames - drop_n_last_frames

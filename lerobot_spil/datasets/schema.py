@@ -50,7 +50,12 @@ ROBOT_OBS_NAMES = [
     "joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6", "joint_7", "gripper_action",
 ]  # fmt: skip
 SCENE_OBS_NAMES = [
-    "slider", "drawer", "button", "switch", "lightbulb", "green_led",
+    "slider",
+    "drawer",
+    "button",
+    "switch",
+    "lightbulb",
+    "green_led",
     *[f"{block}_{k}" for block in ("block_0", "block_1", "block_2") for k in ("x", "y", "z", "ex", "ey", "ez")],
 ]
 ACTION_NAMES = ["x", "y", "z", "ex", "ey", "ez", "gripper"]
@@ -59,8 +64,9 @@ ACTION_NAMES = ["x", "y", "z", "ex", "ey", "ez", "gripper"]
 CAMERA_KEYS = (STATIC_IMAGE, GRIPPER_IMAGE)
 
 
-def dataset_features(use_videos: bool = True, static_shape=STATIC_SHAPE, gripper_shape=GRIPPER_SHAPE,
-                     cameras: bool = True) -> dict:
+def dataset_features(
+    use_videos: bool = True, static_shape=STATIC_SHAPE, gripper_shape=GRIPPER_SHAPE, cameras: bool = True
+) -> dict:
     """LeRobot feature spec of the schema. ``use_videos=False`` stores the cameras as PNG in parquet;
     ``cameras=False`` leaves them out (CALVIN's state-observation setting: robot_obs + scene_obs only)."""
     image_dtype = "video" if use_videos else "image"
@@ -95,13 +101,15 @@ def make_frame(
     if rgb_static is not None:
         frame[STATIC_IMAGE] = np.asarray(rgb_static, dtype=np.uint8)
         frame[GRIPPER_IMAGE] = np.asarray(rgb_gripper, dtype=np.uint8)
-    frame.update({
-        STATE: np.asarray(robot_obs, dtype=np.float32),
-        ENV_STATE: np.asarray(scene_obs, dtype=np.float32),
-        ACTION: np.asarray(rel_action, dtype=np.float32),
-        ABS_ACTION: np.asarray(abs_action, dtype=np.float32),
-        "task": task,
-    })
+    frame.update(
+        {
+            STATE: np.asarray(robot_obs, dtype=np.float32),
+            ENV_STATE: np.asarray(scene_obs, dtype=np.float32),
+            ACTION: np.asarray(rel_action, dtype=np.float32),
+            ABS_ACTION: np.asarray(abs_action, dtype=np.float32),
+            "task": task,
+        }
+    )
     return frame
 
 

@@ -460,8 +460,11 @@ class SpilDatasetWriter:
         if (schema.STATIC_IMAGE in frame) != self.cameras:
             raise ValueError(
                 f"frame {self._open.num_frames} of the open {self._open.kind} episode "
-                + ("has no camera images, but this dataset has cameras" if self.cameras
-                   else "has camera images, but this dataset was created without cameras (cameras=False)")
+                + (
+                    "has no camera images, but this dataset has cameras"
+                    if self.cameras
+                    else "has camera images, but this dataset was created without cameras (cameras=False)"
+                )
             )
         frame = {**frame, "task": self._open.task}
         with self._critical_section():  # an interruption never leaves LeRobot's buffer half-appended
@@ -698,11 +701,13 @@ class SpilDatasetWriter:
         if bool(has_cameras) != cameras:
             raise ValueError(
                 f"{self.root}/meta/info.json: "
-                + (f"the dataset has camera features ({', '.join(has_cameras)}); cannot add frames without cameras "
-                   "to it: resume without --no-cameras (cameras=True), or write a camera-less dataset to another root"
-                   if has_cameras else
-                   "the dataset has no camera features (it was written with --no-cameras, cameras=False); "
-                   "cannot add camera frames to it: resume with --no-cameras, or write camera frames to another root")
+                + (
+                    f"the dataset has camera features ({', '.join(has_cameras)}); cannot add frames without cameras "
+                    "to it: resume without --no-cameras (cameras=True), or write a camera-less dataset to another root"
+                    if has_cameras
+                    else "the dataset has no camera features (it was written with --no-cameras, cameras=False); "
+                    "cannot add camera frames to it: resume with --no-cameras, or write camera frames to another root"
+                )
             )
         expected = schema.dataset_features(use_videos, static_shape, gripper_shape, cameras=cameras)
         for key, ft in expected.items():

@@ -178,7 +178,9 @@ class HULCEncoderConfig(PreTrainedConfig):
         if self.state_features < 0:
             raise ValueError(f"`state_features` must be >= 0 (0: no state input), got {self.state_features}")
         if self.state_obs_layers < 0:
-            raise ValueError(f"`state_obs_layers` must be >= 0 (hidden layers of the state MLP), got {self.state_obs_layers}")
+            raise ValueError(
+                f"`state_obs_layers` must be >= 0 (hidden layers of the state MLP), got {self.state_obs_layers}"
+            )
         image_dim = 2 * self.visual_features + self.state_features
         if image_dim % self.plan_transformer_heads:
             raise ValueError(
@@ -202,7 +204,11 @@ class HULCEncoderConfig(PreTrainedConfig):
             raise ValueError(f"`kl_balancing_mix` must be in [0, 1], got {self.kl_balancing_mix}")
         if not 0.0 <= self.plan_transformer_dropout < 1.0:
             raise ValueError(f"`plan_transformer_dropout` must be in [0, 1), got {self.plan_transformer_dropout}")
-        if self.play_batch_size < 0 or self.language_batch_size < 0 or self.play_batch_size + self.language_batch_size < 1:
+        if (
+            self.play_batch_size < 0
+            or self.language_batch_size < 0
+            or self.play_batch_size + self.language_batch_size < 1
+        ):
             raise ValueError(
                 f"play_batch_size and language_batch_size must be >= 0 with a sum >= 1, got {self.play_batch_size} "
                 f"and {self.language_batch_size}"

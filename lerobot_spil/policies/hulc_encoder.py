@@ -171,7 +171,9 @@ class HULCEncoder(nn.Module):
                 config.state_obs_features, config.state_obs_hidden_dim, config.state_obs_layers
             )
         perceptual = config.perceptual_dim
-        self.language_goal_encoder = GoalEncoder(config.language_embedding_dim, config.goal_hidden_dim, config.latent_goal_dim)
+        self.language_goal_encoder = GoalEncoder(
+            config.language_embedding_dim, config.goal_hidden_dim, config.latent_goal_dim
+        )
         self.visual_goal_encoder = GoalEncoder(perceptual, config.goal_hidden_dim, config.latent_goal_dim)
         self.plan_recognition = PlanRecognitionNetwork(config)
         self.plan_proposal = PlanProposalNetwork(config)
@@ -192,7 +194,9 @@ class HULCEncoder(nn.Module):
             missing = [k for k in needed if stats.get(k) is None]
             if missing:
                 if warn:
-                    logger.warning("%s: no dataset_stats for %s; the state is not normalised", self.config.type, missing)
+                    logger.warning(
+                        "%s: no dataset_stats for %s; the state is not normalised", self.config.type, missing
+                    )
                 continue
             mean = torch.cat([torch.as_tensor(stats[k]["mean"], dtype=torch.float32).flatten() for k in needed])
             std = torch.cat([torch.as_tensor(stats[k]["std"], dtype=torch.float32).flatten() for k in needed])

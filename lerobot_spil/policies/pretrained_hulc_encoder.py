@@ -39,8 +39,12 @@ class HULCEncoderPolicy(PreTrainedPolicy):
         # lerobot-train builds the policy with its dataset's metadata, before its sampler: ask for Algorithm 2's
         # batches (and refuse a dataset without the episodes they need, before any step).
         meta = kwargs.get("dataset_meta")
-        self._batch_recipe = None if meta is None else register_batch_recipe(
-            BatchRecipe.for_dataset(meta, self.name, config.play_batch_size, config.language_batch_size)
+        self._batch_recipe = (
+            None
+            if meta is None
+            else register_batch_recipe(
+                BatchRecipe.for_dataset(meta, self.name, config.play_batch_size, config.language_batch_size)
+            )
         )
         self.config, self.model = self.make_model(config)
         # lerobot-train passes the dataset's statistics; a checkpoint brings its own buffers.

@@ -77,13 +77,9 @@ def initial_obs(
         return None, None
     states = initial_scene_states()
     if cfg.initial_state == "eval":
-        return initial_condition_to_obs(
-            states[(cfg.eval_state_index + episode) % len(states)], cfg.scene, block_names
-        )
+        return initial_condition_to_obs(states[(cfg.eval_state_index + episode) % len(states)], cfg.scene, block_names)
     rng = np.random.default_rng(cfg.seed + episode)
-    robot_obs, scene_obs = initial_condition_to_obs(
-        states[int(rng.integers(len(states)))], cfg.scene, block_names
-    )
+    robot_obs, scene_obs = initial_condition_to_obs(states[int(rng.integers(len(states)))], cfg.scene, block_names)
     robot_obs = robot_obs.copy()
     robot_obs[7:14] += rng.normal(0.0, cfg.joint_noise_rad, size=7)  # the sim recomputes the TCP pose by FK
     return robot_obs, scene_obs
@@ -97,9 +93,7 @@ class JudgedEpisode:
     start_info: dict = field(repr=False)
     initial_robot_obs: np.ndarray
     steps: int = 0  # policy (relative) actions applied
-    first_done: dict[str, int] = field(
-        default_factory=dict
-    )  # task -> 1-based step the oracle first saw it done
+    first_done: dict[str, int] = field(default_factory=dict)  # task -> 1-based step the oracle first saw it done
     actions: list[list[float]] = field(default_factory=list)
     final_robot_obs: np.ndarray | None = None
     final_scene_obs: np.ndarray | None = None
@@ -118,9 +112,7 @@ class CalvinSimRobot(Robot):
         self.sim: CalvinSim | None = None
         self.oracle = TaskOracle()
         self.commander = (
-            EETargetCommander(make_ee_action_pipeline(config.safety))
-            if config.control == "ee_pipeline"
-            else None
+            EETargetCommander(make_ee_action_pipeline(config.safety)) if config.control == "ee_pipeline" else None
         )
         self.episodes: list[JudgedEpisode] = []
         self.return_steps = 0  # state-keyed actions (LeRobot's return to the initial position)
@@ -243,14 +235,10 @@ class CalvinSimRobot(Robot):
             rel = state_target_to_rel_action(action, robot_obs[:3], pos_step)
         else:
             if set(action) != set(REL_ACTION_KEYS):
-                raise ValueError(
-                    f"calvin_sim.send_action got keys {sorted(action)}, expected {REL_ACTION_KEYS}"
-                )
+                raise ValueError(f"calvin_sim.send_action got keys {sorted(action)}, expected {REL_ACTION_KEYS}")
             rel = rel_action_from_features(action)
             if not np.all(np.isfinite(rel)):
-                raise ValueError(
-                    f"calvin_sim: action {rel.tolist()} contains NaN or inf; nothing was applied"
-                )
+                raise ValueError(f"calvin_sim: action {rel.tolist()} contains NaN or inf; nothing was applied")
 
         if self.commander is None:
             applied = np.concatenate([np.clip(rel[:6], -1.0, 1.0), [GRIPPER_OPEN if rel[6] > 0 else GRIPPER_CLOSE]])
@@ -258,7 +246,9 @@ class CalvinSimRobot(Robot):
         else:
             target = self.commander.command(rel_action_to_features(rel), robot_obs[:6])
             self.sim.step(
-                np.concatenate([target.position, target.euler, [GRIPPER_CLOSE if target.gripper_close else GRIPPER_OPEN]]),
+                np.concatenate(
+                    [target.position, target.euler, [GRIPPER_CLOSE if target.gripper_close else GRIPPER_OPEN]]
+                ),
                 mode="abs",
             )
             applied = target.executed_action
@@ -310,20 +300,13 @@ class CalvinSimRobot(Robot):
             **(episodes[-1] if episodes else {}),
             "return_steps": self.return_steps,
             "num_episodes": len(episodes),
-            "target_task_success_rate": None
-            if self.target_task is None or not done
-            else sum(done) / len(done),
+            "target_task_success_rate": None if self.target_task is None or not done else sum(done) / len(done),
             "episodes": episodes,
         }
 
     def _log_episode(self, ep: JudgedEpisode) -> None:
-        seen = (
-            ", ".join(f"{t} (step {s})" for t, s in sorted(ep.first_done.items(), key=lambda kv: kv[1]))
-            or "none"
-        )
-        prefix = (
-            f"calvin_sim oracle, episode {ep.index}," if self.config.reset_on_return else "calvin_sim oracle"
-        )
+        seen = ", ".join(f"{t} (step {s})" for t, s in sorted(ep.first_done.items(), key=lambda kv: kv[1])) or "none"
+        prefix = f"calvin_sim oracle, episode {ep.index}," if self.config.reset_on_return else "calvin_sim oracle"
         if self.target_task is None:
             logger.info("%s after %d steps: tasks done: %s", prefix, ep.steps, seen)
         else:

@@ -70,13 +70,9 @@ class CalvinSimRobotConfig(RobotConfig):
         if self.control not in CONTROLS:
             raise ValueError(f"control={self.control!r}; expected one of {CONTROLS}")
         if not 0 <= self.eval_state_index < NUM_CALVIN_INITIAL_STATES:
-            raise ValueError(
-                f"eval_state_index={self.eval_state_index}; expected 0..{NUM_CALVIN_INITIAL_STATES - 1}"
-            )
+            raise ValueError(f"eval_state_index={self.eval_state_index}; expected 0..{NUM_CALVIN_INITIAL_STATES - 1}")
         if self.static_size <= 0 or self.gripper_size <= 0:
-            raise ValueError(
-                f"static_size={self.static_size} and gripper_size={self.gripper_size} must be > 0"
-            )
+            raise ValueError(f"static_size={self.static_size} and gripper_size={self.gripper_size} must be > 0")
         if self.joint_noise_rad < 0 or self.max_logged_actions < 0:
             raise ValueError(
                 f"joint_noise_rad={self.joint_noise_rad} and max_logged_actions={self.max_logged_actions} must be >= 0"

@@ -62,9 +62,7 @@ class FrankaEEConfig(RobotConfig):
     def __post_init__(self):
         super().__post_init__()
         if len(self.base_position) != 3:
-            raise ValueError(
-                f"base_position={self.base_position} must have 3 numbers (m, CALVIN world frame)"
-            )
+            raise ValueError(f"base_position={self.base_position} must have 3 numbers (m, CALVIN world frame)")
         if not self.cameras:
             raise ValueError("cameras is empty; SPIL needs a static and a gripper camera")
         if self.initial_gripper_action not in (-1.0, 1.0):

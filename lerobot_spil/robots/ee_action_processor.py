@@ -262,16 +262,12 @@ class EESafetyLimitsStep(RobotActionProcessorStep):
         step = pos - ref[:3]
         dist = float(np.linalg.norm(step))
         if dist > self.max_step_translation_m:
-            self._violation(
-                f"translation step {dist:.4f} m > max_step_translation_m={self.max_step_translation_m}"
-            )
+            self._violation(f"translation step {dist:.4f} m > max_step_translation_m={self.max_step_translation_m}")
             pos = ref[:3] + step * (self.max_step_translation_m / dist)
 
         angle = rotation_angle(ref[3:], euler)
         if angle > self.max_step_rotation_rad:
-            self._violation(
-                f"rotation step {angle:.4f} rad > max_step_rotation_rad={self.max_step_rotation_rad}"
-            )
+            self._violation(f"rotation step {angle:.4f} rad > max_step_rotation_rad={self.max_step_rotation_rad}")
             d_euler = euler - ref[3:]
             for _ in range(3):  # shrink along the Euler delta; converges in 1-2 passes for small steps
                 d_euler = d_euler * (self.max_step_rotation_rad / max(angle, 1e-12))
@@ -315,9 +311,7 @@ class GripperCommandStep(RobotActionProcessorStep):
 
     def __post_init__(self):
         if not (0.0 <= self.closed_width_m < self.open_width_m):
-            raise ValueError(
-                f"need 0 <= closed_width_m ({self.closed_width_m}) < open_width_m ({self.open_width_m})"
-            )
+            raise ValueError(f"need 0 <= closed_width_m ({self.closed_width_m}) < open_width_m ({self.open_width_m})")
 
     def action(self, action: RobotAction) -> RobotAction:
         if GRIPPER_KEY not in action:

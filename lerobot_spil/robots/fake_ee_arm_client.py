@@ -16,9 +16,7 @@ from lerobot_spil.robots.ee_arm_client import ArmState, EEPoseTarget
 # CALVIN's evaluation start (calvin_agent/evaluation/utils.py): TCP pose (world) and joints.
 CALVIN_START_TCP_WORLD = np.array([0.02586889, -0.2313129, 0.5712808])
 CALVIN_START_EULER = np.array([3.09045411, -0.02908596, 1.50013585])
-CALVIN_START_JOINTS = np.array(
-    [-1.21779124, 1.03987629, 2.11978254, -2.34205014, -0.87015899, 1.64119093, 0.55344928]
-)
+CALVIN_START_JOINTS = np.array([-1.21779124, 1.03987629, 2.11978254, -2.34205014, -0.87015899, 1.64119093, 0.55344928])
 
 
 class FakeEEArmClient:
@@ -67,9 +65,7 @@ class FakeEEArmClient:
         self._require_connected("read_state")
         self.calls.append("read_state")
         s = self._state
-        return ArmState(
-            s.joint_positions.copy(), s.tcp_position.copy(), s.tcp_quaternion.copy(), s.gripper_width
-        )
+        return ArmState(s.joint_positions.copy(), s.tcp_position.copy(), s.tcp_quaternion.copy(), s.gripper_width)
 
     def read_cameras(self) -> dict[str, np.ndarray]:
         self._require_connected("read_cameras")

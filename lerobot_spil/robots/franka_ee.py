@@ -44,9 +44,7 @@ def fit_frame(frame: np.ndarray, height: int, width: int) -> np.ndarray:
     """Centre-crop ``frame`` to the aspect ratio of ``height × width``, then resize (area interpolation)."""
     frame = np.asarray(frame)
     if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
-        raise ValueError(
-            f"camera frame has shape {frame.shape} dtype {frame.dtype}, expected (H, W, 3) uint8"
-        )
+        raise ValueError(f"camera frame has shape {frame.shape} dtype {frame.dtype}, expected (H, W, 3) uint8")
     h, w = frame.shape[:2]
     target_aspect = width / height
     if w / h > target_aspect:  # too wide: crop columns
@@ -142,13 +140,9 @@ class FrankaEE(Robot):
             )
         values = np.concatenate([pos, quat, joints, [state.gripper_width]])
         if not np.all(np.isfinite(values)):
-            raise ValueError(
-                f"{self.config.client_factory}.read_state() returned non-finite values {values.tolist()}"
-            )
+            raise ValueError(f"{self.config.client_factory}.read_state() returned non-finite values {values.tolist()}")
         euler = Rotation.from_quat(np.roll(quat, -1)).as_euler("xyz")  # extrinsic xyz = PyBullet's convention
-        return np.concatenate(
-            [pos + self.base_position, euler, [state.gripper_width], joints, [self._gripper_action]]
-        )
+        return np.concatenate([pos + self.base_position, euler, [state.gripper_width], joints, [self._gripper_action]])
 
     def get_observation(self) -> dict[str, Any]:
         if not self.is_connected:
@@ -158,9 +152,7 @@ class FrankaEE(Robot):
         frames = self.client.read_cameras()
         for name, cam in self.config.cameras.items():
             if name not in frames:
-                raise KeyError(
-                    f"client read_cameras() returned {sorted(frames)}; camera {name!r} is configured"
-                )
+                raise KeyError(f"client read_cameras() returned {sorted(frames)}; camera {name!r} is configured")
             obs[name] = fit_frame(frames[name], cam.height, cam.width)
         return obs
 

@@ -58,9 +58,7 @@ def rel_action_from_features(action: dict[str, float]) -> np.ndarray:
     """The robot's action dict (``x.vel`` … ``gripper.vel``) -> 7-D CALVIN relative action."""
     missing = [k for k in REL_ACTION_KEYS if k not in action]
     if missing:
-        raise ValueError(
-            f"relative action is missing keys {missing}; got {sorted(action)}, expected {REL_ACTION_KEYS}"
-        )
+        raise ValueError(f"relative action is missing keys {missing}; got {sorted(action)}, expected {REL_ACTION_KEYS}")
     return np.array([action_value(action, k) for k in REL_ACTION_KEYS], dtype=np.float64)
 
 
@@ -74,16 +72,10 @@ def rel_action_to_features(action: np.ndarray) -> dict[str, float]:
 def is_state_target(action: dict) -> bool:
     """True for an action made of state keys: LeRobot's return-to-initial-position teardown (and the
     episodic strategy's reset phase) interpolates the ``.pos`` observation keys and sends them as actions."""
-    return (
-        bool(action)
-        and set(action) <= set(STATE_KEYS)
-        and {"tcp_x.pos", "tcp_y.pos", "tcp_z.pos"} <= set(action)
-    )
+    return bool(action) and set(action) <= set(STATE_KEYS) and {"tcp_x.pos", "tcp_y.pos", "tcp_z.pos"} <= set(action)
 
 
-def state_target_to_rel_action(
-    action: dict[str, float], tcp_position: np.ndarray, pos_step_m: float
-) -> np.ndarray:
+def state_target_to_rel_action(action: dict[str, float], tcp_position: np.ndarray, pos_step_m: float) -> np.ndarray:
     """Turn a state-keyed target into the relative action that moves the TCP toward its position.
 
     Only the position is followed (orientation is held): LeRobot interpolates each key linearly, and a

@@ -73,8 +73,11 @@ class CameraRig:
         self._scenes: dict[str, mujoco.MjvScene] = {}
         for name in sizes:
             scene = mujoco.MjvScene(model, maxgeom=10000)
-            for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION,
-                         mujoco.mjtRndFlag.mjRND_SKYBOX):
+            for flag in (
+                mujoco.mjtRndFlag.mjRND_SHADOW,
+                mujoco.mjtRndFlag.mjRND_REFLECTION,
+                mujoco.mjtRndFlag.mjRND_SKYBOX,
+            ):
                 scene.flags[flag] = not fast
             self._scenes[name] = scene
         self._buffer_rect = mujoco.MjrRect(0, 0, self._width, self._height)
@@ -86,15 +89,16 @@ class CameraRig:
         self._gl.make_current()
         for name, scene in self._scenes.items():
             self._camera.fixedcamid = self._camera_ids[name]
-            mujoco.mjv_updateScene(self._model, data, self._option, None, self._camera,
-                                   mujoco.mjtCatBit.mjCAT_ALL.value, scene)
+            mujoco.mjv_updateScene(
+                self._model, data, self._option, None, self._camera, mujoco.mjtCatBit.mjCAT_ALL.value, scene
+            )
             mujoco.mjr_render(self._rects[name], scene, self._context)
         mujoco.mjr_readPixels(self._pixels, None, self._buffer_rect, self._context)
         image = self._pixels[::-1]  # read bottom row first
         images = {}
         for name, rect in self._rects.items():
             top = self._height - rect.height
-            images[name] = np.ascontiguousarray(image[top:, rect.left: rect.left + rect.width])
+            images[name] = np.ascontiguousarray(image[top:, rect.left : rect.left + rect.width])
         return images
 
     def close(self) -> None:

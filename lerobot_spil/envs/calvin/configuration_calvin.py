@@ -159,7 +159,9 @@ class CalvinEnvConfig(EnvConfig):
                 "(use --env.type=calvin --env.scene=... for another scene)"
             )
         if self.fps != FPS:
-            raise EnvOptionError(f"--env.fps: CALVIN runs at {FPS} Hz ({SUBSTEPS} physics substeps per step); got {self.fps}")
+            raise EnvOptionError(
+                f"--env.fps: CALVIN runs at {FPS} Hz ({SUBSTEPS} physics substeps per step); got {self.fps}"
+            )
         for name in ("subtask_steps", "num_chains", "static_size", "gripper_size", "render_scale"):
             if getattr(self, name) < 1:
                 raise EnvOptionError(f"--env.{name} must be >= 1, got {getattr(self, name)}")

@@ -26,10 +26,25 @@ import numpy as np
 # calvin_env conf/robot/panda.yaml (panda_longer_finger): initial arm joints, identical in all scenes.
 INITIAL_JOINTS = np.array([-1.21779206, 1.03987646, 2.11978261, -2.34205014, -0.87015947, 1.64119353, 0.55344866])
 # CALVIN's evaluation start robot_obs (calvin_agent/evaluation/utils.py), measured after reset's one physics step.
-EVAL_START_ROBOT_OBS = np.array([
-    0.02586889, -0.2313129, 0.5712808, 3.09045411, -0.02908596, 1.50013585, 0.07999963,
-    -1.21779124, 1.03987629, 2.11978254, -2.34205014, -0.87015899, 1.64119093, 0.55344928, 1.0,
-])
+EVAL_START_ROBOT_OBS = np.array(
+    [
+        0.02586889,
+        -0.2313129,
+        0.5712808,
+        3.09045411,
+        -0.02908596,
+        1.50013585,
+        0.07999963,
+        -1.21779124,
+        1.03987629,
+        2.11978254,
+        -2.34205014,
+        -0.87015899,
+        1.64119093,
+        0.55344928,
+        1.0,
+    ]
+)
 # CALVIN's relative action interface: |a| = 1 moves the target this far per step (calvin_env robot.py
 # max_rel_pos / max_rel_orn); the gripper entry is +1 to open and -1 to close.
 MAX_REL_POS = 0.02  # m
@@ -88,10 +103,20 @@ class ControlConfig:
     ik_null_space_gain: float = 0.05
 
     def __post_init__(self) -> None:
-        for name in ("max_rel_pos", "max_rel_orn", "max_joint_velocity", "max_joint_force", "max_wrist_force",
-                     "gripper_open_width",
-                     "gripper_open_force", "gripper_close_force", "gripper_max_velocity", "ik_tolerance", "ik_damping",
-                     "ik_max_step"):
+        for name in (
+            "max_rel_pos",
+            "max_rel_orn",
+            "max_joint_velocity",
+            "max_joint_force",
+            "max_wrist_force",
+            "gripper_open_width",
+            "gripper_open_force",
+            "gripper_close_force",
+            "gripper_max_velocity",
+            "ik_tolerance",
+            "ik_damping",
+            "ik_max_step",
+        ):
             if not getattr(self, name) > 0:
                 raise ValueError(f"ControlConfig.{name} must be > 0, got {getattr(self, name)!r}")
         for name in ("position_gain", "gripper_position_gain"):
@@ -105,11 +130,13 @@ def euler_to_mat(euler: np.ndarray) -> np.ndarray:
     """Rotation matrix of extrinsic xyz Euler angles: R = Rz(ez) Ry(ey) Rx(ex)."""
     cx, cy, cz = np.cos(euler)
     sx, sy, sz = np.sin(euler)
-    return np.array([
-        [cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx],
-        [sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx],
-        [-sy, cy * sx, cy * cx],
-    ])
+    return np.array(
+        [
+            [cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx],
+            [sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx],
+            [-sy, cy * sx, cy * cx],
+        ]
+    )
 
 
 def mat_to_euler(mat: np.ndarray) -> np.ndarray:
@@ -149,8 +176,9 @@ class TcpIK:
     calculateInverseKinematics with rest poses, it starts from the current joints and iterates a few times.
     """
 
-    def __init__(self, model: mujoco.MjModel, site_id: int, joint_ids: list[int], rest: np.ndarray,
-                 config: ControlConfig) -> None:
+    def __init__(
+        self, model: mujoco.MjModel, site_id: int, joint_ids: list[int], rest: np.ndarray, config: ControlConfig
+    ) -> None:
         self.model = model
         self.data = mujoco.MjData(model)
         self.site_id = site_id

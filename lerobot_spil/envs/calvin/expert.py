@@ -303,7 +303,9 @@ class ScriptedExpert:
         from that first ``next()``, with nothing done.
         """
         check_task_names([task])
-        self._speed = float(self.rng.uniform(*self.config.speed_range)) if self.config.speed_range else self.config.speed
+        self._speed = (
+            float(self.rng.uniform(*self.config.speed_range)) if self.config.speed_range else self.config.speed
+        )
         self._noise = np.zeros(6)
         yield from self._task_plan(task)
 
@@ -398,8 +400,9 @@ class ScriptedExpert:
             staging = above + np.array([0.0, -SHELF_STAGING_DY, 0.0])
             yield from self.move(self._via(staging), gripper=GRIPPER_OPEN, tol=0.03)
             yield from self.move(staging, yaw=yaw, gripper=GRIPPER_OPEN, tol=0.01)
-            yield from self.move(above, yaw=yaw, gripper=GRIPPER_OPEN, speed=min(self._speed, SHELF_APPROACH_SPEED),
-                                 tol=0.01)
+            yield from self.move(
+                above, yaw=yaw, gripper=GRIPPER_OPEN, speed=min(self._speed, SHELF_APPROACH_SPEED), tol=0.01
+            )
         else:
             yield from self.move(self._via(above), gripper=GRIPPER_OPEN, tol=0.03)
             yield from self.move(above, yaw=yaw, gripper=GRIPPER_OPEN, tol=0.01)
@@ -410,8 +413,9 @@ class ScriptedExpert:
         yield from self.set_gripper(GRIPPER_CLOSE, steps=15)
 
     @staticmethod
-    def _pad_clear_y(grasp: np.ndarray, centre: np.ndarray, close_dir: np.ndarray, half: np.ndarray,
-                     y_lo: float, y_hi: float) -> float:
+    def _pad_clear_y(
+        grasp: np.ndarray, centre: np.ndarray, close_dir: np.ndarray, half: np.ndarray, y_lo: float, y_hi: float
+    ) -> float:
         """TCP y (within [y_lo, y_hi]) nearest ``grasp[1]`` whose offset from the block ``centre`` along the
         closing direction leaves the open fingers ``GRASP_PAD_CLEARANCE`` clear of the block's faces."""
         limit = OPEN_FINGER_INNER - half[0] - GRASP_PAD_CLEARANCE
@@ -427,8 +431,9 @@ class ScriptedExpert:
         pos, eul = self.tcp()
         y_safe = self.geometry.under_roof_y(eul[2])
         if pos[1] > y_safe and pos[2] < self.geometry.roof_bottom_z() - HAND_ABOVE_TCP_TOP:
-            yield from self.move([pos[0], y_safe - 0.005, pos[2] + 0.005], speed=0.4, tol=0.006, max_steps=30,
-                                 free=False)
+            yield from self.move(
+                [pos[0], y_safe - 0.005, pos[2] + 0.005], speed=0.4, tol=0.006, max_steps=30, free=False
+            )
 
     def _via(self, goal: np.ndarray) -> np.ndarray:
         """A via point on the way to ``goal``: above the midpoint, shifted by the path variation."""
@@ -444,8 +449,13 @@ class ScriptedExpert:
         yield from self._grasp(block)
         yield from self._out_of_cabinet()
         pos, _ = self.tcp()
-        yield from self.move(pos + np.array([0.0, 0.0, 0.10]) + self._jitter(0.5) * np.array([1, 1, 0]),
-                             gripper=GRIPPER_CLOSE, speed=min(self._speed, 0.6), tol=0.01, max_steps=40)
+        yield from self.move(
+            pos + np.array([0.0, 0.0, 0.10]) + self._jitter(0.5) * np.array([1, 1, 0]),
+            gripper=GRIPPER_CLOSE,
+            speed=min(self._speed, 0.6),
+            tol=0.01,
+            max_steps=40,
+        )
         yield from self.wait(4)
 
     def _rotate(self, block: str, sign: int) -> Iterator[np.ndarray]:
@@ -461,8 +471,9 @@ class ScriptedExpert:
         p0, _ = self.tcp()
         yield from self.move(p0 + np.array([0.0, 0.0, ROTATE_LIFT]), speed=0.3, tol=0.002, max_steps=20, free=False)
         yield from self.turn(turn, gripper=GRIPPER_CLOSE, max_speed=0.3, ramp=15)
-        yield from self.move(pos + np.array([0.0, 0.0, 0.004]), gripper=GRIPPER_CLOSE, speed=0.4, tol=0.004,
-                             max_steps=30, free=False)
+        yield from self.move(
+            pos + np.array([0.0, 0.0, 0.004]), gripper=GRIPPER_CLOSE, speed=0.4, tol=0.004, max_steps=30, free=False
+        )
         yield from self.set_gripper(GRIPPER_OPEN, steps=12)
         yield from self.retreat(0.08, gripper=GRIPPER_OPEN)
 
@@ -491,13 +502,29 @@ class ScriptedExpert:
         yield from self.move(above, gripper=GRIPPER_CLOSE, tol=0.01)
         if shelf:
             _, eul = self.tcp()
-            yield from self.turn(float(wrap_angle(g.clamp_yaw(block_grasp_yaw(g.neutral_yaw, eul[2])) - eul[2])),
-                                 gripper=GRIPPER_CLOSE, max_speed=0.3, ramp=10)
+            yield from self.turn(
+                float(wrap_angle(g.clamp_yaw(block_grasp_yaw(g.neutral_yaw, eul[2])) - eul[2])),
+                gripper=GRIPPER_CLOSE,
+                max_speed=0.3,
+                ramp=10,
+            )
             offset = self._tcp_offset(block)
-            yield from self.move(spot + offset + np.array([0.0, 0.0, above[2] - spot[2] - offset[2]]),
-                                 gripper=GRIPPER_CLOSE, speed=0.4, tol=0.006, max_steps=30, free=False)
-        yield from self.move(spot + offset + np.array([0.0, 0.0, 0.008]), gripper=GRIPPER_CLOSE, speed=0.4,
-                             tol=0.005, max_steps=60, free=False)
+            yield from self.move(
+                spot + offset + np.array([0.0, 0.0, above[2] - spot[2] - offset[2]]),
+                gripper=GRIPPER_CLOSE,
+                speed=0.4,
+                tol=0.006,
+                max_steps=30,
+                free=False,
+            )
+        yield from self.move(
+            spot + offset + np.array([0.0, 0.0, 0.008]),
+            gripper=GRIPPER_CLOSE,
+            speed=0.4,
+            tol=0.005,
+            max_steps=60,
+            free=False,
+        )
         yield from self.set_gripper(GRIPPER_OPEN, steps=12)
         if shelf:
             yield from self._out_of_cabinet()
@@ -717,7 +744,8 @@ class ScriptedExpert:
             away = np.array([0.0, -0.035, 0.0]) if sign > 0 else np.array([0.0, 0.0, 0.03])
             yield from self.move(pos + away, speed=0.4, tol=0.008, max_steps=20, free=False)
             self._pitch = 0.0
-            yield from self.move(pos + away + np.array([0.0, -0.03, 0.05]), speed=0.6, tol=0.01, max_steps=25,
-                                 free=False)
+            yield from self.move(
+                pos + away + np.array([0.0, -0.03, 0.05]), speed=0.6, tol=0.01, max_steps=25, free=False
+            )
         finally:
             self._pitch = 0.0

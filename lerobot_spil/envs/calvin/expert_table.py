@@ -79,8 +79,9 @@ def _prepare_once(sim, task: str, rng: np.random.Generator, expert_config: Exper
         states = [s for s in states if [s[f"{c}_block"] for c in ("red", "blue", "pink")].count("table") == 2]
     if task == "place_in_slider":  # the shelf part the door leaves open (left when it is right) must be empty
         open_side = {"right": "slider_left", "left": "slider_right"}
-        states = [s for s in states if not any(
-            s[f"{c}_block"] == open_side[s["slider"]] for c in ("red", "blue", "pink"))]
+        states = [
+            s for s in states if not any(s[f"{c}_block"] == open_side[s["slider"]] for c in ("red", "blue", "pink"))
+        ]
     if not states:
         raise TaskNotFeasible(f"no CALVIN initial state fits task {task!r}")
     state = states[int(rng.integers(len(states)))]
@@ -91,7 +92,7 @@ def _prepare_once(sim, task: str, rng: np.random.Generator, expert_config: Exper
         on_table = [b for b in sim.block_names if state[b.replace("block_", "") + "_block"] == "table"]
         top, bottom = rng.permutation(on_table)[:2]
         i, j = sim.block_names.index(top), sim.block_names.index(bottom)
-        scene_obs[6 + 6 * i: 9 + 6 * i] = scene_obs[6 + 6 * j: 9 + 6 * j] + np.array([0.0, 0.0, 0.04 + 0.001])
+        scene_obs[6 + 6 * i : 9 + 6 * i] = scene_obs[6 + 6 * j : 9 + 6 * j] + np.array([0.0, 0.0, 0.04 + 0.001])
     sim.reset(robot_obs, scene_obs)
     _settle(sim, 15 if needs.get("stack") else SETTLE_STEPS)
     if needs.get("hold"):
@@ -111,11 +112,17 @@ def _put_block_in_drawer(sim, scene_obs: np.ndarray, block: str, rng: np.random.
     if spot is None:
         raise TaskNotFeasible(f"no room for {block} in the drawer")
     i = sim.block_names.index(block)
-    scene_obs[6 + 6 * i: 9 + 6 * i] = spot + np.array([0.0, 0.0, 0.001])
+    scene_obs[6 + 6 * i : 9 + 6 * i] = spot + np.array([0.0, 0.0, 0.001])
 
 
-def run_episode(sim, task: str, seed: int, expert_config: ExpertConfig | None = None,
-                oracle: TaskOracle | None = None, max_steps: int = EPISODE_STEPS) -> bool:
+def run_episode(
+    sim,
+    task: str,
+    seed: int,
+    expert_config: ExpertConfig | None = None,
+    oracle: TaskOracle | None = None,
+    max_steps: int = EPISODE_STEPS,
+) -> bool:
     """One seeded episode: prepare a start state for ``task``, let the expert try; True on oracle success."""
     rng = np.random.default_rng(seed)
     prepare_episode(sim, task, rng, expert_config)
@@ -125,11 +132,14 @@ def run_episode(sim, task: str, seed: int, expert_config: ExpertConfig | None = 
 
 def episode_seed(seed: int, scene: str, task: str, episode: int) -> int:
     """The seed of one table episode: independent streams per (seed, scene, task, episode)."""
-    return int(np.random.SeedSequence([seed, SCENES.index(scene), TASK_NAMES.index(task), episode]).generate_state(1)[0])
+    return int(
+        np.random.SeedSequence([seed, SCENES.index(scene), TASK_NAMES.index(task), episode]).generate_state(1)[0]
+    )
 
 
-def _scene_cells(scene: str, tasks: Sequence[str], episodes: int, seed: int, expert_config: ExpertConfig | None,
-                 queue=None) -> dict[str, float]:
+def _scene_cells(
+    scene: str, tasks: Sequence[str], episodes: int, seed: int, expert_config: ExpertConfig | None, queue=None
+) -> dict[str, float]:
     """Success rate of every task in one scene (a worker's share of the table)."""
     from lerobot_spil.envs.calvin.sim import CalvinSim
 
@@ -146,9 +156,15 @@ def _scene_cells(scene: str, tasks: Sequence[str], episodes: int, seed: int, exp
     return rates
 
 
-def success_table(tasks: Sequence[str], scenes: Sequence[str], episodes: int, seed: int = 0,
-                  expert_config: ExpertConfig | None = None, progress: bool = True,
-                  workers: int = 1) -> dict[str, dict[str, float]]:
+def success_table(
+    tasks: Sequence[str],
+    scenes: Sequence[str],
+    episodes: int,
+    seed: int = 0,
+    expert_config: ExpertConfig | None = None,
+    progress: bool = True,
+    workers: int = 1,
+) -> dict[str, dict[str, float]]:
     """``{task: {scene: success rate}}`` over ``episodes`` seeded episodes per cell.
 
     ``workers`` > 1 runs scenes in parallel processes; results do not depend on it (every episode is seeded
@@ -188,8 +204,7 @@ class _BarQueue:
 
 def format_table(table: dict[str, dict[str, float]], scenes: Sequence[str], episodes: int) -> str:
     """Markdown table: one row per task, one column per scene, success in %, and a mean row."""
-    lines = [f"| task ({episodes} episodes per cell) | " + " | ".join(scenes) + " |",
-             "|---|" + "---:|" * len(scenes)]
+    lines = [f"| task ({episodes} episodes per cell) | " + " | ".join(scenes) + " |", "|---|" + "---:|" * len(scenes)]
     for task, row in table.items():
         lines.append(f"| {task} | " + " | ".join(f"{100 * row[s]:.0f}" for s in scenes) + " |")
     means = [np.mean([row[s] for row in table.values()]) for s in scenes]

@@ -223,7 +223,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="lerobot-spil-report", description=__doc__.split("\n\n")[0])
     parser.add_argument("eval_dirs", nargs="*", help="lerobot-eval output dir(s) (or their eval_info.json)")
     parser.add_argument(
-        "--row", action="append", default=[], metavar="METHOD=DIR[,DIR...]",
+        "--row",
+        action="append",
+        default=[],
+        metavar="METHOD=DIR[,DIR...]",
         help="one Table I row per method over its eval dirs (repeatable); replaces the positional dirs",
     )
     parser.add_argument("--method", default="policy", help="row label (default: policy)")

@@ -147,7 +147,11 @@ class SceneGeometry:
     def switch_knob_frame(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Knob box: centre, half sizes (local), rotation (local → world)."""
         g = self.model.geom("switch").id
-        return self.data.geom_xpos[g].copy(), self.model.geom_size[g].copy(), self.data.geom_xmat[g].reshape(3, 3).copy()
+        return (
+            self.data.geom_xpos[g].copy(),
+            self.model.geom_size[g].copy(),
+            self.data.geom_xmat[g].reshape(3, 3).copy(),
+        )
 
     # ── blocks ───────────────────────────────────────────────────────────────────────────────
 
@@ -169,8 +173,11 @@ class SceneGeometry:
         vertical = int(np.argmax(np.abs(rot[2, :])))  # local axis closest to world z
         horizontal = [i for i in range(3) if i != vertical]
         narrow = min(horizontal, key=lambda i: half[i])
-        other = max(horizontal, key=lambda i: half[i]) if half[horizontal[0]] != half[horizontal[1]] else [
-            i for i in horizontal if i != narrow][0]
+        other = (
+            max(horizontal, key=lambda i: half[i])
+            if half[horizontal[0]] != half[horizontal[1]]
+            else [i for i in horizontal if i != narrow][0]
+        )
         d = rot[:, narrow].copy()
         d[2] = 0.0
         d /= max(np.linalg.norm(d), 1e-9)

@@ -223,8 +223,9 @@ def _f(*values: float) -> str:
     return " ".join(f"{v:.6g}" for v in values)
 
 
-def _box(name: str, lo: tuple[float, float, float], hi: tuple[float, float, float], cls: str = "desk",
-         extra: str = "") -> str:
+def _box(
+    name: str, lo: tuple[float, float, float], hi: tuple[float, float, float], cls: str = "desk", extra: str = ""
+) -> str:
     """An axis-aligned box geom spanning lo..hi (in its body's frame)."""
     centre = [(a + b) / 2 for a, b in zip(lo, hi, strict=True)]
     half = [(b - a) / 2 for a, b in zip(lo, hi, strict=True)]
@@ -239,8 +240,12 @@ def _slope_frame_quat() -> str:
 
 def _cabinet_prism_vertices(x0: float, x1: float) -> str:
     """Vertices of one solid cabinet section: a prism over the sloped (y, z) profile, from x0 to x1."""
-    profile = [(CABINET_FRONT_Y, TABLE_TOP_Z), (TABLE_HALF_Y, TABLE_TOP_Z), (TABLE_HALF_Y, CABINET_TOP_Z),
-               (CABINET_FRONT_Y + (CABINET_TOP_Z - TABLE_TOP_Z) / math.tan(SLOPE_ANGLE), CABINET_TOP_Z)]
+    profile = [
+        (CABINET_FRONT_Y, TABLE_TOP_Z),
+        (TABLE_HALF_Y, TABLE_TOP_Z),
+        (TABLE_HALF_Y, CABINET_TOP_Z),
+        (CABINET_FRONT_Y + (CABINET_TOP_Z - TABLE_TOP_Z) / math.tan(SLOPE_ANGLE), CABINET_TOP_Z),
+    ]
     return " ".join(_f(x, y, z) for x in (x0, x1) for y, z in profile)
 
 
@@ -286,8 +291,12 @@ def build_scene_xml(params: SceneParams) -> str:
         f'<geom name="button_pedestal" class="desk" type="cylinder" size="0.04 0.01" '
         f'pos="{_f(p.button_xy[0], p.button_xy[1], top + 0.01)}" material="handle"/>',
         # LED bar 0.16 × 0.04 × 0.016 and light bulb (r 0.028) on the cabinet roof; colours set by the sim
-        _box("led", (p.led_x - 0.08, 0.14, CABINET_TOP_Z), (p.led_x + 0.08, 0.18, CABINET_TOP_Z + 0.016),
-             extra='material="light_off"'),
+        _box(
+            "led",
+            (p.led_x - 0.08, 0.14, CABINET_TOP_Z),
+            (p.led_x + 0.08, 0.18, CABINET_TOP_Z + 0.016),
+            extra='material="light_off"',
+        ),
         f'<geom name="lightbulb_base" class="desk" type="cylinder" size="0.018 0.006" '
         f'pos="{_f(p.bulb_xy[0], p.bulb_xy[1], CABINET_TOP_Z + 0.006)}" material="handle"/>',
         f'<geom name="lightbulb" class="desk" type="sphere" size="0.028" '
@@ -326,10 +335,13 @@ def build_scene_xml(params: SceneParams) -> str:
 
     sx_y, sx_z = p.switch_origin_yz
     sl_y, sl_z = p.slider_origin_yz
-    body_excludes = "".join(
-        f'<exclude body1="base_link" body2="{part}"/>'
-        for part in ("drawer_link", "slide_link", "button_link", "switch_link")
-    ) + '<exclude body1="plank_link" body2="slide_link"/>'
+    body_excludes = (
+        "".join(
+            f'<exclude body1="base_link" body2="{part}"/>'
+            for part in ("drawer_link", "slide_link", "button_link", "switch_link")
+        )
+        + '<exclude body1="plank_link" body2="slide_link"/>'
+    )
     nl = "\n      "
     return f"""<mujoco model="calvin_scene_{p.name}">
   <include file="{COMMON_XML}"/>

@@ -81,9 +81,15 @@ class CalvinSim:
         control: calvin_env's control constants (ControlConfig defaults).
     """
 
-    def __init__(self, scene: str = "D", static_size: int | tuple[int, int] = 200,
-                 gripper_size: int | tuple[int, int] = 84, render: bool = True, fast_render: bool = True,
-                 control: ControlConfig | None = None) -> None:
+    def __init__(
+        self,
+        scene: str = "D",
+        static_size: int | tuple[int, int] = 200,
+        gripper_size: int | tuple[int, int] = 84,
+        render: bool = True,
+        fast_render: bool = True,
+        control: ControlConfig | None = None,
+    ) -> None:
         self.scene = scene
         self.scene_params: SceneParams = get_scene_params(scene)
         self.control = control if control is not None else ControlConfig()
@@ -162,15 +168,16 @@ class CalvinSim:
         initial joints, gripper open) in place, zero all velocities and reset the target pose to the TCP."""
         robot_obs = None if robot_obs is None else self._check_vector(robot_obs, ROBOT_OBS_DIM, "robot_obs")
         scene_obs = self._check_vector(
-            self.scene_params.default_scene_obs if scene_obs is None else scene_obs, SCENE_OBS_DIM, "scene_obs")
+            self.scene_params.default_scene_obs if scene_obs is None else scene_obs, SCENE_OBS_DIM, "scene_obs"
+        )
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         # scene: joints, then blocks
         d.qpos[self._part_qpos] = scene_obs[:4]
         for i, adr in enumerate(self._block_qpos):
-            pose = scene_obs[6 + 6 * i: 12 + 6 * i]
-            d.qpos[adr: adr + 3] = pose[:3]
-            d.qpos[adr + 3: adr + 7] = euler_to_quat(pose[3:])
+            pose = scene_obs[6 + 6 * i : 12 + 6 * i]
+            d.qpos[adr : adr + 3] = pose[:3]
+            d.qpos[adr + 3 : adr + 7] = euler_to_quat(pose[3:])
         self._lights = _LightLogic(
             led=int(round(scene_obs[5])),
             lightbulb=int(scene_obs[3] > self._switch_mid),  # level-triggered: recomputed from the switch
@@ -235,8 +242,9 @@ class CalvinSim:
         force = c.gripper_open_force if opening else c.gripper_close_force
         m.actuator_forcerange[self._finger_act] = (-force, force)
         for _ in range(SUBSTEPS):
-            d.ctrl[self._motor_act] = motor_velocity(self._motor_target, d.qpos[self._motor_qpos], self._motor_gain,
-                                                     PHYSICS_DT)
+            d.ctrl[self._motor_act] = motor_velocity(
+                self._motor_target, d.qpos[self._motor_qpos], self._motor_gain, PHYSICS_DT
+            )
             mujoco.mj_step(m, d)
         # Poses (bodies, sites, cameras) of the state reached. Contacts stay those of the last substep's collision
         # detection, as PyBullet's getContactPoints after stepSimulation; a full mj_forward would cost ~10 % more.
@@ -270,13 +278,15 @@ class CalvinSim:
 
     def robot_obs(self) -> np.ndarray:
         d = self.data
-        return np.concatenate([
-            d.site_xpos[self._tcp_site],
-            mat_to_euler(d.site_xmat[self._tcp_site].reshape(3, 3)),
-            [self.gripper_width()],
-            d.qpos[self._arm_qpos],
-            [self._gripper_action],
-        ])
+        return np.concatenate(
+            [
+                d.site_xpos[self._tcp_site],
+                mat_to_euler(d.site_xmat[self._tcp_site].reshape(3, 3)),
+                [self.gripper_width()],
+                d.qpos[self._arm_qpos],
+                [self._gripper_action],
+            ]
+        )
 
     def scene_obs(self) -> np.ndarray:
         d = self.data
@@ -285,8 +295,8 @@ class CalvinSim:
         obs[4] = self._lights.lightbulb
         obs[5] = self._lights.led
         for i, adr in enumerate(self._block_qpos):
-            obs[6 + 6 * i: 9 + 6 * i] = d.qpos[adr: adr + 3]
-            obs[9 + 6 * i: 12 + 6 * i] = quat_to_euler(d.qpos[adr + 3: adr + 7])
+            obs[6 + 6 * i : 9 + 6 * i] = d.qpos[adr : adr + 3]
+            obs[9 + 6 * i : 12 + 6 * i] = quat_to_euler(d.qpos[adr + 3 : adr + 7])
         return obs
 
     def contacts(self) -> dict[str, set[tuple[str, str]]]:
@@ -310,16 +320,17 @@ class CalvinSim:
         pos, quat = self.tcp_pose()
         joints = d.qpos[self._part_qpos]
         movable = {}
-        for name, body, adr, dof in zip(self.block_names, self._block_body, self._block_qpos, self._block_dof,
-                                        strict=True):
-            q = d.qpos[adr + 3: adr + 7]
+        for name, body, adr, dof in zip(
+            self.block_names, self._block_body, self._block_qpos, self._block_dof, strict=True
+        ):
+            q = d.qpos[adr + 3 : adr + 7]
             rot = d.xmat[body].reshape(3, 3)
             movable[name] = {
-                "current_pos": d.qpos[adr: adr + 3].copy(),
+                "current_pos": d.qpos[adr : adr + 3].copy(),
                 "current_orn": np.array([q[1], q[2], q[3], q[0]]),
                 "contacts": contacts[name],
-                "current_lin_vel": d.qvel[dof: dof + 3].copy(),
-                "current_ang_vel": rot @ d.qvel[dof + 3: dof + 6],  # free joint: local angular velocity -> world
+                "current_lin_vel": d.qvel[dof : dof + 3].copy(),
+                "current_ang_vel": rot @ d.qvel[dof + 3 : dof + 6],  # free joint: local angular velocity -> world
             }
         return {
             "robot_info": {
@@ -329,12 +340,16 @@ class CalvinSim:
                 "contacts": contacts["robot"],
             },
             "scene_info": {
-                "doors": {DOOR_JOINTS[0]: {"current_state": float(joints[0])},
-                          DOOR_JOINTS[1]: {"current_state": float(joints[1])}},
+                "doors": {
+                    DOOR_JOINTS[0]: {"current_state": float(joints[0])},
+                    DOOR_JOINTS[1]: {"current_state": float(joints[1])},
+                },
                 "buttons": {BUTTON_JOINT: {"joint_state": float(joints[2])}},
                 "switches": {SWITCH_JOINT: {"joint_state": float(joints[3])}},
-                "lights": {"lightbulb": {"logical_state": int(self._lights.lightbulb)},
-                           "led": {"logical_state": int(self._lights.led)}},
+                "lights": {
+                    "lightbulb": {"logical_state": int(self._lights.lightbulb)},
+                    "led": {"logical_state": int(self._lights.led)},
+                },
                 "movable_objects": movable,
             },
         }
@@ -350,10 +365,13 @@ class CalvinSim:
         """Full snapshot: MuJoCo integration state (time, qpos, qvel, warm start, ctrl, ...) + controller + lights."""
         physics = np.empty(self._state_size)
         mujoco.mj_getState(self.model, self.data, physics, mujoco.mjtState.mjSTATE_INTEGRATION)
-        extra = np.concatenate([
-            self._target_pos, self._target_euler,
-            [self._gripper_action, self._lights.led, self._lights.lightbulb, float(self._lights.button_pressed)],
-        ])
+        extra = np.concatenate(
+            [
+                self._target_pos,
+                self._target_euler,
+                [self._gripper_action, self._lights.led, self._lights.lightbulb, float(self._lights.button_pressed)],
+            ]
+        )
         return np.concatenate([physics, extra])
 
     def set_state(self, state: np.ndarray) -> None:
@@ -362,7 +380,7 @@ class CalvinSim:
         expected = self._state_size + _EXTRA_STATE
         if state.shape != (expected,):
             raise ValueError(f"state has shape {state.shape}, expected ({expected},) for scene {self.scene}")
-        physics, extra = state[: self._state_size], state[self._state_size:]
+        physics, extra = state[: self._state_size], state[self._state_size :]
         mujoco.mj_setState(self.model, self.data, physics, mujoco.mjtState.mjSTATE_INTEGRATION)
         self._target_pos, self._target_euler = extra[:3].copy(), extra[3:6].copy()
         self._gripper_action = float(extra[6])

@@ -11,8 +11,9 @@ Networks (HULC's names in brackets):
 
 Loss (``Hulc.training_step``): L = mean over the play and language windows' groups of (NLL_logistic +
 α_gripper·CE_gripper + β·KL_plan), + β_clip·L_clip, the actions in the gripper frame of each step
-(``gripper_control``), short windows padded as the original pads them (``window_padding``). Inference (``Hulc.step``): a plan from plan proposal
-every ``replan_every`` steps (the decoder's hidden state cleared), one sampled action per step.
+(``gripper_control``), short windows padded as the original pads them (``window_padding``).
+Inference (``Hulc.step``): a plan from plan proposal every ``replan_every`` steps (the decoder's hidden state
+cleared), one sampled action per step.
 
 ``HULC`` (the network) computes: ``compute_loss`` gives the loss terms that :func:`hulc_objective` weighs,
 ``next_action`` is the inference step. ``HULCPolicy`` is the LeRobot wrapper: ``select_action`` gives one
@@ -171,10 +172,14 @@ class HULC(HULCEncoder):
         clip_loss, clip_windows = rec_logits.new_zeros((), dtype=torch.float32), 0
         if lang_goal is not None:
             for_clip = self.clip_windows(batch, is_lang, b, t)
-            clip_loss, clip_windows = self.vision_language(seq_feat[is_lang][for_clip], lang_goal[for_clip]), int(for_clip.sum())
+            clip_loss, clip_windows = (
+                self.vision_language(seq_feat[is_lang][for_clip], lang_goal[for_clip]),
+                int(for_clip.sum()),
+            )
         terms = {
             # + 0 · the parameters this batch did not use: DDP then sees every parameter on every rank.
-            "nll": sum(g[0] for g in groups) / len(groups) + self.unused_parameters(lang_goal is not None, bool(is_lang.all())),
+            "nll": sum(g[0] for g in groups) / len(groups)
+            + self.unused_parameters(lang_goal is not None, bool(is_lang.all())),
             "gripper_ce": sum(g[1] for g in groups) / len(groups),
             "plan_kl": sum(g[2] for g in groups) / len(groups),
             "clip": clip_loss,
@@ -212,7 +217,12 @@ class HULC(HULCEncoder):
 def hulc_objective(terms: dict[str, Tensor], config: HULCConfig) -> Tensor:
     """HULC's loss from :meth:`HULC.compute_loss`'s terms (``Hulc.training_step``)."""
     # L = NLL_logistic + α_gripper·CE_gripper + β·KL_plan + β_clip·L_clip
-    return terms["nll"] + config.gripper_alpha * terms["gripper_ce"] + config.kl_beta * terms["plan_kl"] + config.clip_beta * terms["clip"]
+    return (
+        terms["nll"]
+        + config.gripper_alpha * terms["gripper_ce"]
+        + config.kl_beta * terms["plan_kl"]
+        + config.clip_beta * terms["clip"]
+    )
 
 
 class HULCPolicy(HULCEncoderPolicy):
@@ -265,6 +275,8 @@ class HULCPolicy(HULCEncoderPolicy):
         """LeRobot's card plus the training data, HULC's settings and the CALVIN evaluation row."""
         from lerobot_spil.policies.spil.hub import hulc_card_section
 
-        card = super().generate_model_card(dataset_repo_id, model_type, license, tags, cfg=cfg, dataset_meta=dataset_meta)
+        card = super().generate_model_card(
+            dataset_repo_id, model_type, license, tags, cfg=cfg, dataset_meta=dataset_meta
+        )
         card.text = card.text + "\n" + hulc_card_section(self.config, dataset_repo_id, dataset_meta)
         return card

@@ -144,7 +144,9 @@ class SkillPriorConfig(PreTrainedConfig):
         if self.locator_class_weights is not None and (
             len(self.locator_class_weights) != 3 or any(w < 0 for w in self.locator_class_weights)
         ):
-            raise ValueError(f"`locator_class_weights` must be 3 numbers >= 0 or None, got {self.locator_class_weights}")
+            raise ValueError(
+                f"`locator_class_weights` must be 3 numbers >= 0 or None, got {self.locator_class_weights}"
+            )
         if not 1 <= self.min_skill_len <= self.skill_horizon:
             raise ValueError(
                 f"`min_skill_len` must be in [1, skill_horizon={self.skill_horizon}], got {self.min_skill_len}"
@@ -152,7 +154,9 @@ class SkillPriorConfig(PreTrainedConfig):
         if not 0.0 <= self.augment_prob <= 1.0:
             raise ValueError(f"`augment_prob` must be in [0, 1], got {self.augment_prob}")
         if self.n_obs_steps != 1:
-            raise ValueError(f"`n_obs_steps` must be 1 (the prior reads one robot_obs per window), got {self.n_obs_steps}")
+            raise ValueError(
+                f"`n_obs_steps` must be 1 (the prior reads one robot_obs per window), got {self.n_obs_steps}"
+            )
 
     def get_optimizer_preset(self) -> AdamConfig:
         return AdamConfig(

@@ -54,9 +54,7 @@ def to_skill_frame(
 def robot_obs_reference(batch: dict[str, Tensor], config: SkillPriorConfig) -> Tensor:
     """The raw robot_obs that converts each window: (B,1,D) for "first", (B,T,D) for "per_step"."""
     if OBS_STATE not in batch:
-        raise KeyError(
-            f"action_frame='tcp' needs '{OBS_STATE}' (raw robot_obs) in the batch; got keys {sorted(batch)}"
-        )
+        raise KeyError(f"action_frame='tcp' needs '{OBS_STATE}' (raw robot_obs) in the batch; got keys {sorted(batch)}")
     state = batch[OBS_STATE]
     if state.ndim == 2:
         state = state[:, None]

@@ -82,7 +82,9 @@ class SpaceToDepthConv2d(nn.Conv2d):
             return self._folded_cache[1]
         o, c, k, _ = self.weight.shape
         s = self.stride[0]
-        packed = self.weight.view(o, c, k // s, s, k // s, s).permute(0, 1, 3, 5, 2, 4).reshape(o, c * s * s, k // s, k // s)
+        packed = (
+            self.weight.view(o, c, k // s, s, k // s, s).permute(0, 1, 3, 5, 2, 4).reshape(o, c * s * s, k // s, k // s)
+        )
         folded = (packed.mul(2.0).contiguous(memory_format=torch.channels_last), self.bias - self.weight.sum((1, 2, 3)))
         self._folded_cache = (key, folded) if not torch.is_grad_enabled() else None
         return folded
@@ -197,7 +199,9 @@ class StaticImageEncoder(nn.Module):
         super().__init__()
         self.convs = _nature_convs()
         self.spatial_softmax = SpatialSoftmax()
-        self.head = nn.Sequential(nn.Linear(128, 512), nn.ReLU(), nn.Linear(512, out_features), nn.LayerNorm(out_features))
+        self.head = nn.Sequential(
+            nn.Linear(128, 512), nn.ReLU(), nn.Linear(512, out_features), nn.LayerNorm(out_features)
+        )
 
     def forward(self, packed_images: Tensor) -> Tensor:
         return self.head(self.spatial_softmax(self.convs(packed_images)))
@@ -211,7 +215,9 @@ class GripperImageEncoder(nn.Module):
         super().__init__()
         self.convs = _nature_convs()
         with torch.no_grad():
-            self.feature_shape = tuple(self.convs(gather_frames(torch.zeros(1, *image_shape), space_to_depth=FIRST_CONV_STRIDE)).shape[1:])
+            self.feature_shape = tuple(
+                self.convs(gather_frames(torch.zeros(1, *image_shape), space_to_depth=FIRST_CONV_STRIDE)).shape[1:]
+            )
         c, h, w = self.feature_shape
         self.head = nn.Sequential(
             nn.Flatten(), nn.Linear(c * h * w, 128), nn.ReLU(), nn.Linear(128, 512), nn.ReLU(),
@@ -243,7 +249,9 @@ class StateEncoder(nn.Module):
         super().__init__()
         self.register_buffer("mean", torch.zeros(len(self.NORMALISED)))
         self.register_buffer("std", torch.ones(len(self.NORMALISED)))
-        self.head = nn.Sequential(nn.Linear(len(self.NORMALISED) + 6, out_features), nn.LayerNorm(out_features))  # + sin, cos
+        self.head = nn.Sequential(
+            nn.Linear(len(self.NORMALISED) + 6, out_features), nn.LayerNorm(out_features)
+        )  # + sin, cos
 
     @torch.no_grad()
     def set_stats(self, mean: Tensor, std: Tensor) -> None:
@@ -258,7 +266,9 @@ class StateEncoder(nn.Module):
 
 
 # Columns of [robot_obs, scene_obs] that are Euler angles (TCP and block orientations), by their schema names.
-STATE_OBS_EULER = [i for i, name in enumerate(ROBOT_OBS_NAMES + SCENE_OBS_NAMES) if name.endswith(("_ex", "_ey", "_ez"))]
+STATE_OBS_EULER = [
+    i for i, name in enumerate(ROBOT_OBS_NAMES + SCENE_OBS_NAMES) if name.endswith(("_ex", "_ey", "_ez"))
+]
 # The other columns: positions (m), joint angles (rad), articulations, lights, gripper width and action.
 STATE_OBS_NORMALISED = [i for i in range(len(ROBOT_OBS_NAMES) + len(SCENE_OBS_NAMES)) if i not in STATE_OBS_EULER]
 # Floor of the per-column std: a column that never moves in the training data (a block nobody touched) would
@@ -281,7 +291,9 @@ class StateObsEncoder(nn.Module):
         self.register_buffer("mean", torch.zeros(len(STATE_OBS_NORMALISED)))
         self.register_buffer("std", torch.ones(len(STATE_OBS_NORMALISED)))
         in_features = len(STATE_OBS_NORMALISED) + 2 * len(STATE_OBS_EULER)  # + sin, cos
-        self.net = nn.Sequential(make_mlp(in_features, hidden_dim, hidden_layers, out_features), nn.LayerNorm(out_features))
+        self.net = nn.Sequential(
+            make_mlp(in_features, hidden_dim, hidden_layers, out_features), nn.LayerNorm(out_features)
+        )
 
     @torch.no_grad()
     def set_stats(self, mean: Tensor, std: Tensor) -> None:

@@ -32,10 +32,14 @@ def _evaluation_lines(config: HULCEncoderConfig) -> list[str]:
         lines += [
             "| 1 | 2 | 3 | 4 | 5 | Avg. Len. | chains |",
             "|---|---|---|---|---|---|---|",
-            "| " + " | ".join(f"{100 * r:.1f}%" for r in row.success_rates) + f" | {row.avg_len:.2f} | {row.n_chains} |",
+            "| "
+            + " | ".join(f"{100 * r:.1f}%" for r in row.success_rates)
+            + f" | {row.avg_len:.2f} | {row.n_chains} |",
         ]
     else:
-        lines.append("Not evaluated yet (set `--policy.eval_info_path=<lerobot-eval output>/eval_info.json` to add the row).")
+        lines.append(
+            "Not evaluated yet (set `--policy.eval_info_path=<lerobot-eval output>/eval_info.json` to add the row)."
+        )
     return lines
 
 
@@ -43,9 +47,15 @@ def spil_card_section(config: SPILConfig, dataset_repo_id: str | None, dataset_m
     """Markdown appended to the LeRobot model card of a SPIL policy."""
     lines = ["## SPIL (skill priors for language-conditioned imitation)", ""]
     lines += _data_lines(config, dataset_repo_id, dataset_meta)
-    lines += ["", "### Stage-1 skill prior (frozen skill generator f_θ and base skill locator f_κ, stored in these weights)"]
+    lines += [
+        "",
+        "### Stage-1 skill prior (frozen skill generator f_θ and base skill locator f_κ, stored in these weights)",
+    ]
     prior = config.skill_prior_config or {}
-    lines.append(f"- Source: `{config.skill_prior_path}`" + (f" @ `{config.skill_prior_revision}`" if config.skill_prior_revision else ""))
+    lines.append(
+        f"- Source: `{config.skill_prior_path}`"
+        + (f" @ `{config.skill_prior_revision}`" if config.skill_prior_revision else "")
+    )
     lines.append(
         f"- N_h = {prior.get('skill_horizon')}, N_z = {prior.get('latent_dim')}, "
         f"action frame `{prior.get('action_frame')}`."

@@ -61,7 +61,9 @@ def check_prior_compatible(config: SPILConfig, prior: SkillPriorConfig, where: s
     if prior.action_frame != config.action_frame:
         problems.append(f"action_frame is {prior.action_frame!r} but the spil policy uses {config.action_frame!r}")
     if config.skill_horizon is not None and prior.skill_horizon != config.skill_horizon:
-        problems.append(f"skill_horizon (N_h) is {prior.skill_horizon} but the spil policy asks for {config.skill_horizon}")
+        problems.append(
+            f"skill_horizon (N_h) is {prior.skill_horizon} but the spil policy asks for {config.skill_horizon}"
+        )
     if config.latent_dim is not None and prior.latent_dim != config.latent_dim:
         problems.append(f"latent_dim (N_z) is {prior.latent_dim} but the spil policy asks for {config.latent_dim}")
     if prior.action_dim != 7:
@@ -110,7 +112,9 @@ class SkillEmbeddingSelector(nn.Module):
     def __init__(self, config: SPILConfig, latent_dim: int):
         super().__init__()
         in_dim = config.perceptual_dim + config.latent_goal_dim + config.plan_categoricals * config.plan_classes
-        self.rnn = make_rnn(config.selector_rnn_type, in_dim, config.skill_selector_hidden_dim, config.skill_selector_layers)
+        self.rnn = make_rnn(
+            config.selector_rnn_type, in_dim, config.skill_selector_hidden_dim, config.skill_selector_layers
+        )
         self.gaussian = config.skill_regularizer == "kl"
         self.head = nn.Linear(config.skill_selector_hidden_dim, latent_dim * (2 if self.gaussian else 1))
 
@@ -332,7 +336,12 @@ class SPIL(HULCEncoder):
 
         def action_loss_and_kl(rows) -> tuple[Tensor, Tensor, Tensor]:
             pose, grip = masked_mean(pose_error[rows], frames[rows]), masked_mean(gripper_error[rows], frames[rows])
-            return pose, grip, cfg.pose_loss_weight * pose + cfg.gripper_loss_weight * grip, self.plan_kl(rec_logits, prop_logits, rows)
+            return (
+                pose,
+                grip,
+                cfg.pose_loss_weight * pose + cfg.gripper_loss_weight * grip,
+                self.plan_kl(rec_logits, prop_logits, rows),
+            )
 
         pose_loss, gripper_loss, action_loss, plan_kl = action_loss_and_kl(slice(None))
         # The groups of windows whose losses are averaged: "code", the original's (L_play + L_lang) / 2, each the
@@ -535,6 +544,8 @@ class SPILPolicy(HULCEncoderPolicy):
         """LeRobot's card plus what a SPIL user needs: training data, stage-1 source, CALVIN evaluation row."""
         from .hub import spil_card_section
 
-        card = super().generate_model_card(dataset_repo_id, model_type, license, tags, cfg=cfg, dataset_meta=dataset_meta)
+        card = super().generate_model_card(
+            dataset_repo_id, model_type, license, tags, cfg=cfg, dataset_meta=dataset_meta
+        )
         card.text = card.text + "\n" + spil_card_section(self.config, dataset_repo_id, dataset_meta)
         return card

@@ -25,7 +25,9 @@ def make_spil_pre_post_processors(
     uses the same pipeline.
     """
     s = make_default_policy_processor_steps(config, dataset_stats, normalizer_device=config.device)
-    language = LanguageEmbeddingStep(model_name_or_path=config.sentence_model, embedding_dim=config.language_embedding_dim)
+    language = LanguageEmbeddingStep(
+        model_name_or_path=config.sentence_model, embedding_dim=config.language_embedding_dim
+    )
     return make_policy_processor_pipelines(
         input_steps=[s.rename_observations, s.add_batch_dim, language, s.to_device, s.normalize],
         output_steps=[s.unnormalize, s.to_cpu],
