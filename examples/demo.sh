@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The whole SPIL pipeline on an embedded default — local data, the MuJoCo CALVIN env, no Hub — in about 15 min
+# The whole SPIL pipeline on an embedded default — local data, the MuJoCo CALVIN env, no Hub — in about 11 min
 # on a 2-core CPU: collect play in scene D -> stage 1 (skill prior) -> stage 2 (SPIL) -> lerobot-eval on
 # CALVIN's official LH-MTLC chains -> Table I row (and success per task).
 #
