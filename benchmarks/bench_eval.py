@@ -26,8 +26,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
@@ -61,40 +59,10 @@ def _env() -> dict:
 
 def make_stand_in(folder: Path) -> Path:
     """A tiny ACT (``lerobot-train``, 1 step) on 2 episodes of random state frames of the schema; its checkpoint."""
-    from lerobot_spil.datasets.schema import NO_INSTRUCTION, make_frame
-    from lerobot_spil.datasets.writer import SpilDatasetWriter
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from _stand_in import train_state_act_stand_in
 
-    root = folder / "data"
-    rng = np.random.default_rng(0)
-    with SpilDatasetWriter("local/bench_eval", root, cameras=False, handle_signals=False) as w:
-        for _ in range(2):
-            w.start_play_episode("random")
-            for _ in range(12):
-                w.add_frame(
-                    make_frame(
-                        None,
-                        None,
-                        rng.normal(size=15),
-                        rng.normal(size=24),
-                        rng.uniform(-1, 1, 7),
-                        rng.normal(size=7),
-                        NO_INSTRUCTION,
-                    )
-                )
-            w.end_episode()
-    out = folder / "train"
-    cmd = [
-        _exe("lerobot-train"), "--policy.type=act", "--policy.device=cpu", "--policy.push_to_hub=false",
-        "--dataset.repo_id=local/bench_eval", f"--dataset.root={root}", f"--output_dir={out}", "--steps=1",
-        "--batch_size=2", "--num_workers=0", "--save_freq=1", "--wandb.enable=false",
-        "--policy.pretrained_backbone_weights=null", "--policy.dim_model=16", "--policy.n_heads=1",
-        "--policy.dim_feedforward=16", "--policy.n_encoder_layers=1", "--policy.n_decoder_layers=1",
-        "--policy.chunk_size=10", "--policy.n_action_steps=10", "--policy.use_vae=false",
-    ]  # fmt: skip
-    proc = subprocess.run(cmd, env=_env(), capture_output=True, text=True)
-    if proc.returncode:
-        raise RuntimeError(f"lerobot-train failed:\n{proc.stderr[-3000:]}")
-    return out / "checkpoints" / "last" / "pretrained_model"
+    return train_state_act_stand_in(folder, "local/bench_eval", chunk_size=10)
 
 
 def stand_in_cost_ms(checkpoint: Path, obs_type: str, steps: int = 200) -> float:

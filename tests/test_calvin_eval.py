@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from _stand_in import train_state_act_stand_in
 from _synthetic import make_synthetic_play_dataset
 
 STATIC, GRIPPER = 64, 32  # small cameras keep ACT and the renderer cheap; the env renders at the same sizes
@@ -89,39 +90,7 @@ def test_lerobot_eval_calvin_d_and_report(act_checkpoint, tmp_path):
 @pytest.fixture(scope="module")
 def state_act_checkpoint(tmp_path_factory) -> Path:
     """A tiny ACT on robot_obs + scene_obs only (a dataset written without cameras), by the real lerobot-train."""
-    import numpy as np
-
-    from lerobot_spil.datasets.schema import NO_INSTRUCTION, make_frame
-    from lerobot_spil.datasets.writer import SpilDatasetWriter
-
-    tmp = tmp_path_factory.mktemp("calvin_eval_state")
-    root, out = tmp / "dataset", tmp / "train"
-    rng = np.random.default_rng(0)
-    with SpilDatasetWriter("local/calvin_eval_state", root, cameras=False, handle_signals=False) as w:
-        for _ in range(2):
-            w.start_play_episode("random")
-            for _ in range(12):
-                w.add_frame(
-                    make_frame(
-                        None,
-                        None,
-                        rng.normal(size=15),
-                        rng.normal(size=24),
-                        rng.uniform(-1, 1, 7),
-                        rng.normal(size=7),
-                        NO_INSTRUCTION,
-                    )
-                )
-            w.end_episode()
-    proc = _run([
-        _exe("lerobot-train"), "--policy.type=act", "--policy.device=cpu", "--policy.push_to_hub=false",
-        "--dataset.repo_id=local/calvin_eval_state", f"--dataset.root={root}", f"--output_dir={out}",
-        "--steps=1", "--batch_size=2", "--num_workers=0", "--save_freq=1", "--wandb.enable=false",
-        "--policy.dim_model=16", "--policy.n_heads=1", "--policy.dim_feedforward=16", "--policy.n_encoder_layers=1",
-        "--policy.n_decoder_layers=1", "--policy.chunk_size=4", "--policy.n_action_steps=4", "--policy.use_vae=false",
-    ])  # fmt: skip
-    assert proc.returncode == 0, f"lerobot-train failed:\n{proc.stderr[-4000:]}"
-    checkpoint = out / "checkpoints" / "last" / "pretrained_model"
+    checkpoint = train_state_act_stand_in(tmp_path_factory.mktemp("calvin_eval_state"), "local/calvin_eval_state", 4, 2)
     config = json.loads((checkpoint / "config.json").read_text())
     assert not any(k.startswith("observation.images") for k in config["input_features"])
     return checkpoint

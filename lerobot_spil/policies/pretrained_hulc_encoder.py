@@ -6,6 +6,7 @@ Each policy adds its network (:meth:`HULCEncoderPolicy.make_model`, a
 network's loss terms, and its inference.
 """
 
+import abc
 import contextvars
 from collections.abc import Callable
 
@@ -51,10 +52,10 @@ class HULCEncoderPolicy(PreTrainedPolicy):
         self.model.set_dataset_stats(kwargs.get("dataset_stats"), warn=not self.building_from_checkpoint())
         self.reset()
 
+    @abc.abstractmethod
     def make_model(self, config: HULCEncoderConfig) -> tuple[HULCEncoderConfig, HULCEncoder]:
         """(the policy's config, its network). The config returned is the given one, or a copy completed with
         what the network was built from (never the given config changed)."""
-        raise NotImplementedError
 
     @staticmethod
     def building_from_checkpoint() -> bool:
