@@ -59,20 +59,23 @@ def dataset_card_description(facts: DatasetCardFacts, repo_id: str) -> str:
     return "\n".join(lines).strip()
 
 
+def _card_fields(facts: DatasetCardFacts, repo_id: str) -> dict:
+    """The card's fields, the same for the card written locally and the one pushed with the dataset."""
+    return {
+        "tags": ["spil", "calvin", *facts.tags],
+        "license": facts.license,
+        "dataset_description": dataset_card_description(facts, repo_id),
+        "url": facts.url,
+        "paper": facts.paper,
+        "citation_bibtex": facts.citation_bibtex,
+    }
+
+
 def build_dataset_card(repo_id: str, root: str | Path, facts: DatasetCardFacts):
     """LeRobot's dataset card (``create_lerobot_dataset_card``) filled with the schema summary and ``facts``."""
     check_finalized(root)
     meta = LeRobotDataset(repo_id, root=root).meta
-    return create_lerobot_dataset_card(
-        tags=["spil", "calvin", *facts.tags],
-        dataset_info=meta.info,
-        license=facts.license,
-        repo_id=repo_id,
-        dataset_description=dataset_card_description(facts, repo_id),
-        url=facts.url,
-        paper=facts.paper,
-        citation_bibtex=facts.citation_bibtex,
-    )
+    return create_lerobot_dataset_card(dataset_info=meta.info, repo_id=repo_id, **_card_fields(facts, repo_id))
 
 
 def push_dataset_to_hub(
@@ -82,12 +85,7 @@ def push_dataset_to_hub(
     check_finalized(root)
     dataset = LeRobotDataset(repo_id, root=root)
     dataset.push_to_hub(
-        tags=["spil", "calvin", *facts.tags],
-        license=facts.license,
         private=private,
-        dataset_description=dataset_card_description(facts, repo_id),
-        url=facts.url,
-        paper=facts.paper,
-        citation_bibtex=facts.citation_bibtex,
+        **_card_fields(facts, repo_id),
         **kwargs,
     )
