@@ -185,12 +185,9 @@ def parse_row_spec(spec: str) -> tuple[str, list[str]]:
     return method.strip(), paths
 
 
-def table_block(rows: list[tuple[str, list[str]]], split: str) -> dict:
-    """Table I with one row per (method, eval dirs): each row's cells are mean (std) over its own runs."""
-    built = []
-    for method, dirs in rows:
-        runs = [chain_results(chain_lengths_from_eval_info(d), source=str(d)) for d in dirs]
-        built.append(table_row(runs, method, split))
+def table_block(rows: list[tuple[str, list[ChainResults]]], split: str) -> dict:
+    """Table I with one row per (method, its runs): each row's cells are mean (std) over its own runs."""
+    built = [table_row(runs, method, split) for method, runs in rows]
     markdown = "\n".join([TABLE_HEADER, TABLE_SEP] + [r["line"] for r in built]) + "\n"
     return {"split": split, "rows": built, "n_chains": [n for r in built for n in r["n_chains"]], "markdown": markdown}
 
@@ -243,17 +240,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.row and args.single_task:
         parser.error("--row builds LH-MTLC rows; --single-task takes eval dirs")
     try:
-        if args.row:
-            row = table_block([parse_row_spec(r) for r in args.row], args.split)
-        elif args.single_task:
+        if args.single_task:
             row = single_task_table(args.eval_dirs)
         else:
-            runs = [chain_results(chain_lengths_from_eval_info(d), source=str(d)) for d in args.eval_dirs]
-            row = table_row(runs, args.method, args.split)
-        if not args.single_task:
             specs = [parse_row_spec(r) for r in args.row] if args.row else [(args.method, args.eval_dirs)]
+            lengths = {d: chain_lengths_from_eval_info(d) for _, dirs in specs for d in dirs}
+            runs = [(m, [chain_results(lengths[d], source=str(d)) for d in dirs]) for m, dirs in specs]
+            row = table_block(runs, args.split) if args.row else table_row(runs[0][1], args.method, args.split)
             chains = sample_chains(args.num_chains, args.chain_seed, progress=False)
-            tasks = subtask_table([(m, [chain_lengths_from_eval_info(d) for d in dirs]) for m, dirs in specs], chains)
+            tasks = subtask_table([(m, [lengths[d] for d in dirs]) for m, dirs in specs], chains)
             row["subtasks"] = tasks["per_task"]
             row["markdown"] += "\nSuccess per task (done / asked in the chains):\n\n" + tasks["markdown"]
     except (FileNotFoundError, ValueError) as e:
