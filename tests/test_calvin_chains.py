@@ -197,3 +197,32 @@ def test_concrete_states_match_calvins_get_env_state_for_initial_condition(index
     assert C.state_seed(state) == seed
     _, scene_obs = C.initial_condition_to_obs(state, "D", ["block_red", "block_blue", "block_pink"])
     np.testing.assert_allclose(scene_obs[[6, 7, 11, 12, 13, 17, 18, 19, 23]], values, atol=1e-7)
+
+
+ARTICULATED = ("open_drawer", "close_drawer", "move_slider_left", "move_slider_right", "turn_on_led", "turn_off_led",
+               "turn_on_lightbulb", "turn_off_lightbulb")  # fmt: skip
+
+
+def test_chains_from_a_task_subset_follow_calvins_rules():
+    # The 8 articulated tasks span 3 categories (slider, drawer, lights): chains of 3, one task per category,
+    # each applicable in turn, from CALVIN's initial states; reproducible from the seed.
+    assert C.chain_length(ARTICULATED) == 3 and C.chain_length(None) == 5
+    chains = C.sample_chains(192, seed=0, progress=False, tasks=ARTICULATED)  # one per initial state
+    assert len(chains) == 192 and chains == C.sample_chains(192, seed=0, progress=False, tasks=ARTICULATED)
+    starts = {tuple(s.values()) for s in C.initial_scene_states()}
+    for chain in chains:
+        assert len(chain.tasks) == 3 and set(chain.tasks) <= set(ARTICULATED)
+        assert len({TASK_CATEGORIES[t] for t in chain.tasks}) == 3
+        assert C.chain_is_valid(chain.initial_state, chain.tasks)
+        assert tuple(chain.initial_state.values()) in starts
+    assert len({t for c in chains for t in c.tasks}) == 8  # every task of the subset gets asked
+    # all 34 named: the official set itself
+    assert C.sample_chains(tasks=TASK_NAMES, progress=False) == C.sample_chains(progress=False)
+
+
+def test_task_subset_without_a_chain_from_some_state_is_refused():
+    # open_drawer alone: the initial states with an open drawer have no chain
+    with pytest.raises(ValueError, match=r"no chain of 1 tasks from \['open_drawer'\].*'drawer': 'open'"):
+        C.sample_chains(192, progress=False, tasks=["open_drawer"])
+    with pytest.raises(ValueError, match="unknown chain task name.*'open_drawr'"):
+        C.sample_chains(10, progress=False, tasks=["open_drawr"])

@@ -397,3 +397,22 @@ def test_async_vector_env_answers_instructions_from_the_step_info():
         assert vec.num_envs == 2 and vec.unwrapped.metadata["render_fps"] == 30
     finally:
         vec.close()
+
+
+def test_chain_tasks_subset_env(tmp_path):
+    # --env.chain_tasks: the sub-env plays chains drawn from the subset (3 subtasks for the articulated tasks)
+    cfg = make_env_config("calvin_d", obs_type="state", chain_tasks="open_drawer, close_drawer,move_slider_left,"
+                          "move_slider_right,turn_on_led,turn_off_led,turn_on_lightbulb,turn_off_lightbulb")  # fmt: skip
+    assert cfg.chain_task_list[:2] == ["open_drawer", "close_drawer"]
+    env = CalvinEnv(**cfg.gym_kwargs)
+    try:
+        assert env.num_subtasks == 3 and env._max_episode_steps == 3 * 360
+        _, info = env.reset(seed=0)
+        assert len(env.episode_tasks) == 3 and set(env.episode_tasks) <= set(cfg.chain_task_list)
+        assert env.task_description == env.instructions.first(env.episode_tasks[0])
+    finally:
+        env.close()
+    with pytest.raises(EnvOptionError, match="unknown --env.chain_tasks name.*'open_drawr'"):
+        make_env_config("calvin_d", chain_tasks="open_drawr,close_drawer")
+    with pytest.raises(EnvOptionError, match="--env.chain_tasks draws LH-MTLC chains"):
+        make_env_config("calvin_d", task="open_drawer", chain_tasks="close_drawer")

@@ -150,17 +150,20 @@ def _state_rng(seed: int, state_index: int) -> np.random.RandomState:
 
 
 class _ChainChecker:
-    """``chain_is_valid`` for many draws from one state: categories first, then memoised symbolic steps."""
+    """``chain_is_valid`` for many draws from one state: categories first, then memoised symbolic steps.
 
-    def __init__(self, state: Mapping[str, object]):
+    ``tasks`` is the pool the draws index into (CALVIN's 34 by default)."""
+
+    def __init__(self, state: Mapping[str, object], tasks: Sequence[str] = TASK_NAMES):
         self.start = tuple(state[k] for k in SYMBOLIC_KEYS)
-        self.categories = np.array([TASK_CATEGORIES[t] for t in TASK_NAMES])
+        self.tasks = tuple(tasks)
+        self.categories = np.array([TASK_CATEGORIES[t] for t in self.tasks])
         self._step: dict[tuple[tuple, int], tuple | None] = {}
 
     def _next(self, state: tuple, task_index: int) -> tuple | None:
         key = (state, task_index)
         if key not in self._step:
-            nxt = next_symbolic_states(dict(zip(SYMBOLIC_KEYS, state, strict=True)), TASK_NAMES[task_index])
+            nxt = next_symbolic_states(dict(zip(SYMBOLIC_KEYS, state, strict=True)), self.tasks[task_index])
             self._step[key] = tuple(nxt[0][k] for k in SYMBOLIC_KEYS) if len(nxt) == 1 else None
         return self._step[key]
 
@@ -175,14 +178,38 @@ class _ChainChecker:
         return True
 
 
-def _chains_for_state(state: Mapping[str, object], n: int, rng: np.random.RandomState) -> list[Chain]:
-    checker = _ChainChecker(state)
+# Draws per initial state before a task subset is declared unable to make a chain from it (CALVIN's own
+# generator, over all 34 tasks, always finds one and has no such bound).
+SUBSET_DRAWS_PER_STATE = 20_000
+
+
+def chain_length(tasks: Sequence[str] | None = None) -> int:
+    """Subtasks per chain: CALVIN's 5, or fewer for a task subset that spans fewer than 5 of the 11 categories
+    (no two tasks of one category in a chain, as CALVIN's rule)."""
+    if tasks is None:
+        return CHAIN_LENGTH
+    return min(CHAIN_LENGTH, len({TASK_CATEGORIES[t] for t in tasks}))
+
+
+def _chains_for_state(
+    state: Mapping[str, object], n: int, rng: np.random.RandomState, tasks: Sequence[str] | None = None
+) -> list[Chain]:
+    pool = TASK_NAMES if tasks is None else tuple(tasks)
+    length = chain_length(tasks)
+    checker = _ChainChecker(state, pool)
     out: list[Chain] = []
+    draws = 0
     while len(out) < n:
         # == rng.choice(34, 5, replace=False) of the legacy generator (CALVIN's draw), without its overhead
-        draw = rng.permutation(len(TASK_NAMES))[:CHAIN_LENGTH]
+        draw = rng.permutation(len(pool))[:length]
+        draws += 1
         if checker.valid(draw):
-            out.append(Chain(state, tuple(TASK_NAMES[j] for j in draw.tolist())))
+            out.append(Chain(state, tuple(pool[j] for j in draw.tolist())))
+        elif tasks is not None and not out and draws >= SUBSET_DRAWS_PER_STATE:
+            raise ValueError(
+                f"no chain of {length} tasks from {list(pool)} (one per category, each applicable in turn) starts "
+                f"from the initial state {dict(state)}; add tasks that apply there"
+            )
     return out
 
 
@@ -198,7 +225,11 @@ def chains_for_state(state_index: int, num_chains: int = NUM_CALVIN_CHAINS, seed
 
 
 def sample_chains(
-    num_chains: int = NUM_CALVIN_CHAINS, seed: int = 0, progress: bool = True, use_cache: bool = True
+    num_chains: int = NUM_CALVIN_CHAINS,
+    seed: int = 0,
+    progress: bool = True,
+    use_cache: bool = True,
+    tasks: Sequence[str] | None = None,
 ) -> list[Chain]:
     """``num_chains`` reproducible LH-MTLC chains; ``seed=0`` with 1000 chains is CALVIN's official set.
 
@@ -206,10 +237,20 @@ def sample_chains(
     2-core CPU), so the official set is read from the package's cache (``data/calvin_chains_seed0_1000.json``,
     state-ordered, written by ``python -m lerobot_spil.envs.calvin.chains`` and checked against the
     generator in the tests), then shuffled as CALVIN does.
+
+    ``tasks``: draw the chains from these tasks only (e.g. those a small dataset covers), by CALVIN's rules
+    (distinct categories, each task applicable in turn) from CALVIN's 192 initial states; a subset spanning
+    fewer than 5 categories gives shorter chains (:func:`chain_length`). None: all 34 tasks.
     """
     if num_chains < 1:
         raise ValueError(f"num_chains must be >= 1, got {num_chains}")
-    if use_cache and seed == 0 and num_chains == NUM_CALVIN_CHAINS and _CACHE_PATH.exists():
+    if tasks is not None:
+        tasks = tuple(dict.fromkeys(check_task_names(tasks, "chain task")))
+        if not tasks:
+            raise ValueError("tasks must name at least one task (None: all 34)")
+        if set(tasks) == set(TASK_NAMES):
+            tasks = None
+    if tasks is None and use_cache and seed == 0 and num_chains == NUM_CALVIN_CHAINS and _CACHE_PATH.exists():
         chains = load_chains(_CACHE_PATH)
     else:
         counts = chains_per_state(num_chains)
@@ -217,7 +258,7 @@ def sample_chains(
         for i, state in enumerate(
             tqdm(initial_scene_states(), desc="CALVIN chains", disable=not progress, leave=False)
         ):
-            chains.extend(_chains_for_state(state, counts[i], _state_rng(seed, i)))
+            chains.extend(_chains_for_state(state, counts[i], _state_rng(seed, i), tasks))
     np.random.RandomState(seed).shuffle(chains)  # CALVIN: np.random.shuffle under temp_seed(0)
     return chains
 

@@ -33,6 +33,7 @@ from lerobot_spil.envs.calvin.env import (
 )
 from lerobot_spil.envs.calvin.scene_params import SCENES
 from lerobot_spil.envs.calvin.sim import FPS, SUBSTEPS
+from lerobot_spil.envs.calvin.tasks import check_task_names
 
 # env observation key -> policy feature key (LeRobot's preprocess_observation does the same renaming)
 ENV_TO_POLICY_KEYS = {
@@ -115,6 +116,10 @@ class CalvinEnvConfig(EnvConfig):
         num_chains: size of the chain list; episode ``k`` plays chain ``k % num_chains``.
         chain_seed: seed of the chain list; 0 with 1000 chains is CALVIN's official evaluation set (any other
             seed or size is generated on first reset, about a minute for 1000 chains).
+        chain_tasks: comma-separated task names (``--env.chain_tasks=open_drawer,close_drawer,...``): draw the
+            chains from these tasks only, by CALVIN's rules from its 192 initial states (e.g. the tasks a small
+            dataset covers); chains are shorter than 5 when the tasks span fewer than 5 of CALVIN's 11 task
+            categories (the 8 drawer, slider, LED and lightbulb tasks: 3). None: all 34, the official chains.
         instructions_path: YAML/JSON file ``task -> [sentences]`` to ask with instead of CALVIN's evaluation
             sentences (the first sentence of each task is used unless ``sample_instructions``).
         sample_instructions: draw one of a task's sentences per subtask (seeded by the episode's seed).
@@ -133,6 +138,7 @@ class CalvinEnvConfig(EnvConfig):
     subtask_steps: int = EP_LEN
     num_chains: int = NUM_CALVIN_CHAINS
     chain_seed: int = 0
+    chain_tasks: str | None = None
     instructions_path: str | None = None
     sample_instructions: bool = False
     static_size: int = 200
@@ -162,6 +168,15 @@ class CalvinEnvConfig(EnvConfig):
             raise EnvOptionError(
                 f"--env.fps: CALVIN runs at {FPS} Hz ({SUBSTEPS} physics substeps per step); got {self.fps}"
             )
+        if self.chain_tasks is not None:
+            if self.task != LH_MTLC:
+                raise EnvOptionError(f"--env.chain_tasks draws LH-MTLC chains; it needs --env.task={LH_MTLC}")
+            try:
+                check_task_names(self.chain_task_list, "--env.chain_tasks")
+            except ValueError as e:
+                raise EnvOptionError(str(e)) from None
+            if not self.chain_task_list:
+                raise EnvOptionError("--env.chain_tasks names no task (leave it out for all 34)")
         for name in ("subtask_steps", "num_chains", "static_size", "gripper_size", "render_scale"):
             if getattr(self, name) < 1:
                 raise EnvOptionError(f"--env.{name} must be >= 1, got {getattr(self, name)}")
@@ -182,6 +197,13 @@ class CalvinEnvConfig(EnvConfig):
         self.features_map = {key: ENV_TO_POLICY_KEYS[key] for key in self.features}
 
     @property
+    def chain_task_list(self) -> list[str] | None:
+        """``chain_tasks`` as a list of names (None: all 34 tasks)."""
+        if self.chain_tasks is None:
+            return None
+        return [t.strip() for t in self.chain_tasks.split(",") if t.strip()]
+
+    @property
     def gym_kwargs(self) -> dict[str, Any]:
         return {
             "scene": self.scene,
@@ -189,6 +211,7 @@ class CalvinEnvConfig(EnvConfig):
             "obs_type": self.obs_type,
             "num_chains": self.num_chains,
             "chain_seed": self.chain_seed,
+            "chain_tasks": self.chain_task_list,
             "subtask_steps": self.subtask_steps,
             "instructions_path": self.instructions_path,
             "sample_instructions": self.sample_instructions,

@@ -37,10 +37,10 @@ import numpy as np
 from gymnasium import spaces
 
 from lerobot_spil.envs.calvin.chains import (
-    CHAIN_LENGTH,
     NUM_CALVIN_CHAINS,
     Chain,
     chain_is_valid,
+    chain_length,
     check_scene,
     initial_condition_to_obs,
     sample_chains,
@@ -50,7 +50,7 @@ from lerobot_spil.envs.calvin.chains import (
 )
 from lerobot_spil.envs.calvin.instructions import InstructionTable
 from lerobot_spil.envs.calvin.sim import FPS
-from lerobot_spil.envs.calvin.tasks import TASK_NAMES, TaskOracle
+from lerobot_spil.envs.calvin.tasks import TASK_NAMES, TaskOracle, check_task_names
 
 LH_MTLC = "lh_mtlc"
 OBS_PIXELS = "pixels_agent_pos"  # both cameras + robot_obs + scene_obs
@@ -107,6 +107,8 @@ class CalvinEnv(gym.Env):
         strict_push_into: see :func:`tasks.push_object_into`.
         chains: a chain list of one's own (``lh_mtlc``), instead of ``sample_chains(num_chains, chain_seed)``;
             each is checked with :func:`chains.chain_is_valid`.
+        chain_tasks: draw the ``lh_mtlc`` chains from these tasks only, by CALVIN's rules
+            (:func:`chains.sample_chains`); a subset spanning fewer than 5 task categories gives shorter chains.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": FPS}
@@ -130,6 +132,7 @@ class CalvinEnv(gym.Env):
         render_mode: str = "rgb_array",
         obs_type: str = OBS_PIXELS,
         chains: Sequence[Chain] | None = None,
+        chain_tasks: Sequence[str] | None = None,
     ):
         super().__init__()
         self.scene = check_scene(scene)
@@ -158,12 +161,21 @@ class CalvinEnv(gym.Env):
             else InstructionTable.from_file(instructions_path, tasks=protocol_tasks)
         )
         self.oracle = TaskOracle(strict_push_into=strict_push_into)
-        self.num_subtasks = CHAIN_LENGTH if self.protocol == LH_MTLC else 1
+        if chain_tasks is not None:
+            if self.protocol != LH_MTLC:
+                raise ValueError(f"chain_tasks are only used by the {LH_MTLC!r} protocol, not {self.protocol!r}")
+            chain_tasks = tuple(dict.fromkeys(check_task_names(chain_tasks, "chain task")))
+            if not chain_tasks:
+                raise ValueError("chain_tasks must name at least one task (None: all 34)")
+        self.chain_tasks = chain_tasks
+        self.num_subtasks = chain_length(chain_tasks) if self.protocol == LH_MTLC else 1
         self._max_episode_steps = self.num_subtasks * self.subtask_steps
         self._next_episode = int(episode_index)
         self._stride = int(n_envs)
         self._chains: list[Chain] | None = None  # built on first reset (takes a moment for a non-default set)
         if chains is not None:
+            if chain_tasks is not None:
+                raise ValueError("give either chains (a list of one's own) or chain_tasks (chains drawn from them)")
             if self.protocol != LH_MTLC:
                 raise ValueError(f"chains are only used by the {LH_MTLC!r} protocol, not {self.protocol!r}")
             for i, chain in enumerate(chains):
@@ -229,7 +241,7 @@ class CalvinEnv(gym.Env):
 
     def _chain(self, index: int) -> Chain:
         if self._chains is None:
-            self._chains = sample_chains(self.num_chains, self.chain_seed, progress=False)
+            self._chains = sample_chains(self.num_chains, self.chain_seed, progress=False, tasks=self.chain_tasks)
         return self._chains[index % len(self._chains)]
 
     def _instruction(self, task: str) -> str:

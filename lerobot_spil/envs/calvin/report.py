@@ -15,7 +15,8 @@ of chains with at least k instructions done, and the average length (mean of ``s
 Below the table, as CALVIN's evaluation prints it, the success rate of each task over the times a chain asked
 for it (a chain asks for its subtasks in order until the first failure). Episode ``k`` of an ``lh_mtlc`` eval
 plays chain ``k % num_chains`` of :func:`chains.sample_chains` (``--num-chains``/``--chain-seed``, default the
-official 1000), which is how the report knows each episode's tasks.
+official 1000; ``--chain-tasks`` when the eval drew its chains from a task subset), which is how the report knows
+each episode's tasks.
 
 Writes ``calvin_report.json`` and ``calvin_report.md`` into the (first) eval directory, or ``--out``.
 """
@@ -232,6 +233,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--num-chains", type=int, default=NUM_CALVIN_CHAINS, help="the eval's --env.num_chains")
     parser.add_argument("--chain-seed", type=int, default=0, help="the eval's --env.chain_seed")
     parser.add_argument(
+        "--chain-tasks", default=None, help="the eval's --env.chain_tasks (comma-separated), if it had one"
+    )
+    parser.add_argument(
         "--single-task", action="store_true", help="success rate per task of single-task evals (--env.task=<task>)"
     )
     args = parser.parse_args(argv)
@@ -247,7 +251,10 @@ def main(argv: list[str] | None = None) -> int:
             lengths = {d: chain_lengths_from_eval_info(d) for _, dirs in specs for d in dirs}
             runs = [(m, [chain_results(lengths[d], source=str(d)) for d in dirs]) for m, dirs in specs]
             row = table_block(runs, args.split) if args.row else table_row(runs[0][1], args.method, args.split)
-            chains = sample_chains(args.num_chains, args.chain_seed, progress=False)
+            chain_tasks = (
+                None if args.chain_tasks is None else [t.strip() for t in args.chain_tasks.split(",") if t.strip()]
+            )
+            chains = sample_chains(args.num_chains, args.chain_seed, progress=False, tasks=chain_tasks)
             tasks = subtask_table([(m, [lengths[d] for d in dirs]) for m, dirs in specs], chains)
             row["subtasks"] = tasks["per_task"]
             row["markdown"] += "\nSuccess per task (done / asked in the chains):\n\n" + tasks["markdown"]
