@@ -401,8 +401,8 @@ def test_async_vector_env_answers_instructions_from_the_step_info():
 
 def test_chain_tasks_subset_env(tmp_path):
     # --env.chain_tasks: the sub-env plays chains drawn from the subset (3 subtasks for the articulated tasks)
-    cfg = make_env_config("calvin_d", obs_type="state", chain_tasks="open_drawer, close_drawer,move_slider_left,"
-                          "move_slider_right,turn_on_led,turn_off_led,turn_on_lightbulb,turn_off_lightbulb")  # fmt: skip
+    subset = "open_drawer, close_drawer,move_slider_left,move_slider_right,turn_on_led,turn_off_led,turn_on_lightbulb"
+    cfg = make_env_config("calvin_d", obs_type="state", chain_tasks=subset + ",turn_off_lightbulb")
     assert cfg.chain_task_list[:2] == ["open_drawer", "close_drawer"]
     env = CalvinEnv(**cfg.gym_kwargs)
     try:
