@@ -632,10 +632,25 @@ def parse_args(argv: Sequence[str] | None = None) -> CollectConfig:
         "simulates the next episode while this one writes)",
     )
     p.add_argument("--action-noise", type=float, default=0.15, help="expert action noise (action units)")
+    defaults = PlayConfig()
+    p.add_argument(
+        "--pause-prob",
+        type=float,
+        default=defaults.pause_prob,
+        help="probability of a pause (robot still) before a task",
+    )
+    p.add_argument(
+        "--free-motion-prob",
+        type=float,
+        default=defaults.free_motion_prob,
+        help="probability of a free motion through the air before a task",
+    )
     args = p.parse_args(argv)
     try:
         play = PlayConfig(
-            expert=ExpertConfig(speed_range=(0.5, 1.0), action_noise=args.action_noise, path_variation=0.01)
+            pause_prob=args.pause_prob,
+            free_motion_prob=args.free_motion_prob,
+            expert=ExpertConfig(speed_range=(0.5, 1.0), action_noise=args.action_noise, path_variation=0.01),
         )
         return CollectConfig(
             scenes=tuple(args.scene.split(",")),
