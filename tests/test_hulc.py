@@ -99,7 +99,7 @@ def test_samples_lie_in_the_bounds_and_follow_the_bin_masses():
 def test_factory_finds_hulc_and_its_defaults_are_the_original_codes():
     assert get_policy_class("hulc") is HULCPolicy
     config = HULCConfig()
-    assert (config.kl_beta, config.clip_beta, config.optimizer_lr, config.replan_every) == (0.01, 3.0, 2e-4, 30)
+    assert (config.plan_kl_beta, config.clip_beta, config.optimizer_lr, config.replan_every) == (0.01, 3.0, 2e-4, 30)
     assert (config.n_mixtures, config.action_bins, config.log_scale_min, config.decoder_hidden_dim) == (
         10,
         10,
@@ -113,8 +113,9 @@ def test_loss_terms_and_every_parameter_joins_the_graph():
     policy = make_hulc(state=True, loss_weighting="pooled")
     policy.train()
     loss, logs = policy.forward(state_window_batch(2, 3))
-    expected = (logs["pose_nll"] + policy.config.gripper_alpha * logs["gripper_loss"]
-                + policy.config.kl_beta * logs["plan_kl"] + policy.config.clip_beta * logs["clip_loss"])  # fmt: skip
+    c = policy.config
+    expected = (logs["pose_nll"] + c.gripper_alpha * logs["gripper_loss"]
+                + c.plan_kl_beta * logs["plan_kl"] + c.clip_beta * logs["clip_loss"])  # fmt: skip
     assert loss.item() == pytest.approx(expected, rel=1e-5)
     loss.backward()
     assert [n for n, p in policy.named_parameters() if p.grad is None] == []

@@ -10,7 +10,6 @@ from _spil_helpers import observation, one_thread, save_prior, tiny_spil_config 
 from _state_helpers import STATE_INPUT_FEATURES, make_state_dataset, state_observation
 from lerobot_spil.datasets.schema import ENV_STATE
 from lerobot_spil.policies.hulc.configuration_hulc import HULCConfig
-from lerobot_spil.policies.hulc_encoder import balanced_kl, plan_distribution
 from lerobot_spil.policies.spil.configuration_spil import SPILConfig
 from lerobot_spil.policies.spil.modeling_spil import SPILPolicy
 from test_hulc import make_hulc
@@ -79,32 +78,3 @@ def test_a_training_batch_of_the_other_setting_names_the_missing_key(prior_dir):
     batch["observation.images.static"] = batch["observation.images.static"][:, 0]  # frames instead of windows
     with pytest.raises(ValueError, match=r"'observation.images.static' has shape .* training expects windows"):
         _spil(prior_dir, state=False).forward(batch)
-
-
-def test_plan_kl_balancing_keeps_the_value_and_sends_mix_of_the_gradient_to_plan_proposal():
-    """HULC's balanced plan KL with mix m: the value is KL(q_rec ‖ p_prop) of the categoricals (computed here from
-    their probabilities); plan proposal gets m of its gradient, plan recognition 1 − m."""
-    mix, categoricals, classes = 0.8, 3, 4
-    gen = torch.Generator().manual_seed(0)
-    rec0, prop0 = (torch.randn(5, categoricals * classes, generator=gen, dtype=torch.float64) for _ in range(2))
-
-    def value_and_grads(m):
-        rec, prop = rec0.clone().requires_grad_(True), prop0.clone().requires_grad_(True)
-        kl = balanced_kl(
-            plan_distribution(rec, categoricals, classes), plan_distribution(prop, categoricals, classes), m
-        )
-        kl.backward()
-        return kl, rec.grad, prop.grad
-
-    q = rec0.view(5, categoricals, classes).softmax(-1).double()
-    p = prop0.view(5, categoricals, classes).softmax(-1).double()
-    expected = (q * (q.log() - p.log())).sum((-1, -2)).mean()
-    kl_rec, rec_only, no_grad = value_and_grads(0.0)  # all of the gradient to recognition: KL(q ‖ sg(p))
-    kl_prop, no_grad_either, prop_only = value_and_grads(1.0)  # all to proposal: KL(sg(q) ‖ p)
-    kl_bal, rec_bal, prop_bal = value_and_grads(mix)
-    for kl in (kl_rec, kl_prop, kl_bal):  # float32 logits inside plan_distribution: equal up to float32 rounding
-        assert kl.item() == pytest.approx(expected.item(), rel=1e-5)
-    assert torch.count_nonzero(no_grad) == 0 and torch.count_nonzero(no_grad_either) == 0
-    assert torch.count_nonzero(prop_only) > 0 and torch.count_nonzero(rec_only) > 0
-    torch.testing.assert_close(rec_bal, (1 - mix) * rec_only)
-    torch.testing.assert_close(prop_bal, mix * prop_only)

@@ -8,7 +8,6 @@ import pytest
 import torch
 from lerobot.configs import FeatureType, PolicyFeature, PreTrainedConfig
 from lerobot.policies.factory import get_policy_class, make_pre_post_processors
-from torch.distributions import Independent, Normal
 
 from lerobot_spil.action_frames import tcp_to_world, world_to_tcp
 from lerobot_spil.policies.skill_prior.configuration_skill_prior import SkillPriorConfig
@@ -16,7 +15,6 @@ from lerobot_spil.policies.skill_prior.modeling_skill_prior import (
     BaseSkillLocator,
     SkillGenerator,
     SkillPriorPolicy,
-    _kl,
 )
 from lerobot_spil.policies.skill_prior.windows import pad_after, prepare_windows
 
@@ -88,7 +86,7 @@ def test_networks_have_the_contract_shapes():
 
 
 def test_forward_loss_is_eq2_and_logs_plain_floats():
-    policy = make_policy(kl_beta=0.5, skill_beta=0.25)
+    policy = make_policy(beta_1=0.5, beta_2=0.25)
     torch.manual_seed(0)
     loss, logs = policy.forward(make_batch())
     assert set(logs) == {
@@ -126,34 +124,15 @@ def test_eq2_regularisers_equal_the_closed_form_kls_of_the_known_gaussians():
     assert logs["skill_kl_loss"] == pytest.approx(l_skill.item(), rel=1e-5)
 
 
-def test_kl_balancing_keeps_the_value_and_sends_alpha_of_the_gradient_to_the_posterior():
-    """KL balancing α: the value is KL(q‖p); the posterior q gets α of its gradient and the prior p the rest."""
+def test_kl_balancing_sends_mix_of_the_base_skill_gradient_to_the_locator():
+    """Stage 1 with kl_balancing_mix α (lerobot_spil/policies/kl_balancing.py): the base skill locator (the prior
+    side of L_skill, and trained by nothing else) gets α of its unbalanced gradient; the logged terms keep their
+    values. With α swapped the locator would get 1 − α."""
     alpha = 0.8
-    gen = torch.Generator().manual_seed(0)
-    params = [torch.randn(4, 3, generator=gen, dtype=torch.float64) for _ in range(2)]
-    params += [torch.rand(4, 3, generator=gen, dtype=torch.float64) + 0.5 for _ in range(2)]
-
-    def kl_and_grads(balance):
-        mu_q, mu_p, scale_q, scale_p = (t.clone().requires_grad_(True) for t in params)
-        q, p = Independent(Normal(mu_q, scale_q), 1), Independent(Normal(mu_p, scale_p), 1)
-        kl = _kl(q, p, balance).sum()
-        kl.backward()
-        return kl.item(), (mu_q.grad, scale_q.grad), (mu_p.grad, scale_p.grad)
-
-    plain, q_grads, p_grads = kl_and_grads(None)
-    balanced, q_bal, p_bal = kl_and_grads(alpha)
-    assert balanced == pytest.approx(plain, rel=1e-12)
-    for got, full in zip(q_bal, q_grads, strict=True):
-        torch.testing.assert_close(got, alpha * full)
-    for got, full in zip(p_bal, p_grads, strict=True):
-        torch.testing.assert_close(got, (1 - alpha) * full)
-
-    # In the policy: the base skill locator (the prior side of L_skill, and trained by nothing else) gets 1 − α
-    # of its unbalanced gradient, and the logged terms keep their values.
     grads, logs = [], []
-    for balance in (None, alpha):
+    for mix in (None, alpha):
         torch.manual_seed(0)  # the same weights and the same sampled z
-        policy = make_policy(kl_balance=balance)
+        policy = make_policy(kl_balancing_mix=mix)
         loss, log = policy.forward(make_batch())
         loss.backward()
         grads.append([p.grad.clone() for p in policy.model.locator.parameters()])
@@ -162,7 +141,7 @@ def test_kl_balancing_keeps_the_value_and_sends_alpha_of_the_gradient_to_the_pos
     assert logs[1]["skill_kl_loss"] == pytest.approx(logs[0]["skill_kl_loss"], rel=1e-5)
     assert any(g.abs().sum() > 0 for g in grads[0])
     for got, full in zip(grads[1], grads[0], strict=True):
-        torch.testing.assert_close(got, (1 - alpha) * full, rtol=1e-4, atol=1e-8)
+        torch.testing.assert_close(got, alpha * full, rtol=1e-4, atol=1e-8)
 
 
 def test_the_constructor_leaves_the_given_config_as_it_is():
@@ -300,7 +279,7 @@ def test_batch_with_the_wrong_window_is_refused():
         ({"label_variant": "soft"}, "label_variant"),
         ({"skill_horizon": 0}, "skill_horizon"),
         ({"min_skill_len": 6}, "min_skill_len"),
-        ({"kl_balance": 1.5}, "kl_balance"),
+        ({"kl_balancing_mix": 1.5}, "kl_balancing_mix"),
         ({"rnn_type": "transformer"}, "rnn_type"),
     ],
 )
@@ -333,7 +312,7 @@ def test_presets_parse_as_lerobot_train_configs(preset, monkeypatch, tmp_path):
     monkeypatch.setattr(sys, "argv", ["lerobot-train", *argv])
     cfg = parse()
     assert isinstance(cfg.policy, SkillPriorConfig)
-    assert (cfg.policy.kl_beta, cfg.policy.skill_beta, cfg.policy.skill_horizon) == (1e-4, 1e-5, 5)
+    assert (cfg.policy.beta_1, cfg.policy.beta_2, cfg.policy.skill_horizon) == (1e-4, 1e-5, 5)
     assert cfg.policy.window_augmentation and cfg.policy.action_frame == "tcp" and cfg.batch_size == 256
     cfg.validate()  # what lerobot-train runs before training (push_to_hub stays off: no repo_id needed)
     assert cfg.optimizer.lr == pytest.approx(2e-4)

@@ -32,7 +32,7 @@ TRAIN_FLAGS = [
     # CPU steps suffice. β2 is raised from the paper's 1e-5 (tuned for ~100 epochs of CALVIN) so that the
     # base-skill regulariser of eq. 2 shapes the latent space within those few hundred steps.
     "--policy.rnn_type=gru", "--policy.encoder_hidden_dim=128", "--policy.decoder_hidden_dim=128",
-    "--policy.locator_hidden_dim=32", "--policy.optimizer_lr=3e-3", "--policy.skill_beta=3e-3",
+    "--policy.locator_hidden_dim=32", "--policy.optimizer_lr=3e-3", "--policy.beta_2=3e-3",
 ]  # fmt: skip
 
 

@@ -90,7 +90,8 @@ def test_pooled_weighting_adds_the_base_skill_terms_and_the_ablation_removes_the
     policy = make_policy(prior_dir, gamma_1=0.5, gamma_2=0.25, loss_weighting="pooled")
     policy.eval()  # no random truncation or augmentation: the loss is a deterministic function of the batch
     loss, logs = policy.forward(batch)
-    rest = logs["action_loss"] + policy.config.kl_beta * logs["plan_kl"] + policy.config.clip_beta * logs["clip_loss"]
+    c = policy.config
+    rest = logs["action_loss"] + c.plan_kl_beta * logs["plan_kl"] + c.clip_beta * logs["clip_loss"]
     assert logs["skill_loss"] > 0 and logs["cat_loss"] >= 0
     assert loss.item() == pytest.approx(rest + 0.5 * logs["skill_loss"] + 0.25 * logs["cat_loss"], rel=1e-5)
 
@@ -102,7 +103,7 @@ def test_pooled_weighting_adds_the_base_skill_terms_and_the_ablation_removes_the
     assert "skill_loss" not in logs_a and "cat_loss" not in logs_a
     rest_a = (
         logs_a["action_loss"]
-        + ablated.config.kl_beta * logs_a["plan_kl"]
+        + ablated.config.plan_kl_beta * logs_a["plan_kl"]
         + ablated.config.clip_beta * logs_a["clip_loss"]
     )
     assert loss_a.item() == pytest.approx(rest_a, rel=1e-5)

@@ -128,7 +128,7 @@ def test_overfit_policy_replayed_from_recorded_states_reproduces_the_first_skill
     torch.manual_seed(0)
     config = tiny_spil_config(
         prior, max_window_size=WINDOW, min_window_size=WINDOW, static_shift_pad=0, gripper_shift_pad=0,
-        plan_transformer_dropout=0.0, plan_sampling="mode", kl_beta=0.05, replan_every=WINDOW,
+        plan_transformer_dropout=0.0, plan_sampling="mode", plan_kl_beta=0.05, replan_every=WINDOW,
         skill_selector_hidden_dim=64,
     )  # fmt: skip
     policy = SPILPolicy(config)

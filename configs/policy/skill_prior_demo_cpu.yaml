@@ -7,7 +7,7 @@ policy:
   decoder_hidden_dim: 128
   locator_hidden_dim: 32
   optimizer_lr: 0.003
-  skill_beta: 0.003         # β2 large enough to shape the latent space in a few hundred steps (see README)
+  beta_2: 0.003             # β2 large enough to shape the latent space in a few hundred steps (see README)
   device: cpu               # a CPU preset, also where a GPU is present
 batch_size: 64
 steps: 400

@@ -6,7 +6,7 @@
 # N_h=4/6: a stage-1 prior trained with --policy.skill_horizon=4/6 (SPIL takes N_h from the prior).
 policy:
   type: spil
-  kl_beta: 0.0001           # plan KL β, paper ABC->D (default: D->D's 5e-4)
+  plan_kl_beta: 0.0001      # β (plan KL), paper ABC->D (default: D->D's 5e-4)
   clip_beta: 0.012          # code, loss/abc.yaml (default: D->D's 0.01)
 batch_size: 64              # = play_batch_size + language_batch_size (the paper's appendix lists 32 for ABC->D)
 # 30 epochs (paper). An epoch, as the code's combined loader, is one pass over the play windows: CALVIN ABC's

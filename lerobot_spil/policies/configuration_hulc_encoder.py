@@ -27,12 +27,14 @@ from lerobot_spil.datasets.schema import (
     STATIC_IMAGE,
 )
 from lerobot_spil.language import DEFAULT_SENTENCE_MODEL
+from lerobot_spil.policies.renamed_fields import RenamedField, apply_renamed_fields
 
 PLAN_SAMPLING = ("sample", "mode")
 WINDOW_PADDINGS = ("repeat", "mask")
 LOSS_WEIGHTINGS = ("code", "pooled")
 IMAGE_SETTING = "images"
 STATE_SETTING = "state"
+RENAMED_FIELDS = (RenamedField("kl_beta", "plan_kl_beta"),)
 
 
 @OptimizerConfig.register_subclass("spil_adam")
@@ -138,8 +140,10 @@ class HULCEncoderConfig(PreTrainedConfig):
     # the mean over its own windows, as the original training step over its two datasets; "pooled" takes one mean
     # over all windows. The contrastive term is added outside either.
     loss_weighting: str = "code"
-    kl_beta: float = 5e-4  # plan KL weight β (SPIL paper: 5e-4 D→D, 1e-4 ABC→D)
-    kl_balancing_mix: float = 0.8  # α in α·KL(sg(q)‖p) + (1−α)·KL(q‖sg(p)) (code: 0.8)
+    plan_kl_beta: float = 5e-4  # β, the plan KL weight (SPIL paper: 5e-4 D→D, 1e-4 ABC→D)
+    # α of KL balancing on the plan KL (lerobot_spil/policies/kl_balancing.py): α·KL(sg(q)‖p) + (1−α)·KL(q‖sg(p))
+    # with q plan recognition and p plan proposal, so α of the gradient trains plan proposal (HULC/SPIL code: 0.8).
+    kl_balancing_mix: float = 0.8
     clip_beta: float = 0.01  # contrastive vision–language loss weight (SPIL run scripts: 0.01)
     # The contrastive loss uses only language windows among the last N window starts of their language episode
     # (HULC/SPIL's aux_lang_loss_window = 8: those windows hold the task's completion). 0 uses every language
@@ -159,8 +163,13 @@ class HULCEncoderConfig(PreTrainedConfig):
     eval_info_path: str | None = None
     push_to_hub: bool = False
 
+    # Old name, read only from configs saved before the rename and moved onto the new field (a warning;
+    # lerobot_spil/policies/renamed_fields.py): kl_beta → plan_kl_beta. Always None once the config is built.
+    kl_beta: float | None = None
+
     def __post_init__(self):
         super().__post_init__()
+        apply_renamed_fields(self, RENAMED_FIELDS)
         if not 1 <= self.min_window_size <= self.max_window_size:
             raise ValueError(
                 f"window sizes must satisfy 1 <= min_window_size <= max_window_size, got "
@@ -197,7 +206,7 @@ class HULCEncoderConfig(PreTrainedConfig):
                 raise ValueError(f"`{name}` must be >= 0 pixels, got {getattr(self, name)}")
         if self.clip_last_windows < 0:
             raise ValueError(f"clip_last_windows must be >= 0 (0: every language window), got {self.clip_last_windows}")
-        for name in ("kl_beta", "clip_beta"):
+        for name in ("plan_kl_beta", "clip_beta"):
             if getattr(self, name) < 0:
                 raise ValueError(f"`{name}` must be >= 0, got {getattr(self, name)}")
         if not 0.0 <= self.kl_balancing_mix <= 1.0:

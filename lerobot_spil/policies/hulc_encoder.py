@@ -24,11 +24,12 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 from lerobot.utils.constants import OBS_IMAGES
 from torch import Tensor, nn
-from torch.distributions import Independent, OneHotCategoricalStraightThrough, kl_divergence
+from torch.distributions import Independent, OneHotCategoricalStraightThrough
 
 from lerobot_spil.datasets.schema import ACTION, ENV_STATE, NO_INSTRUCTION, STATE
 from lerobot_spil.language import OBS_LANGUAGE_EMBEDDING
 from lerobot_spil.policies.configuration_hulc_encoder import IMAGE_SETTING, HULCEncoderConfig
+from lerobot_spil.policies.kl_balancing import balanced_kl
 from lerobot_spil.policies.layers import make_mlp
 from lerobot_spil.policies.spil.encoders import (
     FIRST_CONV_STRIDE,
@@ -128,17 +129,6 @@ def plan_mode(plan: Independent, classes: int) -> Tensor:
     """The most likely discrete plan, one-hot (B, categoricals, classes)."""
     logits = plan.base_dist.logits
     return F.one_hot(logits.argmax(-1), classes).to(logits.dtype)
-
-
-def balanced_kl(recognition: Independent, proposal: Independent, mix: float) -> Tensor:
-    """HULC's KL balancing: mix·KL(sg(q_rec) ‖ p_prop) + (1 − mix)·KL(q_rec ‖ sg(p_prop)), mean over windows."""
-
-    def detached(d: Independent) -> Independent:
-        return Independent(OneHotCategoricalStraightThrough(logits=d.base_dist.logits.detach()), 1)
-
-    lhs = kl_divergence(detached(recognition), proposal).mean()
-    rhs = kl_divergence(recognition, detached(proposal)).mean()
-    return mix * lhs + (1 - mix) * rhs
 
 
 def masked_mean(x: Tensor, mask: Tensor) -> Tensor:
@@ -399,7 +389,7 @@ class HULCEncoder(nn.Module):
             plan_distribution(rec_logits[rows], cfg.plan_categoricals, cfg.plan_classes),
             plan_distribution(prop_logits[rows], cfg.plan_categoricals, cfg.plan_classes),
             cfg.kl_balancing_mix,
-        )
+        ).mean()
 
     def loss_groups(self, is_lang: Tensor) -> dict[str, Tensor | slice]:
         """The groups of windows whose losses are averaged (``loss_weighting``): "code": the play and the language

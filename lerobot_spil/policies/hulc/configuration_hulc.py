@@ -53,7 +53,7 @@ class HULCConfig(HULCEncoderConfig):
     gripper_alpha: float = 1.0  # weight of the gripper cross-entropy
 
     # HULC's loss weights and optimiser (overriding the SPIL values of the shared fields).
-    kl_beta: float = 0.01  # plan KL weight (HULC loss/default.yaml)
+    plan_kl_beta: float = 0.01  # β, the plan KL weight (HULC loss/default.yaml)
     clip_beta: float = 3.0  # contrastive loss weight (HULC clip_auxiliary_loss_beta)
     optimizer_lr: float = 2e-4  # Adam, constant (HULC default_training.yaml)
 

@@ -220,7 +220,7 @@ def hulc_objective(terms: dict[str, Tensor], config: HULCConfig) -> Tensor:
     return (
         terms["nll"]
         + config.gripper_alpha * terms["gripper_ce"]
-        + config.kl_beta * terms["plan_kl"]
+        + config.plan_kl_beta * terms["plan_kl"]
         + config.clip_beta * terms["clip"]
     )
 

@@ -7,10 +7,21 @@ from lerobot.optim import AdamConfig
 
 from lerobot_spil.action_frames import ACTION_FRAMES, EULER_CONVENTIONS
 from lerobot_spil.policies.layers import RNN_TYPES
+from lerobot_spil.policies.renamed_fields import RenamedField, apply_renamed_fields
 from lerobot_spil.skills import GRIPPER_MEASURES, LABEL_VARIANTS, MAGIC_WEIGHTS, ROTATION_EPS
 
 RECONSTRUCTION_LOSSES = ("huber", "mse")
 FRAME_REFERENCES = ("first", "per_step")
+RENAMED_FIELDS = (
+    RenamedField("kl_beta", "beta_1"),
+    RenamedField("skill_beta", "beta_2"),
+    RenamedField(
+        "kl_balance",
+        "kl_balancing_mix",
+        lambda balance: round(1.0 - balance, 12),  # 0.8 → 0.2, not 0.19999999999999996
+        ", which weighed the posterior side (kl_balancing_mix = 1 − kl_balance)",
+    ),
+)
 
 
 @PreTrainedConfig.register_subclass("spil_skill_prior")
@@ -62,16 +73,19 @@ class SkillPriorConfig(PreTrainedConfig):
     # Loss, eq. 2: reconstruction + β1·KL(q‖N(0,I)) + β2·Σ_k q(y=k|x)·KL(q‖p(z|y=k)).
     reconstruction_loss: str = "huber"  # "huber" (code: HuberLoss, δ=1, all 7 dims) or "mse"
     huber_delta: float = 1.0
-    # β1. Paper: 1e-4; the code's default is 1e-6 (its logged runs use 7e-5…2e-4). The paper's value keeps
-    # q(z|x) close to N(0, I) without hurting reconstruction on CALVIN-scale actions.
-    kl_beta: float = 1e-4
-    # β2, the base-skill regulariser weight. Paper and code: 1e-5, for ~100 epochs of CALVIN. The locator is only
-    # trained by this term (Adam's per-parameter scaling lets it follow at full speed even so), but pulling the
-    # encodings into the three clusters takes long at 1e-5: short runs on small data want 1e-3…1e-2 (the
-    # authors' logged runs use 1e-2; the end-to-end test 3e-3).
-    skill_beta: float = 1e-5
-    # KL balancing (code: 0.8): α·KL(q‖sg(p)) + (1−α)·KL(sg(q)‖p) for both KL terms. None = plain KL (paper).
-    kl_balance: float | None = None
+    # β1 of eq. 2, the weight of KL(q‖N(0,I)). Paper: 1e-4; the code's default is 1e-6 (its logged runs use
+    # 7e-5…2e-4). The paper's value keeps q(z|x) close to N(0, I) without hurting reconstruction on CALVIN-scale
+    # actions.
+    beta_1: float = 1e-4
+    # β2 of eq. 2, the weight of the base-skill regulariser. Paper and code: 1e-5, for ~100 epochs of CALVIN. The
+    # locator is only trained by this term (Adam's per-parameter scaling lets it follow at full speed even so),
+    # but pulling the encodings into the three clusters takes long at 1e-5: short runs on small data want
+    # 1e-3…1e-2 (the authors' logged runs use 1e-2; the end-to-end test 3e-3).
+    beta_2: float = 1e-5
+    # α of KL balancing on both KL terms of eq. 2 (lerobot_spil/policies/kl_balancing.py, as stage 2's plan KL):
+    # α·KL(sg(q)‖p) + (1−α)·KL(q‖sg(p)), α of the gradient to the prior side. None = plain KL (paper; default).
+    # The original SPIL code's prior_seeking_balance 0.8 (0.8 of the gradient to q) is kl_balancing_mix=0.2.
+    kl_balancing_mix: float | None = None
     # Per-class weights of the base-skill regulariser (code: [0.16, 0.48, 0.36]); None = 1 for all (paper).
     locator_class_weights: tuple[float, float, float] | None = None
 
@@ -104,8 +118,16 @@ class SkillPriorConfig(PreTrainedConfig):
     # A stage-1 checkpoint is a building block for stage 2; pushing is opt-in.
     push_to_hub: bool = False
 
+    # Old names, read only from configs saved before the rename and moved onto the new fields (a warning;
+    # lerobot_spil/policies/renamed_fields.py): kl_beta → beta_1, skill_beta → beta_2, and kl_balance, which
+    # weighed the posterior side, → kl_balancing_mix = 1 − kl_balance. Always None once the config is built.
+    kl_beta: float | None = None
+    skill_beta: float | None = None
+    kl_balance: float | None = None
+
     def __post_init__(self):
         super().__post_init__()
+        apply_renamed_fields(self, RENAMED_FIELDS)
         positive = {
             "skill_horizon": self.skill_horizon,
             "latent_dim": self.latent_dim,
@@ -134,11 +156,11 @@ class SkillPriorConfig(PreTrainedConfig):
         for name, (value, allowed) in choices.items():
             if value not in allowed:
                 raise ValueError(f"`{name}` must be one of {allowed}, got {value!r}")
-        for name in ("kl_beta", "skill_beta", "min_scale", "huber_delta", "optimizer_lr"):
+        for name in ("beta_1", "beta_2", "min_scale", "huber_delta", "optimizer_lr"):
             if getattr(self, name) < 0:
                 raise ValueError(f"`{name}` must be >= 0, got {getattr(self, name)}")
-        if self.kl_balance is not None and not 0.0 <= self.kl_balance <= 1.0:
-            raise ValueError(f"`kl_balance` must be in [0, 1] or None, got {self.kl_balance}")
+        if self.kl_balancing_mix is not None and not 0.0 <= self.kl_balancing_mix <= 1.0:
+            raise ValueError(f"`kl_balancing_mix` must be in [0, 1] or None, got {self.kl_balancing_mix}")
         if len(self.label_weights) != 3 or any(w <= 0 for w in self.label_weights):
             raise ValueError(f"`label_weights` must be 3 positive numbers, got {self.label_weights}")
         if self.locator_class_weights is not None and (

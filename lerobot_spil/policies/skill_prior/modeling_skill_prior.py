@@ -15,10 +15,11 @@ import torch.nn.functional as F  # noqa: N812
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import OBS_STATE
 from torch import Tensor, nn
-from torch.distributions import Independent, Normal, kl_divergence
+from torch.distributions import Independent, Normal
 
 from lerobot_spil.action_frames import frame_to_world
 from lerobot_spil.datasets.sampler import BatchRecipe, register_batch_recipe
+from lerobot_spil.policies.kl_balancing import balanced_kl
 from lerobot_spil.policies.layers import make_mlp, make_rnn
 from lerobot_spil.skills import BASE_SKILLS, label_base_skills
 
@@ -138,12 +139,12 @@ class SkillPriorModel(nn.Module):
 
         # eq. 2 regulariser: KL(q_φ(z|x) ‖ N(0, I)).
         standard = Independent(Normal(torch.zeros_like(q.mean), torch.ones_like(q.mean)), 1)
-        kl_reg = _kl(q, standard, c.kl_balance).mean()
+        kl_reg = balanced_kl(q, standard, c.kl_balancing_mix).mean()
         # eq. 2 base-skill regulariser: Σ_k q(y=k|x) KL(q_φ(z|x) ‖ p_κ(z|y=k)).
         p_mu, p_scale = self.locator()
         q_k = Independent(Normal(q.mean[:, None], q.stddev[:, None]), 1)  # (B, 1) batch shape
         p_k = Independent(Normal(p_mu[None], p_scale[None]), 1)  # (1, 3)
-        kl_k = _kl(q_k, p_k, c.kl_balance)  # (B, 3)
+        kl_k = balanced_kl(q_k, p_k, c.kl_balancing_mix)  # (B, 3)
         weights = labels
         if c.locator_class_weights is not None:
             weights = weights * torch.as_tensor(c.locator_class_weights, dtype=weights.dtype, device=weights.device)
@@ -178,18 +179,7 @@ class SkillPriorModel(nn.Module):
 def skill_elbo_loss(terms: dict[str, Tensor], config: SkillPriorConfig) -> Tensor:
     """The stage-1 objective from :meth:`SkillPriorModel.compute_loss`'s terms."""
     # eq. 2 (skill ELBO, negated): L_rec + β1·L_reg + β2·L_skill.
-    return terms["reconstruction"] + config.kl_beta * terms["kl_reg"] + config.skill_beta * terms["kl_skill"]
-
-
-def _kl(q: Independent, p: Independent, balance: float | None) -> Tensor:
-    """KL(q‖p); with KL balancing α: α·KL(q‖sg(p)) + (1−α)·KL(sg(q)‖p) (same value, split gradients)."""
-    if balance is None:
-        return kl_divergence(q, p)
-
-    def detached(d: Independent) -> Independent:
-        return Independent(Normal(d.base_dist.loc.detach(), d.base_dist.scale.detach()), 1)
-
-    return balance * kl_divergence(q, detached(p)) + (1 - balance) * kl_divergence(detached(q), p)
+    return terms["reconstruction"] + config.beta_1 * terms["kl_reg"] + config.beta_2 * terms["kl_skill"]
 
 
 class SkillPriorPolicy(PreTrainedPolicy):

@@ -62,7 +62,8 @@ def spil_card_section(config: SPILConfig, dataset_repo_id: str | None, dataset_m
     )
     lines += ["", "### Hyper-parameters", ""]
     lines.append(
-        f"γ1 = {config.gamma_1}, γ2 = {config.gamma_2}, plan KL β = {config.kl_beta}, CLIP β = {config.clip_beta}, "
+        f"γ1 = {config.gamma_1}, γ2 = {config.gamma_2}, plan KL β = {config.plan_kl_beta}, "
+        f"CLIP β = {config.clip_beta}, "
         f"base skills {'on' if config.use_base_skills else 'off (ablation w/o base skills)'}, windows "
         f"{config.min_window_size}–{config.max_window_size} frames, replan every {config.replan_every} steps, "
         f"lr {config.optimizer_lr}."
@@ -78,7 +79,7 @@ def hulc_card_section(config: HULCEncoderConfig, dataset_repo_id: str | None, da
     lines += ["", "### Hyper-parameters", ""]
     lines.append(
         f"Per-step actions from a discretised logistic mixture ({config.n_mixtures} components, {config.action_bins} "
-        f"bins over [-1, 1]), plan KL β = {config.kl_beta}, CLIP β = {config.clip_beta}, windows "
+        f"bins over [-1, 1]), plan KL β = {config.plan_kl_beta}, CLIP β = {config.clip_beta}, windows "
         f"{config.min_window_size}–{config.max_window_size} frames, replan every {config.replan_every} steps, lr "
         f"{config.optimizer_lr}."
     )

@@ -229,7 +229,7 @@ def spil_objective(terms: dict[str, Tensor], config: SPILConfig) -> Tensor:
     # eq. 4 + HULC: L = L_huber + γ1·L_skill + γ2·L_cat + β·KL_plan + β_clip·L_clip
     return (
         terms["huber"] + config.gamma_1 * terms["skill"] + config.gamma_2 * terms["cat"]
-        + config.kl_beta * terms["plan_kl"] + config.clip_beta * terms["clip"]
+        + config.plan_kl_beta * terms["plan_kl"] + config.clip_beta * terms["clip"]
     )  # fmt: skip
 
 
