@@ -1,13 +1,14 @@
 #!/usr/bin/env bash
-# The whole SPIL pipeline on an embedded default — local data, the MuJoCo CALVIN env, no Hub — in about 11 min
+# The whole SPIL pipeline on an embedded default — local data, the MuJoCo CALVIN env, no Hub — in about 15 min
 # on a 2-core CPU: collect play in scene D -> stage 1 (skill prior) -> stage 2 (SPIL) -> lerobot-eval on
-# CALVIN's official LH-MTLC chains -> Table I row (and success per task).
+# LH-MTLC chains -> Table I row (and success per task).
 #
 # DEMO_SETTING=state (default): CALVIN's state setting (robot_obs + scene_obs, no cameras). The play covers the
-#   8 tasks on the desk's articulated parts (drawer, slider, LED and lightbulb switches: 49% of the official
-#   chains' first subtasks), so a newcomer sees chains start within the budget; evaluation is the official
-#   protocol on all 34 tasks (the other tasks' subtasks fail by construction). The full protocol on all tasks
-#   is `make table1-cpu`.
+#   8 tasks on the desk's articulated parts (drawer, slider, LED and lightbulb switches), and the evaluation
+#   asks for those tasks only: chains drawn by CALVIN's rules from its 192 initial states (--env.chain_tasks),
+#   3 subtasks long because the 8 tasks span 3 of CALVIN's categories (slider, drawer, lights). The official
+#   protocol on all 34 tasks is `make table1-cpu` (or DEMO_OFFICIAL=1 here, where the other tasks fail by
+#   construction).
 # DEMO_SETTING=images: the image pipeline (both cameras, all 34 tasks) at toy size: it runs end to end, it does
 #   not learn CALVIN in minutes (configs/policy/*_demo_cpu.yaml).
 # Step counts are the presets'; DEMO_FRAMES and DEMO_CHAINS size the data and the evaluation.
@@ -26,6 +27,8 @@ case $SETTING in
     PRIOR_CFG=configs/policy/skill_prior_demo_state_cpu.yaml
     SPIL_CFG=configs/policy/spil_demo_state_cpu.yaml
     EVAL=(--env.obs_type=state --eval.batch_size=4)
+    REPORT=()
+    if [ -z "${DEMO_OFFICIAL:-}" ]; then EVAL+=(--env.chain_tasks="$TASKS"); REPORT=(--chain-tasks "$TASKS"); fi
     SPLIT="D -> D (state, demo)" ;;
   images)
     FRAMES=${DEMO_FRAMES:-2000}
@@ -34,6 +37,7 @@ case $SETTING in
     PRIOR_CFG=configs/policy/skill_prior_demo_cpu.yaml
     SPIL_CFG=configs/policy/spil_demo_cpu.yaml
     EVAL=(--eval.batch_size=1)
+    REPORT=()
     SPLIT="D -> D (demo)" ;;
   *) echo "DEMO_SETTING must be state or images, got '$SETTING'" >&2; exit 2 ;;
 esac
@@ -57,13 +61,13 @@ lerobot-train --config_path="$SPIL_CFG" --policy.skill_prior_path="$PRIOR" \
   --dataset.repo_id=local/calvin_d_play --dataset.root="$DATA" --output_dir="$OUT/spil" --job_name=demo_spil
 stamp "stage 2"
 
-echo "== 4/5 lerobot-eval: LH-MTLC on calvin_d, the first $CHAINS official chains"
+echo "== 4/5 lerobot-eval: LH-MTLC on calvin_d, $CHAINS chains"
 lerobot-eval --policy.path="$OUT/spil/checkpoints/last/pretrained_model" --env.type=calvin_d \
   --eval.n_episodes="$CHAINS" --eval.use_async_envs=false --policy.device=cpu --output_dir="$OUT/eval" "${EVAL[@]}"
 stamp eval
 
 echo "== 5/5 Table I row"
-lerobot-spil-report "$OUT/eval" --method "SPIL (demo)" --split "$SPLIT"
+lerobot-spil-report "$OUT/eval" --method "SPIL (demo)" --split "$SPLIT" ${REPORT[@]+"${REPORT[@]}"}
 echo "videos:       $OUT/eval/videos"
 echo "latent space: $OUT/latent_space.png"
 echo "total: ${SECONDS}s"

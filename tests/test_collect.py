@@ -82,6 +82,17 @@ def test_cli_validation():
     assert not parse_args(["--frames", "10", "--repo-id", REPO, "--root", "/tmp/x", "--no-cameras"]).cameras
 
 
+def test_play_options_reach_the_play_config(capsys):
+    base = ["--frames", "10", "--repo-id", REPO, "--root", "/tmp/x"]
+    default = parse_args(base).play
+    assert (default.pause_prob, default.free_motion_prob, default.expert.action_noise) == (0.25, 0.3, 0.15)
+    cfg = parse_args([*base, "--pause-prob", "0", "--free-motion-prob", "0.5", "--action-noise", "0.05"]).play
+    assert (cfg.pause_prob, cfg.free_motion_prob, cfg.expert.action_noise) == (0.0, 0.5, 0.05)
+    with pytest.raises(SystemExit):
+        parse_args([*base, "--pause-prob", "1.5"])
+    assert "PlayConfig.pause_prob must be in [0, 1], got 1.5" in capsys.readouterr().err
+
+
 def test_tasks_option_restricts_play_and_is_validated(capsys):
     """``--tasks``: play carries out only the named tasks (physics only), and a bad name is a clear error."""
     cfg = parse_args(["--frames", "10", "--repo-id", REPO, "--root", "/tmp/x", "--tasks", "open_drawer, close_drawer"])
