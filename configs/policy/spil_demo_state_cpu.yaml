@@ -12,7 +12,7 @@ policy:
   language_encoder_hidden_dim: 512
   language_encoder_dim: 128
   optimizer_lr: 0.001       # a few thousand steps: fits faster than the Table-I preset's 3e-4
-  plan_transformer_dropout: 0.0  # a short run: no regularisation to slow the fit (and 12% less time a step)
+  plan_transformer_dropout: 0.0  # a short run: no regularisation to slow the fit, and a cheaper step
   play_batch_size: 16       # Algorithm 2: 16 play + 16 language windows a step (original: 32 + 32)
   language_batch_size: 16
   device: cpu               # a CPU preset, also where a GPU is present
