@@ -64,7 +64,7 @@ from lerobot_spil.datasets.writer import DatasetWriteInterrupted, SpilDatasetWri
 from lerobot_spil.envs.calvin.chains import check_scene, initial_condition_to_obs, initial_scene_states
 from lerobot_spil.envs.calvin.expert import ExpertConfig, ScriptedExpert, TaskNotFeasible
 from lerobot_spil.envs.calvin.instructions import InstructionTable
-from lerobot_spil.envs.calvin.tasks import TASK_NAMES, TaskOracle, check_task_names
+from lerobot_spil.envs.calvin.tasks import TASK_NAMES, TaskOracle, check_task_names, split_task_list
 
 logger = logging.getLogger(__name__)
 
@@ -659,7 +659,7 @@ def parse_args(argv: Sequence[str] | None = None) -> CollectConfig:
             root=args.root,
             lang_fraction=args.lang_fraction,
             seed=args.seed,
-            tasks=TASK_NAMES if args.tasks == "all" else tuple(t.strip() for t in args.tasks.split(",") if t.strip()),
+            tasks=TASK_NAMES if args.tasks == "all" else tuple(split_task_list(args.tasks)),
             episode_frames=args.episode_frames,
             use_videos=not args.no_videos,
             cameras=not args.no_cameras,

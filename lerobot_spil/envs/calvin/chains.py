@@ -191,6 +191,16 @@ def chain_length(tasks: Sequence[str] | None = None) -> int:
     return min(CHAIN_LENGTH, len({TASK_CATEGORIES[t] for t in tasks}))
 
 
+def chain_task_pool(tasks: Sequence[str] | None) -> tuple[str, ...] | None:
+    """A chain-task subset checked and without repeats; None for no subset (also when it names all 34)."""
+    if tasks is None:
+        return None
+    pool = tuple(dict.fromkeys(check_task_names(tasks, "chain task")))
+    if not pool:
+        raise ValueError("chain tasks must name at least one task (None: all 34)")
+    return None if set(pool) == set(TASK_NAMES) else pool
+
+
 def _chains_for_state(
     state: Mapping[str, object], n: int, rng: np.random.RandomState, tasks: Sequence[str] | None = None
 ) -> list[Chain]:
@@ -244,12 +254,7 @@ def sample_chains(
     """
     if num_chains < 1:
         raise ValueError(f"num_chains must be >= 1, got {num_chains}")
-    if tasks is not None:
-        tasks = tuple(dict.fromkeys(check_task_names(tasks, "chain task")))
-        if not tasks:
-            raise ValueError("tasks must name at least one task (None: all 34)")
-        if set(tasks) == set(TASK_NAMES):
-            tasks = None
+    tasks = chain_task_pool(tasks)
     if tasks is None and use_cache and seed == 0 and num_chains == NUM_CALVIN_CHAINS and _CACHE_PATH.exists():
         chains = load_chains(_CACHE_PATH)
     else:

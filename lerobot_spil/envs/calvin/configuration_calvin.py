@@ -33,7 +33,7 @@ from lerobot_spil.envs.calvin.env import (
 )
 from lerobot_spil.envs.calvin.scene_params import SCENES
 from lerobot_spil.envs.calvin.sim import FPS, SUBSTEPS
-from lerobot_spil.envs.calvin.tasks import check_task_names
+from lerobot_spil.envs.calvin.tasks import check_task_names, split_task_list
 
 # env observation key -> policy feature key (LeRobot's preprocess_observation does the same renaming)
 ENV_TO_POLICY_KEYS = {
@@ -201,7 +201,7 @@ class CalvinEnvConfig(EnvConfig):
         """``chain_tasks`` as a list of names (None: all 34 tasks)."""
         if self.chain_tasks is None:
             return None
-        return [t.strip() for t in self.chain_tasks.split(",") if t.strip()]
+        return split_task_list(self.chain_tasks)
 
     @property
     def gym_kwargs(self) -> dict[str, Any]:

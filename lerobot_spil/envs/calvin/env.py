@@ -41,6 +41,7 @@ from lerobot_spil.envs.calvin.chains import (
     Chain,
     chain_is_valid,
     chain_length,
+    chain_task_pool,
     check_scene,
     initial_condition_to_obs,
     sample_chains,
@@ -50,7 +51,7 @@ from lerobot_spil.envs.calvin.chains import (
 )
 from lerobot_spil.envs.calvin.instructions import InstructionTable
 from lerobot_spil.envs.calvin.sim import FPS
-from lerobot_spil.envs.calvin.tasks import TASK_NAMES, TaskOracle, check_task_names
+from lerobot_spil.envs.calvin.tasks import TASK_NAMES, TaskOracle
 
 LH_MTLC = "lh_mtlc"
 OBS_PIXELS = "pixels_agent_pos"  # both cameras + robot_obs + scene_obs
@@ -164,9 +165,7 @@ class CalvinEnv(gym.Env):
         if chain_tasks is not None:
             if self.protocol != LH_MTLC:
                 raise ValueError(f"chain_tasks are only used by the {LH_MTLC!r} protocol, not {self.protocol!r}")
-            chain_tasks = tuple(dict.fromkeys(check_task_names(chain_tasks, "chain task")))
-            if not chain_tasks:
-                raise ValueError("chain_tasks must name at least one task (None: all 34)")
+            chain_tasks = chain_task_pool(chain_tasks)
         self.chain_tasks = chain_tasks
         self.num_subtasks = chain_length(chain_tasks) if self.protocol == LH_MTLC else 1
         self._max_episode_steps = self.num_subtasks * self.subtask_steps

@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from lerobot_spil.envs.calvin.chains import CHAIN_LENGTH, NUM_CALVIN_CHAINS, Chain, sample_chains
+from lerobot_spil.envs.calvin.tasks import split_task_list
 
 LH_MTLC = "lh_mtlc"  # lerobot-eval's task group of chain evaluations (CalvinEnvConfig.task)
 
@@ -251,9 +252,7 @@ def main(argv: list[str] | None = None) -> int:
             lengths = {d: chain_lengths_from_eval_info(d) for _, dirs in specs for d in dirs}
             runs = [(m, [chain_results(lengths[d], source=str(d)) for d in dirs]) for m, dirs in specs]
             row = table_block(runs, args.split) if args.row else table_row(runs[0][1], args.method, args.split)
-            chain_tasks = (
-                None if args.chain_tasks is None else [t.strip() for t in args.chain_tasks.split(",") if t.strip()]
-            )
+            chain_tasks = None if args.chain_tasks is None else split_task_list(args.chain_tasks)
             chains = sample_chains(args.num_chains, args.chain_seed, progress=False, tasks=chain_tasks)
             tasks = subtask_table([(m, [lengths[d] for d in dirs]) for m, dirs in specs], chains)
             row["subtasks"] = tasks["per_task"]

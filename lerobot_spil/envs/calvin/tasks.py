@@ -101,6 +101,11 @@ def check_task_names(tasks: Iterable[str], what: str = "task") -> list[str]:
     return tasks
 
 
+def split_task_list(text: str) -> list[str]:
+    """Task names from a comma-separated command-line value (blanks around names ignored; not validated)."""
+    return [t.strip() for t in text.split(",") if t.strip()]
+
+
 # ----------------------------------------------------------------------------------------------------------
 # Reading the info dict
 
