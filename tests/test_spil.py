@@ -33,6 +33,26 @@ def test_factory_finds_spil_by_convention():
     assert isinstance(SPILConfig().get_optimizer_preset(), SPILAdamConfig)
 
 
+def test_lr_schedule_constant_or_cosine_over_the_run():
+    assert SPILConfig().get_scheduler_preset() is None  # the original code's constant LR
+    config = SPILConfig(optimizer_lr=1e-3, lr_schedule="cosine", lr_final_ratio=0.01)
+    parameter = torch.nn.Parameter(torch.zeros(1))
+    optimizer = torch.optim.Adam([parameter], lr=config.optimizer_lr)
+    scheduler = config.get_scheduler_preset().build(optimizer, num_training_steps=200)
+    lrs = []
+    for _ in range(200):
+        lrs.append(optimizer.param_groups[0]["lr"])
+        optimizer.step()
+        scheduler.step()
+    assert lrs[0] == pytest.approx(1e-3)
+    assert lrs[100] == pytest.approx(0.5 * (1e-3 + 1e-5), rel=0.02)  # half-way down the cosine
+    assert lrs[-1] == pytest.approx(1e-5, rel=0.05)  # reaches the final LR at the run's last step
+    assert all(a >= b for a, b in zip(lrs[:-1], lrs[1:], strict=True))
+    for bad in ({"lr_schedule": "linear"}, {"lr_final_ratio": 0.0}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            SPILConfig(**bad)
+
+
 def test_no_gradient_reaches_frozen_generator_and_locator(prior_dir):
     policy = make_policy(prior_dir)
     policy.train()

@@ -1,5 +1,5 @@
 # Stage 2 of `make demo` (examples/demo.sh): SPIL in CALVIN's state setting, spil_state_cpu.yaml's 512-wide nets
-# trained for about 9 minutes on 2 cores. A dataset without cameras selects the state-observation encoder by itself.
+# trained for about 9 minutes on 2 cores (5,000 steps). A dataset without cameras selects the state-observation encoder by itself.
 #   lerobot-train --config_path=configs/policy/spil_demo_state_cpu.yaml --policy.skill_prior_path=... --dataset.repo_id=... --dataset.root=...
 policy:
   type: spil
@@ -17,8 +17,8 @@ policy:
   language_batch_size: 16
   device: cpu               # a CPU preset, also where a GPU is present
 batch_size: 32              # = play_batch_size + language_batch_size
-steps: 3500
-save_freq: 3500
+steps: 5000
+save_freq: 5000
 log_freq: 100
 num_workers: 0              # in-process: camera-free windows are read from memory (datasets/fast_frames.py)
 seed: 0

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamConfig, OptimizerConfig
+from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 
 from lerobot_spil.datasets.schema import (
     ACTION,
@@ -30,6 +31,7 @@ from lerobot_spil.language import DEFAULT_SENTENCE_MODEL
 from lerobot_spil.policies.renamed_fields import RenamedField, apply_renamed_fields
 
 PLAN_SAMPLING = ("sample", "mode")
+LR_SCHEDULES = ("constant", "cosine")
 WINDOW_PADDINGS = ("repeat", "mask")
 LOSS_WEIGHTINGS = ("code", "pooled")
 IMAGE_SETTING = "images"
@@ -153,10 +155,14 @@ class HULCEncoderConfig(PreTrainedConfig):
     # Inference.
     replan_every: int = 30  # env steps between plans (code: replan_freq 30)
 
-    # Optimiser: Adam, constant LR. SPIL paper: 1e-4 (code config: 2e-4).
+    # Optimiser: Adam. SPIL paper: 1e-4 (code config: 2e-4).
     optimizer_lr: float = 1e-4
     optimizer_weight_decay: float = 0.0
     optimizer_grad_clip_norm: float = 10.0
+    # LR schedule: "constant" (the original code) or "cosine": cosine decay from optimizer_lr over the whole run
+    # (lerobot-train's --steps) to optimizer_lr · lr_final_ratio, so a short run ends on settled weights.
+    lr_schedule: str = "constant"
+    lr_final_ratio: float = 0.01
 
     # Hub: the model card names the data and, when given, the CALVIN Table I row read from a lerobot-eval
     # eval_info.json.
@@ -226,6 +232,10 @@ class HULCEncoderConfig(PreTrainedConfig):
             raise ValueError(f"`loss_weighting` must be one of {LOSS_WEIGHTINGS}, got {self.loss_weighting!r}")
         if self.window_padding not in WINDOW_PADDINGS:
             raise ValueError(f"`window_padding` must be one of {WINDOW_PADDINGS}, got {self.window_padding!r}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"`lr_schedule` must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
+        if not 0.0 < self.lr_final_ratio <= 1.0:
+            raise ValueError(f"`lr_final_ratio` must be in (0, 1], got {self.lr_final_ratio}")
         if self.plan_sampling not in PLAN_SAMPLING:
             raise ValueError(f"`plan_sampling` must be one of {PLAN_SAMPLING}, got {self.plan_sampling!r}")
         if self.n_obs_steps != 1:
@@ -238,8 +248,14 @@ class HULCEncoderConfig(PreTrainedConfig):
             grad_clip_norm=self.optimizer_grad_clip_norm,
         )
 
-    def get_scheduler_preset(self) -> None:
-        return None  # constant LR, as the original code
+    def get_scheduler_preset(self) -> CosineDecayWithWarmupSchedulerConfig | None:
+        if self.lr_schedule == "constant":
+            return None  # as the original code
+        # LeRobot's cosine schedule shrinks num_decay_steps to lerobot-train's --steps when that is fewer.
+        return CosineDecayWithWarmupSchedulerConfig(
+            num_warmup_steps=0, num_decay_steps=2**62, peak_lr=self.optimizer_lr,
+            decay_lr=self.optimizer_lr * self.lr_final_ratio,
+        )  # fmt: skip
 
     # ------------------------------------------------------------------------------------- observation setting
 
