@@ -53,7 +53,7 @@ echo "== 2/5 stage 1: skill prior (eq. 2)"
 lerobot-train --config_path="$PRIOR_CFG" --dataset.repo_id=local/calvin_d_play --dataset.root="$DATA" \
   --output_dir="$OUT/prior" --job_name=demo_prior
 PRIOR=$OUT/prior/checkpoints/last/pretrained_model
-# 1,500 windows and 500 t-SNE steps (the tool's defaults: 3,000 and 1,000): the same picture in a third of the time
+# 1,500 windows and 500 t-SNE steps (the tool's defaults: 3,000 and 1,000): the same picture, 45 s instead of 73 s here
 lerobot-spil-viz-skills --policy.path="$PRIOR" --dataset.repo_id=local/calvin_d_play --dataset.root="$DATA" \
   --output="$OUT/latent_space.png" --max_windows=1500 --tsne_iterations=500
 stamp "stage 1"

@@ -1,5 +1,5 @@
 # Stage 2 of `make demo` (examples/demo.sh): SPIL in CALVIN's state setting, spil_state_cpu.yaml's 512-wide nets
-# trained for about 9 minutes on 2 cores (5,000 steps). A dataset without cameras selects the state-observation encoder by itself.
+# trained 5,000 steps, 11–12 minutes on 2 cores (651 s and 725 s in two `make demo` runs). A dataset without cameras selects the state-observation encoder by itself.
 #   lerobot-train --config_path=configs/policy/spil_demo_state_cpu.yaml --policy.skill_prior_path=... --dataset.repo_id=... --dataset.root=...
 policy:
   type: spil
