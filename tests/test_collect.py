@@ -136,6 +136,33 @@ def test_collector_labels_only_the_requested_tasks(tmp_path):
     assert len(language) >= 10 and {r.task_id for r in language} == {"open_drawer", "close_drawer"}
 
 
+@pytest.mark.slow
+def test_collector_checkpoints_between_play_groups(tmp_path, monkeypatch):
+    """``--checkpoint-every N`` counts play episodes: each checkpoint holds N more play episodes and all of their
+    language episodes (so a hard kill rolls back to a whole group), not one per saved language episode."""
+    from lerobot_spil.datasets.writer import SpilDatasetWriter
+
+    seen: list[tuple[int, int]] = []
+    original = SpilDatasetWriter.checkpoint
+
+    def checkpoint(self):
+        seen.append((self.num_play_episodes, self.num_language_episodes))
+        original(self)
+
+    monkeypatch.setattr(SpilDatasetWriter, "checkpoint", checkpoint)
+    root = tmp_path / "play"
+    assert main(["--scene", "D", "--frames", "600", "--episode-frames", "100", "--tasks", "open_drawer,close_drawer",
+                 "--repo-id", REPO, "--root", str(root), "--lang-fraction", "0.1", "--no-cameras",
+                 "--checkpoint-every", "2", "--seed", "1"]) == 0  # fmt: skip
+    play = schema.load_play_records(root)
+    language = schema.load_language_records(root)
+    assert len(play) == 6 and len(language) >= 6, (len(play), len(language))
+    assert [p for p, _ in seen] == [2, 4, 6], seen
+    for p, n in seen:  # every language episode of the first p play episodes, none of a later one
+        firsts = {f"play_episode:{r.episode_index}" for r in play[:p]}
+        assert n == sum(r.source in firsts for r in language), (p, n)
+
+
 def _replayed_oracle(sim: CalvinSim, oracle: TaskOracle, states: np.ndarray, env_states: np.ndarray) -> set[str]:
     """Tasks the oracle sees between the first and last stored frame, re-created in the sim from robot_obs and
     scene_obs (contacts recomputed by the physics)."""

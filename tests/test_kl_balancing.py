@@ -1,6 +1,8 @@
 """KL balancing, the one definition both stages use: the value is KL(q‖p) for every mix α, and α of its gradient
 reaches the prior p, 1 − α the posterior q (so these tests fail if α were applied to the other side)."""
 
+import math
+
 import pytest
 import torch
 from torch.distributions import Independent, Normal, kl_divergence
@@ -69,6 +71,22 @@ def test_plan_kl_balancing_keeps_the_value_and_sends_mix_of_the_gradient_to_plan
     assert torch.count_nonzero(prop_only) > 0 and torch.count_nonzero(rec_only) > 0
     torch.testing.assert_close(rec_bal, (1 - MIX) * rec_only)
     torch.testing.assert_close(prop_bal, MIX * prop_only)
+
+
+def test_plan_kl_stays_finite_and_pulls_proposal_where_its_probability_underflows():
+    """A proposal that gives a class ~e^-150 (0 in float32) where recognition gives it half: the KL is large but
+    finite (75 − ln 2 nats per categorical), and its gradient raises the proposal's logit of that class. torch's own
+    categorical ``kl_divergence`` returns inf there, with no gradient to that class."""
+    categoricals, classes = 2, 3
+    rec = torch.tensor([[0.0, 0.0, -30.0] * categoricals])  # recognition: classes 0 and 1 equally likely
+    prop = torch.tensor([[0.0, -150.0, -30.0] * categoricals], requires_grad=True)  # proposal: class 1 ~ e^-150
+    q, p = plan_distribution(rec, categoricals, classes), plan_distribution(prop, categoricals, classes)
+    assert torch.isinf(kl_divergence(q, p)).all()  # the torch quirk this guards against
+    kl = balanced_kl(q, p, MIX)
+    assert torch.isfinite(kl).all() and kl.item() == pytest.approx(categoricals * (0.5 * 150 - math.log(2)), rel=1e-4)
+    kl.sum().backward()
+    grad = prop.grad.view(categoricals, classes)
+    assert (grad[:, 1] < -0.4 * MIX).all(), grad  # descent raises the starved class's logit
 
 
 def test_stop_gradient_keeps_the_distribution_and_names_an_unsupported_one():

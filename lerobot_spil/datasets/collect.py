@@ -42,6 +42,7 @@ import queue as queue_module
 import re
 import signal
 import sys
+import time
 import traceback
 from collections import Counter
 from collections.abc import Iterator, Sequence
@@ -69,6 +70,7 @@ from lerobot_spil.envs.calvin.tasks import TASK_NAMES, TaskOracle, check_task_na
 logger = logging.getLogger(__name__)
 
 HOLD = np.array([0, 0, 0, 0, 0, 0, 1.0])
+CHECKPOINT_EVERY_S = 600.0  # a checkpoint at least this often (s), as the writer's own default
 SETTLE_STEPS = 5  # unrecorded zero-action steps after each reset, so blocks rest on their supports
 
 
@@ -518,7 +520,7 @@ class Collector:
                 resume=cfg.resume,
                 static_shape=shape(cfg.static_size),
                 gripper_shape=shape(cfg.gripper_size),
-                checkpoint_every=cfg.checkpoint_every,
+                checkpoint_every=None,  # checkpoints fall between play groups (below), so --resume is exact
                 image_writer_threads=cfg.image_writer_threads,
             )
             with writer:
@@ -535,9 +537,16 @@ class Collector:
                     dynamic_ncols=True,
                     smoothing=0.1,
                 ) as bar:
+                    since, last = 0, time.monotonic()
                     for play in plays:
                         play_index, frames = self.write_play_episode(writer, play, bar)
                         self.write_language_episodes(writer, play_index, play, frames)
+                        # A checkpoint reloads the episode table (O(episodes)): one per group of play episodes,
+                        # not per saved episode, keeps a run with thousands of language episodes linear.
+                        since += 1
+                        if since >= cfg.checkpoint_every or time.monotonic() - last >= CHECKPOINT_EVERY_S:
+                            writer.checkpoint()
+                            since, last = 0, time.monotonic()
                         bar.set_postfix(
                             episodes=writer.num_episodes,
                             lang=writer.num_language_episodes,
@@ -617,7 +626,8 @@ def parse_args(argv: Sequence[str] | None = None) -> CollectConfig:
         "--checkpoint-every",
         type=int,
         default=20,
-        help="finalize a loadable checkpoint every N saved episodes (bounds the loss on a hard kill)",
+        help="finalize a loadable checkpoint every N play episodes, each with its language episodes (bounds the "
+        "loss on a hard kill; also every 10 min)",
     )
     p.add_argument(
         "--image-writer-threads",

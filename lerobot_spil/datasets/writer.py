@@ -274,8 +274,11 @@ class SpilDatasetWriter:
             a missing ``root`` is created.
         robot_type: stored in ``meta/info.json``.
         static_shape / gripper_shape: camera shapes (H, W, 3); CALVIN's 200×200 and 84×84 by default.
-        checkpoint_every: finalize + snapshot after this many saved episodes (bounds the loss on a hard kill).
-        checkpoint_every_s: … or after this many seconds since the last checkpoint, whichever comes first.
+        checkpoint_every: finalize + snapshot after this many saved episodes (bounds the loss on a hard kill);
+            None: no automatic checkpoints, only :meth:`checkpoint` calls (a caller that knows where its
+            groups of episodes end, e.g. the collector's play episode and its language episodes).
+        checkpoint_every_s: … or after this many seconds since the last checkpoint, whichever comes first
+            (ignored when ``checkpoint_every`` is None).
         handle_signals: turn SIGINT/SIGTERM into :class:`DatasetWriteInterrupted` between saves.
         on_interrupt: ``"drop"`` discards the open episode on an interruption; ``"save"`` keeps an open
             play episode's frames so far (a language episode is always dropped: it must match its source range).
@@ -300,7 +303,7 @@ class SpilDatasetWriter:
         robot_type: str | None = "franka_panda",
         static_shape: tuple[int, int, int] = STATIC_SHAPE,
         gripper_shape: tuple[int, int, int] = GRIPPER_SHAPE,
-        checkpoint_every: int = 100,
+        checkpoint_every: int | None = 100,
         checkpoint_every_s: float = 600.0,
         handle_signals: bool = True,
         on_interrupt: Literal["drop", "save"] = "drop",
@@ -312,7 +315,7 @@ class SpilDatasetWriter:
         video_files_size_in_mb: int | None = None,
         parallel_encoding: bool | None = None,
     ):
-        if checkpoint_every < 1:
+        if checkpoint_every is not None and checkpoint_every < 1:
             raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
         if checkpoint_every_s <= 0:
             raise ValueError(f"checkpoint_every_s must be > 0, got {checkpoint_every_s}")
@@ -606,6 +609,8 @@ class SpilDatasetWriter:
         return index
 
     def _maybe_checkpoint(self) -> None:
+        if self.checkpoint_every is None:
+            return
         elapsed = time.monotonic() - self._last_checkpoint_time
         if self._since_checkpoint >= self.checkpoint_every or elapsed >= self.checkpoint_every_s:
             self._checkpoint(reopen=True)
