@@ -46,8 +46,10 @@ sys.exit(json.load(open(f"{last}/training_state/training_step.json"))["step"] < 
 }
 
 echo "== 1/4 collect $FRAMES frames of scripted play in scene D, no cameras"
+# 5% of window starts labelled: on 100k frames about CALVIN D's number of annotations (5,124 on 512k frames at
+# ~1%), i.e. ~130 per task rather than ~17; expert noise 0.05 and 600-frame episodes as the demo's play.
 lerobot-spil-collect --scene D --frames "$FRAMES" --no-cameras --repo-id "$REPO" --root "$DATA" \
-  --lang-fraction 0.01 --seed 0 $( [[ -d $DATA ]] && echo --resume )
+  --lang-fraction 0.05 --action-noise 0.05 --episode-frames 600 --seed 0 $( [[ -d $DATA ]] && echo --resume )
 stamp collect
 
 echo "== 2/4 stage 1: skill prior (eq. 2) on the play frames"

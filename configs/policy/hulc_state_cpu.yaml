@@ -10,13 +10,13 @@ policy:
   plan_sequence_features: 512
   plan_proposal_hidden_dim: 512
   decoder_hidden_dim: 512
-  optimizer_lr: 0.0003      # as spil_state_cpu.yaml (HULC's code: 2e-4 for ~30 GPU epochs)
+  optimizer_lr: 0.001       # as spil_state_cpu.yaml (HULC's code: 2e-4 for ~30 GPU epochs)
   play_batch_size: 16       # Algorithm 2's batches, as spil_state_cpu.yaml: 16 play + 16 language windows
   language_batch_size: 16
   device: cpu               # a CPU preset, also where a GPU is present
 batch_size: 32              # = play_batch_size + language_batch_size
-steps: 6000
-save_freq: 1000
+steps: 8000
+save_freq: 2000
 log_freq: 100
 num_workers: 0              # in-process: camera-free windows are read from memory (datasets/fast_frames.py)
 seed: 0

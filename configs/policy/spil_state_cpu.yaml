@@ -13,13 +13,13 @@ policy:
   base_skill_selector_hidden_dim: 256
   language_encoder_hidden_dim: 512
   language_encoder_dim: 128
-  optimizer_lr: 0.0003      # narrower nets and a few thousand steps (paper: 1e-4 for ~30 GPU epochs)
+  optimizer_lr: 0.001       # 8,000 steps: 3e-4 completed no subtask in 6,000 (README); paper: 1e-4 for ~30 GPU epochs
   play_batch_size: 16       # Algorithm 2: 16 play + 16 language windows a step (original: 32 + 32)
   language_batch_size: 16
   device: cpu               # a CPU preset, also where a GPU is present
 batch_size: 32              # = play_batch_size + language_batch_size
-steps: 6000
-save_freq: 1000
+steps: 8000
+save_freq: 2000
 log_freq: 100
 num_workers: 0              # in-process: camera-free windows are read from memory (datasets/fast_frames.py)
 seed: 0
