@@ -180,7 +180,7 @@ class CollectConfig:
     resume: bool = False
     push_to_hub: bool = False
     private: bool = False
-    checkpoint_every: int = 20
+    checkpoint_every: int = 20  # play episodes, each with its language episodes, between two checkpoints
     image_writer_threads: int = 2  # LeRobot's asynchronous PNG writer threads (0 = write in the loop)
     in_process: bool = False  # no cameras: simulate in the writing process, not a forked one (slower; debugging)
     play: PlayConfig = field(default_factory=PlayConfig)
