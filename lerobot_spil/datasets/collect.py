@@ -70,7 +70,6 @@ from lerobot_spil.envs.calvin.tasks import TASK_NAMES, TaskOracle, check_task_na
 logger = logging.getLogger(__name__)
 
 HOLD = np.array([0, 0, 0, 0, 0, 0, 1.0])
-CHECKPOINT_EVERY_S = 600.0  # a checkpoint at least this often (s), as the writer's own default
 SETTLE_STEPS = 5  # unrecorded zero-action steps after each reset, so blocks rest on their supports
 
 
@@ -544,7 +543,7 @@ class Collector:
                         # A checkpoint reloads the episode table (O(episodes)): one per group of play episodes,
                         # not per saved episode, keeps a run with thousands of language episodes linear.
                         since += 1
-                        if since >= cfg.checkpoint_every or time.monotonic() - last >= CHECKPOINT_EVERY_S:
+                        if since >= cfg.checkpoint_every or time.monotonic() - last >= writer.checkpoint_every_s:
                             writer.checkpoint()
                             since, last = 0, time.monotonic()
                         bar.set_postfix(

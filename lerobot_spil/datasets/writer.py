@@ -278,7 +278,7 @@ class SpilDatasetWriter:
             None: no automatic checkpoints, only :meth:`checkpoint` calls (a caller that knows where its
             groups of episodes end, e.g. the collector's play episode and its language episodes).
         checkpoint_every_s: … or after this many seconds since the last checkpoint, whichever comes first
-            (ignored when ``checkpoint_every`` is None).
+            (with ``checkpoint_every`` None, the caller's time bound: the collector reads it).
         handle_signals: turn SIGINT/SIGTERM into :class:`DatasetWriteInterrupted` between saves.
         on_interrupt: ``"drop"`` discards the open episode on an interruption; ``"save"`` keeps an open
             play episode's frames so far (a language episode is always dropped: it must match its source range).
