@@ -143,13 +143,14 @@ def test_collector_checkpoints_between_play_groups(tmp_path, monkeypatch):
     from lerobot_spil.datasets.writer import SpilDatasetWriter
 
     seen: list[tuple[int, int]] = []
-    original = SpilDatasetWriter.checkpoint
+    original = SpilDatasetWriter._checkpoint
 
-    def checkpoint(self):
-        seen.append((self.num_play_episodes, self.num_language_episodes))
-        original(self)
+    def checkpoint(self, reopen):
+        if reopen:  # not the final one of close()
+            seen.append((self.num_play_episodes, self.num_language_episodes))
+        original(self, reopen)
 
-    monkeypatch.setattr(SpilDatasetWriter, "checkpoint", checkpoint)
+    monkeypatch.setattr(SpilDatasetWriter, "_checkpoint", checkpoint)
     root = tmp_path / "play"
     assert main(["--scene", "D", "--frames", "600", "--episode-frames", "100", "--tasks", "open_drawer,close_drawer",
                  "--repo-id", REPO, "--root", str(root), "--lang-fraction", "0.1", "--no-cameras",
@@ -161,6 +162,57 @@ def test_collector_checkpoints_between_play_groups(tmp_path, monkeypatch):
     for p, n in seen:  # every language episode of the first p play episodes, none of a later one
         firsts = {f"play_episode:{r.episode_index}" for r in play[:p]}
         assert n == sum(r.source in firsts for r in language), (p, n)
+
+
+def test_stopped_and_resumed_collection_writes_what_an_uninterrupted_one_writes(tmp_path, monkeypatch):
+    """Stops anywhere (inside a play episode, between a play episode's language episodes, while ``--resume``
+    finishes such a group), each followed by ``--resume``, end with the dataset of an uninterrupted run: the
+    same play and language records and the same frames. A stop is the writer's DatasetWriteInterrupted, raised
+    where a signal would raise it (between two frames)."""
+    from lerobot_spil.datasets.writer import DatasetWriteInterrupted, SpilDatasetWriter
+
+    args = ["--scene", "D", "--frames", "900", "--episode-frames", "150", "--repo-id", REPO, "--lang-fraction",
+            "0.05", "--no-cameras", "--checkpoint-every", "2", "--seed", "2"]  # fmt: skip
+    reference = tmp_path / "reference"
+    assert main([*args, "--root", str(reference)]) == 0
+    ref_play, ref_lang = schema.load_play_records(reference), schema.load_language_records(reference)
+    assert all(r.tasks_started for r in ref_play) and len(ref_play) == 6
+    # the 2nd language episode of a play episode with at least 2: where the first stop cuts its group
+    by_source = Counter(r.source for r in ref_lang)
+    target = next(r for r in ref_lang if by_source[r.source] >= 2 and r.source_start != min(
+        x.source_start for x in ref_lang if x.source == r.source) and r.source != "play_episode:0")
+    records = sorted([*ref_play, *ref_lang], key=lambda r: r.episode_index)
+    frames_before = sum(r.source_end - r.source_start + 1 for r in records if r.episode_index < target.episode_index)
+
+    original = SpilDatasetWriter.add_frame
+    stop_at = {"call": 0, "at": None}
+
+    def add_frame(self, frame):
+        stop_at["call"] += 1
+        if stop_at["call"] == stop_at["at"]:
+            raise DatasetWriteInterrupted(signal.SIGTERM)
+        original(self, frame)
+
+    monkeypatch.setattr(SpilDatasetWriter, "add_frame", add_frame)
+    root = tmp_path / "stopped"
+    # 1: inside the group of target's play episode, after its first language episode was saved
+    # 2: while --resume finishes that group; 3: inside a later play episode; then run to the end
+    for at, resume in ((frames_before + 5, False), (3, True), (200, True), (None, True)):
+        stop_at.update(call=0, at=at)
+        code = main([*args, "--root", str(root), *(["--resume"] if resume else [])])
+        assert code == (0 if at is None else 128 + signal.SIGTERM), (at, code)
+        if at == frames_before + 5:
+            source = target.source
+            assert sum(r.source == source for r in schema.load_language_records(root)) < by_source[source]
+
+    assert schema.load_play_records(root) == ref_play
+    assert schema.load_language_records(root) == ref_lang
+    keys = [schema.STATE, schema.ENV_STATE, schema.ACTION, schema.ABS_ACTION, "episode_index", "task_index"]
+    got, got_ds = _columns(root, keys)
+    want, want_ds = _columns(reference, keys)
+    for key in keys:
+        np.testing.assert_array_equal(got[key], want[key], err_msg=key)
+    assert got_ds.meta.tasks.equals(want_ds.meta.tasks)
 
 
 def _replayed_oracle(sim: CalvinSim, oracle: TaskOracle, states: np.ndarray, env_states: np.ndarray) -> set[str]:

@@ -202,6 +202,63 @@ def test_exception_in_loop_drops_open_episode_and_keeps_saved_ones(tmp_path):
     assert len(schema.load_play_records(root)) == 2
 
 
+def _state_frame(i: int) -> dict:
+    return {k: v for k, v in frame(i).items() if k not in (schema.STATIC_IMAGE, schema.GRIPPER_IMAGE)}
+
+
+def _write_group(w: SpilDatasetWriter, play_start: int, n_language: int, fail_after: int | None = None) -> None:
+    """A play episode and ``n_language`` language episodes copying it; raises after ``fail_after`` of those."""
+    with w.episode_group():
+        w.start_play_episode("unit", play_start)
+        for i in range(4):
+            w.add_frame(_state_frame(i))
+        index = w.end_episode()
+        for k in range(n_language):
+            if k == fail_after:
+                raise RuntimeError("disk full")
+            w.write_language_episode([_state_frame(i) for i in range(2)], "open_drawer", "open the drawer",
+                                     f"play_episode:{index}", 0, 1)  # fmt: skip
+
+
+def test_episode_groups_count_as_one_and_a_stop_inside_one_is_recorded(tmp_path):
+    """``checkpoint_every`` counts whole groups, checkpoints never cut one, and a group left by an exception keeps
+    its saved episodes and is reported (``open_group_start``) to the next writer, which continues it."""
+    root = tmp_path / "ds"
+    checkpoints = []
+    with SpilDatasetWriter(REPO, root, cameras=False, checkpoint_every=2) as w:
+        original = w._checkpoint
+        w._checkpoint = lambda reopen: (checkpoints.append(w.num_episodes), original(reopen))
+        for g in range(4):
+            _write_group(w, 10 * g, n_language=3)
+        assert checkpoints == [8, 16]  # after groups 2 and 4 (4 episodes each), never between a group's episodes
+        with pytest.raises(RuntimeError, match="disk full"):
+            _write_group(w, 50, n_language=3, fail_after=1)
+        w._checkpoint = original
+    assert LeRobotDataset(REPO, root=root).num_episodes == 18  # nothing saved is lost
+
+    w = SpilDatasetWriter(REPO, root, cameras=False, resume=True)
+    assert w.resume_report.open_group_start == 16 and "unfinished" in str(w.resume_report)
+    with pytest.raises(DatasetWriteInterrupted):  # a stop while finishing it: still the same unfinished group
+        with w.episode_group():
+            w.write_language_episode([_state_frame(0), _state_frame(1)], "open_drawer", "open the drawer",
+                                     "play_episode:16", 0, 1)  # fmt: skip
+            raise DatasetWriteInterrupted(signal.SIGTERM)
+    w.close(interrupted=True)
+    w = SpilDatasetWriter(REPO, root, cameras=False, resume=True)
+    assert w.resume_report.open_group_start == 16 and w.num_episodes == 19
+    with w.episode_group():
+        w.write_language_episode([_state_frame(0), _state_frame(1)], "open_drawer", "open the drawer",
+                                 "play_episode:16", 0, 1)  # fmt: skip
+    with pytest.raises(KeyError), w.episode_group():  # a group stopped before it saved anything leaves no trace
+        w.start_play_episode("unit", 60)
+        w.add_frame(_state_frame(0))
+        raise KeyError("stop")
+    w.close()
+    w = SpilDatasetWriter(REPO, root, cameras=False, resume=True)
+    assert w.resume_report.open_group_start is None and w.num_episodes == 20
+    w.close()
+
+
 def test_writer_dropped_without_close_still_finalizes(tmp_path):
     import gc
 

@@ -15,11 +15,13 @@ same), so on two cores collection goes at the rate of the physics rather than ph
 saving. With cameras everything stays in one process: an OpenGL context must not cross a fork, and LeRobot
 already encodes the videos in parallel.
 
-Reproducible: play episode ``k`` depends only on ``(--seed, k)`` and the scene, so ``--resume`` continues an
-interrupted run with the episodes an uninterrupted run would have written; it refuses a dataset holding other
-episodes (another ``--scene`` or ``--seed``, or another command's), before touching it. Stopping it (Ctrl-C, SIGTERM)
-leaves a dataset that loads and holds every finished episode; a hard kill loses at most the episodes after the
-writer's last checkpoint (``--checkpoint-every``), and ``--resume`` rolls back to it.
+Reproducible: play episode ``k`` depends only on ``(--seed, k)``, the scene and the tasks earlier episodes
+started (kept in each play record), so ``--resume`` continues an interrupted run with exactly the episodes an
+uninterrupted run would have written; it refuses a dataset holding other episodes (another ``--scene`` or
+``--seed``, or another command's), before touching it. A play episode and its language episodes are one episode
+group of the writer. Stopping it (Ctrl-C, SIGTERM) leaves a dataset that loads and holds every finished episode,
+and ``--resume`` first writes the language episodes the stop cut off; a hard kill loses at most the groups after
+the writer's last checkpoint (``--checkpoint-every``), and ``--resume`` rolls back to it.
 
 ``--no-cameras`` records CALVIN's state-observation setting: the same play, annotation and language episodes
 without the two camera features (nothing is rendered), so collection runs at the speed of the physics.
@@ -42,7 +44,6 @@ import queue as queue_module
 import re
 import signal
 import sys
-import time
 import traceback
 from collections import Counter
 from collections.abc import Iterator, Sequence
@@ -251,18 +252,40 @@ def check_resumed_collection(root: Path, scenes: Sequence[str], seed: int) -> No
     schema.check_resumed_records(root, expected, hint=hint)
 
 
-def _restore_annotator(root: Path, annotator: StreamAnnotator) -> int:
-    """Counts of an earlier run from its records; returns the play frames already recorded."""
-    play = schema.load_play_records(root)
-    frames = 0
+def _restore_run(root: Path, annotator: StreamAnnotator, before: int | None = None) -> tuple[int, Counter]:
+    """The state of an earlier run from its records, as it was before episode index ``before`` (None: after all
+    of them): the annotator's counts are set, and the play frames recorded and the tasks the play started are
+    returned."""
+    keep = lambda r: before is None or r.episode_index < before  # noqa: E731
+    play = [r for r in schema.load_play_records(root) if keep(r)]
+    frames, task_counts = 0, Counter()
     for rec in play:
         n = rec.source_end - rec.source_start + 1
         frames += n
         annotator.window_starts += num_window_starts(n, annotator.config.window)
-    language = schema.load_language_records(root)
+        task_counts.update(rec.tasks_started or {})
+    language = [r for r in schema.load_language_records(root) if keep(r)]
     annotator.labelled = len(language)
     annotator.counts.update(r.task_id for r in language)
-    return frames
+    return frames, task_counts
+
+
+def _unfinished_play_episode(root: Path, group_start: int | None) -> tuple[schema.PlayEpisodeRecord | None, list]:
+    """The play episode whose language episodes a stopped run did not all write (the writer's unfinished
+    episode group), with those it wrote; (None, []) when the last group is complete."""
+    if group_start is None:
+        return None, []
+    play = {r.episode_index: r for r in schema.load_play_records(root)}
+    if group_start not in play:
+        raise RuntimeError(
+            f"{root}: the unfinished episode group starts at episode {group_start}, which is not a play episode "
+            f"({schema.PLAY_RECORDS_FILE}); this dataset was not written by lerobot-spil-collect"
+        )
+    source = f"play_episode:{group_start}"
+    written = sorted(
+        (r for r in schema.load_language_records(root) if r.source == source), key=lambda r: r.episode_index
+    )
+    return play[group_start], written
 
 
 @dataclass
@@ -280,6 +303,7 @@ class PlayEpisode:
     gripper: np.ndarray | None  # (N, h, w, 3) uint8 gripper camera; None without cameras
     candidates: list[WindowCandidate]  # annotation candidates (annotate.find_candidates)
     annotation_rng_state: dict  # state of the episode's annotation rng after the candidate search
+    tasks_started: dict[str, int]  # tasks the play started (the running task balance of later episodes)
 
     @property
     def num_frames(self) -> int:
@@ -310,8 +334,10 @@ def annotation_rng(config: CollectConfig, episode: int) -> np.random.Generator:
 def simulate_play_episode(
     sim, config: CollectConfig, episode: int, num_frames: int, task_counts: Counter, oracle: TaskOracle
 ) -> PlayEpisode:
-    """Play episode ``episode`` (``num_frames`` frames) in ``sim``, and its annotation candidates."""
+    """Play episode ``episode`` (``num_frames`` frames) in ``sim``, and its annotation candidates. It depends on
+    the seed, ``episode``, the scene and ``task_counts`` (tasks started by the run's earlier episodes; updated)."""
     cfg = config
+    counts_before = Counter(task_counts)
     rng = np.random.default_rng([cfg.seed, episode])
     random_start(sim, rng, cfg.play.block_jitter)
     expert = ScriptedExpert(sim, cfg.play.expert, seed=int(rng.integers(2**63)))
@@ -344,16 +370,20 @@ def simulate_play_episode(
         static=stack("static", np.uint8) if cfg.cameras else None,
         gripper=stack("gripper", np.uint8) if cfg.cameras else None,
         candidates=candidates, annotation_rng_state=rng.bit_generator.state,
+        tasks_started=dict(sorted((task_counts - counts_before).items())),
     )  # fmt: skip
 
 
-def simulate_play(config: CollectConfig, first_episode: int, frames_done: int) -> Iterator[PlayEpisode]:
+def simulate_play(
+    config: CollectConfig, first_episode: int, frames_done: int, task_counts: Counter | None = None
+) -> Iterator[PlayEpisode]:
     """The play episodes still to record, in order: ``first_episode``, ``first_episode + 1``, … until
-    ``config.frames`` play frames exist (``frames_done`` of them already recorded)."""
+    ``config.frames`` play frames exist (``frames_done`` of them already recorded, whose play started the tasks
+    ``task_counts`` counts)."""
     from lerobot_spil.envs.calvin.sim import CalvinSim
 
     sims: dict[str, CalvinSim] = {}
-    task_counts, oracle = Counter(), TaskOracle()
+    task_counts, oracle = Counter(task_counts), TaskOracle()
     episode, done = first_episode, frames_done
     try:
         while done < config.frames:
@@ -400,12 +430,12 @@ def _play_process(config: CollectConfig, start, out, parent: int) -> None:
     try:
         while True:  # wait for where to start (known once the writer has opened, and maybe rolled back, the data)
             try:
-                first_episode, frames_done = start.get(timeout=_POLL_S)
+                first_episode, frames_done, task_counts = start.get(timeout=_POLL_S)
                 break
             except queue_module.Empty:
                 if os.getppid() != parent:
                     return
-        for episode in simulate_play(config, first_episode, frames_done):
+        for episode in simulate_play(config, first_episode, frames_done, task_counts):
             if not _put_while_parent_lives(out, ("episode", episode), parent):
                 return
         _put_while_parent_lives(out, ("done", None), parent)
@@ -433,8 +463,8 @@ class BackgroundPlay:
         )
         self._process.start()
 
-    def episodes(self, first_episode: int, frames_done: int) -> Iterator[PlayEpisode]:
-        self._start.put((first_episode, frames_done))
+    def episodes(self, first_episode: int, frames_done: int, task_counts: Counter) -> Iterator[PlayEpisode]:
+        self._start.put((first_episode, frames_done, task_counts))
         while True:
             try:
                 kind, payload = self._out.get(timeout=_POLL_S)
@@ -472,7 +502,10 @@ class Collector:
     ) -> tuple[int, list[dict]]:
         """Write a simulated play episode; returns its episode index in the dataset and its frames."""
         writer.start_play_episode(
-            source=play_source(play.scene, self.config.seed, play.episode), source_start=0, scene=play.scene
+            source=play_source(play.scene, self.config.seed, play.episode),
+            source_start=0,
+            scene=play.scene,
+            tasks_started=play.tasks_started,
         )
         frames = play.frames()
         for frame in frames:
@@ -482,14 +515,35 @@ class Collector:
         return writer.end_episode(), frames
 
     def write_language_episodes(
-        self, writer: SpilDatasetWriter, play_index: int, play: PlayEpisode, frames: list[dict]
+        self,
+        writer: SpilDatasetWriter,
+        play_index: int,
+        play: PlayEpisode,
+        frames: list[dict],
+        written: Sequence[schema.LanguageEpisodeRecord] = (),
     ) -> int:
-        """Choose the windows to label among the play episode's candidates; write each as a language episode."""
+        """Choose the windows to label among the play episode's candidates; write each as a language episode.
+
+        ``written``: the language episodes of this play episode a stopped run already saved (``--resume``
+        finishing its group); they must be the first ones chosen, and are not written again.
+        """
         rng = annotation_rng(self.config, play.episode)
         rng.bit_generator.state = play.annotation_rng_state  # continue where the candidate search left it
         chosen = self.annotator.choose(play.candidates, play.num_frames, rng)
-        for cand in chosen:
+        for i, cand in enumerate(chosen):
             instruction = self.instructions.sample(cand.task, rng)
+            if i < len(written):
+                rec = written[i]
+                if (rec.task_id, rec.instruction, rec.source_start, rec.source_end) != (
+                    cand.task, instruction, cand.start, cand.end
+                ):  # fmt: skip
+                    raise RuntimeError(
+                        f"{self.config.root}: language episode {rec.episode_index} ({rec.task_id!r}, frames "
+                        f"{rec.source_start}..{rec.source_end} of play episode {play_index}) is not the window "
+                        f"this run chooses ({cand.task!r}, frames {cand.start}..{cand.end}): the dataset was "
+                        "written with other options; resume with those, or use another --root"
+                    )
+                continue
             writer.write_language_episode(
                 ({**f, "task": instruction} for f in frames[cand.start : cand.end + 1]),
                 task_id=cand.task,
@@ -499,7 +553,7 @@ class Collector:
                 source_end=cand.end,
                 scene=play.scene,
             )
-        return len(chosen)
+        return len(chosen) - len(written)
 
     def run(self) -> int:
         """Collect until ``frames`` play frames exist; returns the process exit code."""
@@ -519,33 +573,42 @@ class Collector:
                 resume=cfg.resume,
                 static_shape=shape(cfg.static_size),
                 gripper_shape=shape(cfg.gripper_size),
-                checkpoint_every=None,  # checkpoints fall between play groups (below), so --resume is exact
+                # a play episode and its language episodes are one episode group: checkpoints fall between
+                # groups (every --checkpoint-every of them), and --resume finishes a group a stop cut short
+                checkpoint_every=cfg.checkpoint_every,
                 image_writer_threads=cfg.image_writer_threads,
             )
             with writer:
-                done = _restore_annotator(cfg.root, self.annotator) if cfg.resume else 0
+                unfinished, written = _unfinished_play_episode(cfg.root, writer.resume_report.open_group_start)
+                done, task_counts = 0, Counter()
                 if cfg.resume:
                     logger.info("resuming %s: %s", cfg.root, writer.resume_report)
-                first = writer.num_play_episodes
-                plays = simulate_play(cfg, first, done) if background is None else background.episodes(first, done)
+                    # the run's state before the unfinished play episode, which is simulated again
+                    done, task_counts = _restore_run(cfg.root, self.annotator, unfinished and unfinished.episode_index)
+                first = writer.num_play_episodes - (unfinished is not None)
+                if background is None:
+                    plays = simulate_play(cfg, first, done, task_counts)
+                else:
+                    plays = background.episodes(first, done, task_counts)
+                recorded = done + (0 if unfinished is None else unfinished.source_end - unfinished.source_start + 1)
                 with tqdm(
                     total=cfg.frames,
-                    initial=min(done, cfg.frames),
+                    initial=min(recorded, cfg.frames),
                     unit="frame",
                     desc="play frames",
                     dynamic_ncols=True,
                     smoothing=0.1,
                 ) as bar:
-                    since, last = 0, time.monotonic()
                     for play in plays:
-                        play_index, frames = self.write_play_episode(writer, play, bar)
-                        self.write_language_episodes(writer, play_index, play, frames)
-                        # A checkpoint reloads the episode table (O(episodes)): one per group of play episodes,
-                        # not per saved episode, keeps a run with thousands of language episodes linear.
-                        since += 1
-                        if since >= cfg.checkpoint_every or time.monotonic() - last >= writer.checkpoint_every_s:
-                            writer.checkpoint()
-                            since, last = 0, time.monotonic()
+                        with writer.episode_group():
+                            if unfinished is None:
+                                play_index, frames = self.write_play_episode(writer, play, bar)
+                                self.write_language_episodes(writer, play_index, play, frames)
+                            else:  # the stopped run saved this play episode and some of its language episodes
+                                self._check_replayed(play, unfinished)
+                                frames = play.frames()
+                                self.write_language_episodes(writer, unfinished.episode_index, play, frames, written)
+                                unfinished = None
                         bar.set_postfix(
                             episodes=writer.num_episodes,
                             lang=writer.num_language_episodes,
@@ -559,13 +622,24 @@ class Collector:
         finally:
             if background is not None:
                 background.close()
-        if writer.num_play_episodes == writer.resume_report.num_play_episodes:
-            print(f"{cfg.root} already holds {done} play frames (--frames {cfg.frames}): nothing to collect")
+        if writer.num_episodes == writer.resume_report.num_episodes:
+            print(f"{cfg.root} already holds {recorded} play frames (--frames {cfg.frames}): nothing to collect")
         else:
             self.report()
         if cfg.push_to_hub:
             push_dataset_to_hub(cfg.repo_id, cfg.root, self.card_facts(), private=cfg.private)
         return 0
+
+    def _check_replayed(self, play: PlayEpisode, record: schema.PlayEpisodeRecord) -> None:
+        """The play episode simulated again to finish its group is the one the stopped run saved."""
+        want = (play_source(play.scene, self.config.seed, play.episode), play.num_frames, play.tasks_started)
+        got = (record.source, record.source_end - record.source_start + 1, record.tasks_started)
+        if want != got:
+            raise RuntimeError(
+                f"{self.config.root}: play episode {record.episode_index} is {got[0]} with {got[1]} frames and tasks "
+                f"{got[2]}, but this run simulates {want[0]} with {want[1]} frames and tasks {want[2]}: resume with "
+                "the options of the first run, or use another --root"
+            )
 
     def card_facts(self) -> DatasetCardFacts:
         cfg = self.config

@@ -141,6 +141,9 @@ class PlayEpisodeRecord:
     source_start: int  # first source frame (CALVIN frame id, or collector step)
     source_end: int  # last source frame, inclusive
     scene: str | None = None  # "A".."D", None when unknown
+    # collector: how often the scripted play started each task in this episode (the play's running task balance,
+    # restored by --resume); None for converted data
+    tasks_started: dict[str, int] | None = None
 
 
 def _append_record(path: Path, record) -> None:

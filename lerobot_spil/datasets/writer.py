@@ -32,6 +32,12 @@ Interruptions:
 - A hard kill (SIGKILL, power loss): on ``resume=True`` the writer rolls back to the last checkpoint
   (deletes files written after it, restores the metadata snapshot, drops records of unsaved episodes).
 
+Episode groups (:meth:`SpilDatasetWriter.episode_group`): episodes that belong together, such as a play episode
+and the language episodes copied from it. Automatic checkpoints then fall only between groups, and
+``checkpoint_every`` counts groups. A run stopped inside a group (signal or error) keeps what it saved and
+records where the unfinished group starts (:attr:`ResumeReport.open_group_start`), so that ``--resume`` can
+finish that group before it writes new ones.
+
 Usage (the collector's loop)::
 
     from lerobot_spil.datasets.hub_card import DatasetCardFacts, push_dataset_to_hub
@@ -157,6 +163,9 @@ class ResumeReport:
     num_language_episodes: int = 0
     rolled_back_episodes: int = 0  # episodes written after the last checkpoint by a run that was killed hard
     dropped_records: int = 0  # records of episodes that were not kept
+    # episode index where a group stopped part-way begins (its episodes from there on are kept); None: no group
+    # was left unfinished
+    open_group_start: int | None = None
 
     def __str__(self) -> str:
         text = (
@@ -168,6 +177,8 @@ class ResumeReport:
                 f"; rolled back {self.rolled_back_episodes} episodes of a killed run to the last checkpoint, "
                 f"dropped {self.dropped_records} records"
             )
+        if self.open_group_start is not None:
+            text += f"; the episode group from episode {self.open_group_start} on is unfinished"
         return text
 
 
@@ -181,6 +192,7 @@ class _OpenEpisode:
     task_id: str | None = None
     scene: str | None = None
     annotation_index: int | None = None
+    tasks_started: dict[str, int] | None = None
     num_frames: int = 0
 
 
@@ -274,11 +286,11 @@ class SpilDatasetWriter:
             a missing ``root`` is created.
         robot_type: stored in ``meta/info.json``.
         static_shape / gripper_shape: camera shapes (H, W, 3); CALVIN's 200×200 and 84×84 by default.
-        checkpoint_every: finalize + snapshot after this many saved episodes (bounds the loss on a hard kill);
-            None: no automatic checkpoints, only :meth:`checkpoint` calls (a caller that knows where its
-            groups of episodes end, e.g. the collector's play episode and its language episodes).
-        checkpoint_every_s: … or after this many seconds since the last checkpoint, whichever comes first
-            (with ``checkpoint_every`` None, the caller's time bound: the collector reads it).
+        checkpoint_every: finalize + snapshot after this many saved episodes, where a whole
+            :meth:`episode_group` counts as one (bounds the loss on a hard kill); None: only :meth:`checkpoint`
+            calls. A checkpoint reloads LeRobot's episode table, so its cost grows with the dataset.
+        checkpoint_every_s: … or once this many seconds have passed since the last checkpoint, whichever comes
+            first (checked when an episode outside a group, or a group, ends).
         handle_signals: turn SIGINT/SIGTERM into :class:`DatasetWriteInterrupted` between saves.
         on_interrupt: ``"drop"`` discards the open episode on an interruption; ``"save"`` keeps an open
             play episode's frames so far (a language episode is always dropped: it must match its source range).
@@ -346,6 +358,8 @@ class SpilDatasetWriter:
         self._pid = os.getpid()
         self._old_handlers: dict[int, object] = {}
         self._num_play = self._num_language = 0
+        self._group_start: int | None = None  # episode index where the open episode group began
+        self._unfinished_group: int | None = None  # start of a group left unfinished (by an earlier run or a stop)
 
         if resume and (self.root / "meta" / "info.json").exists():
             self.resume_report = self._recover()
@@ -377,6 +391,8 @@ class SpilDatasetWriter:
             self._snapshot()  # the empty dataset is checkpoint 0
         self._num_play = self.resume_report.num_play_episodes
         self._num_language = self.resume_report.num_language_episodes
+        # an unfinished group of an earlier run stays unfinished until the caller writes a group again
+        self._unfinished_group = self.resume_report.open_group_start
         self._since_checkpoint = 0
         self._last_checkpoint_time = time.monotonic()
         self._closed = False
@@ -409,10 +425,14 @@ class SpilDatasetWriter:
 
     # ── Writing episodes ──────────────────────────────────────────────────────────────────────
 
-    def start_play_episode(self, source: str, source_start: int = 0, scene: str | None = None) -> None:
-        """Open a play episode; its frames get ``task = NO_INSTRUCTION``."""
+    def start_play_episode(
+        self, source: str, source_start: int = 0, scene: str | None = None, tasks_started: dict[str, int] | None = None
+    ) -> None:
+        """Open a play episode; its frames get ``task = NO_INSTRUCTION``. ``tasks_started`` goes to its record."""
         self._require_no_open_episode()
-        self._open = _OpenEpisode("play", NO_INSTRUCTION, source, int(source_start), scene=scene)
+        self._open = _OpenEpisode(
+            "play", NO_INSTRUCTION, source, int(source_start), scene=scene, tasks_started=tasks_started
+        )
 
     def start_language_episode(
         self,
@@ -488,8 +508,37 @@ class SpilDatasetWriter:
             )
         with self._critical_section():
             index = self._save_open_episode()
-            self._maybe_checkpoint()
+            if self._group_start is None:
+                self._since_checkpoint += 1
+                self._maybe_checkpoint()
         return index
+
+    @contextlib.contextmanager
+    def episode_group(self) -> Iterator[None]:
+        """Write episodes that belong together (the collector: a play episode and its language episodes).
+
+        Checkpoints fall only between groups, so a hard kill rolls back to the end of a group. Leaving the block
+        with an exception (an interruption included) keeps the episodes saved so far and records where the group
+        starts: :attr:`ResumeReport.open_group_start` of the next ``resume=True`` writer. A group that saved
+        nothing leaves no trace. On a resumed dataset whose last group is unfinished, the first group written
+        continues it: the caller writes the episodes that group still lacks.
+        """
+        self._require_no_open_episode()
+        if self._group_start is not None:
+            raise RuntimeError("episode_group() blocks do not nest")
+        self._group_start = self.num_episodes if self._unfinished_group is None else self._unfinished_group
+        try:
+            yield
+        except BaseException:
+            if self.num_episodes > self._group_start:
+                self._unfinished_group = self._group_start
+            self._group_start = None
+            raise
+        self._group_start = None
+        self._unfinished_group = None
+        with self._critical_section():
+            self._since_checkpoint += 1
+            self._maybe_checkpoint()
 
     def discard_episode(self) -> None:
         """Drop the open episode (its staged images are deleted)."""
@@ -592,7 +641,7 @@ class SpilDatasetWriter:
         if ep.kind == "play":
             source_end = ep.source_start + ep.num_frames - 1
             schema.append_play_record(
-                self.root, PlayEpisodeRecord(index, ep.source, ep.source_start, source_end, ep.scene)
+                self.root, PlayEpisodeRecord(index, ep.source, ep.source_start, source_end, ep.scene, ep.tasks_started)
             )
             self._num_play += 1
         else:
@@ -605,7 +654,6 @@ class SpilDatasetWriter:
             )  # fmt: skip
             self._num_language += 1
         self._open = None
-        self._since_checkpoint += 1
         return index
 
     def _maybe_checkpoint(self) -> None:
@@ -625,6 +673,12 @@ class SpilDatasetWriter:
         else:
             shutil.rmtree(self.root / TEMP_IMAGES_DIR, ignore_errors=True)  # empty staging folders
 
+    def _open_group_start(self, total: int) -> int | None:
+        """Where the group a checkpoint of ``total`` episodes would cut begins (None: it cuts none)."""
+        if self._group_start is not None and total > self._group_start:
+            return self._group_start  # an explicit checkpoint() inside a group
+        return self._unfinished_group
+
     def _snapshot(self) -> None:
         """Record the finalized state: metadata copies + committed files, written last (atomically)."""
         total = self.dataset.meta.total_episodes
@@ -640,6 +694,7 @@ class SpilDatasetWriter:
             "num_frames": self.dataset.meta.total_frames,
             "num_play_episodes": self._num_play,
             "num_language_episodes": self._num_language,
+            "open_group_start": self._open_group_start(total),
             "files": _list_committed_files(self.root),
         }
         _write_json_atomic(folder / CHECKPOINT_STATE, state)
@@ -698,6 +753,7 @@ class SpilDatasetWriter:
             num_language_episodes=len(language),
             rolled_back_episodes=rolled_back,
             dropped_records=before - n,
+            open_group_start=state.get("open_group_start"),
         )
 
     def _check_schema(self, use_videos: bool, static_shape, gripper_shape, cameras: bool = True) -> None:
