@@ -190,6 +190,29 @@ def test_single_task_episode():
         env.close()
 
 
+def test_reset_from_a_given_start_state():
+    """``options["start_state"]`` starts the episode from that robot_obs and scene_obs (e.g. a dataset frame),
+    scored from there: a drawer already open does not count as opening it; a wrong shape is refused by name."""
+    env = CalvinEnv(task="open_drawer", obs_type="state", subtask_steps=5)
+    try:
+        env.reset(seed=0)
+        for _ in range(3):
+            env.step(np.array([0.5, -0.5, 0.3, 0.0, 0.0, 0.2, 1.0]))
+        robot_obs, scene_obs = env.sim.robot_obs(), env.sim.scene_obs()
+        scene_obs[1] = 0.2  # drawer open
+        env.reset(seed=0)
+        obs, info = env.reset(options={"start_state": (robot_obs, scene_obs)})
+        assert info["episode_tasks"] == ["open_drawer"]
+        np.testing.assert_allclose(obs["agent_pos"][:3], robot_obs[:3], atol=1e-3)
+        np.testing.assert_allclose(obs["environment_state"], scene_obs, atol=1e-3)
+        _, r, *_ = env.step(NOOP)
+        assert r == 0.0  # the drawer was open at the start: nothing was opened
+        with pytest.raises(ValueError, match=r"start_state.*\(15,\)"):
+            env.reset(options={"start_state": (robot_obs[:7], scene_obs)})
+    finally:
+        env.close()
+
+
 @pytest.mark.parametrize("task", ["place_in_drawer", "lift_pink_block_drawer", "unstack_block"])
 def test_single_task_with_expert_setup(task):
     """Held, in-drawer or stacked blocks are first brought about by the scripted expert, then the task starts."""

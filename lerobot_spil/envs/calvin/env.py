@@ -292,12 +292,26 @@ class CalvinEnv(gym.Env):
 
     # ------------------------------------------------------------------------------------------------ gym API
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Start an episode: the next LH-MTLC chain, or the single task's start (``options["episode_index"]``
+        picks which). ``options["start_state"] = (robot_obs (15,), scene_obs (24,))`` starts from that state
+        instead, e.g. the first frame of a dataset episode (a single-task env skips its set-up; a chain keeps its
+        tasks)."""
         super().reset(seed=seed)
         options = options or {}
         episode = int(options.get("episode_index", self._next_episode))
         self._next_episode = episode + self._stride
         self.episode_index = episode
-        if self.protocol == LH_MTLC:
+        start_state = options.get("start_state")
+        if start_state is not None:
+            robot_obs, scene_obs = (np.asarray(x, dtype=np.float64) for x in start_state)
+            if robot_obs.shape != (15,) or scene_obs.shape != (24,):
+                raise ValueError(
+                    f"CalvinEnv.reset: options['start_state'] must be (robot_obs (15,), scene_obs (24,)), got "
+                    f"shapes {robot_obs.shape} and {scene_obs.shape}"
+                )
+            self.episode_tasks = self._chain(episode).tasks if self.protocol == LH_MTLC else (self.protocol,)
+            self.sim.reset(robot_obs=robot_obs, scene_obs=scene_obs)
+        elif self.protocol == LH_MTLC:
             chain = self._chain(episode)
             self.episode_tasks = chain.tasks
             self._start_scene(chain.initial_state)
