@@ -6,12 +6,14 @@
 # Every stage resumes: a finished stage is skipped (its checkpoint / eval_info.json exists), an interrupted
 # training continues from its last checkpoint (lerobot-train --resume), the collector from its last episode.
 #   bash examples/table1_state_cpu.sh            (or: make table1-cpu)
-# Knobs (environment): TABLE1_OUT, TABLE1_FRAMES, TABLE1_CHAINS, TABLE1_SEEDS ("0 1 2" for mean (std) over
-# seeds), TABLE1_METHODS (subset of "spil spil_no_base hulc"), TABLE1_EVAL_BATCH; TABLE1_PRIOR_STEPS, TABLE1_STEPS
-# and TABLE1_SAVE_FREQ override the presets' step counts (skill_prior_state_cpu.yaml, spil_/hulc_state_cpu.yaml).
+# Knobs (environment): TABLE1_OUT, TABLE1_FRAMES, TABLE1_EPISODE_FRAMES (play episode length, default 600),
+# TABLE1_CHAINS, TABLE1_SEEDS ("0 1 2" for mean (std) over seeds), TABLE1_METHODS (subset of
+# "spil spil_no_base hulc"), TABLE1_EVAL_BATCH; TABLE1_PRIOR_STEPS, TABLE1_STEPS and TABLE1_SAVE_FREQ override the
+# presets' step counts (skill_prior_state_cpu.yaml, spil_/hulc_state_cpu.yaml).
 set -euo pipefail
 OUT=${TABLE1_OUT:-outputs/table1_state}
 FRAMES=${TABLE1_FRAMES:-100000}
+EPISODE_FRAMES=${TABLE1_EPISODE_FRAMES:-600}  # each play episode starts at CALVIN's eval start pose
 PRIOR_STEPS=${TABLE1_PRIOR_STEPS:-}  # empty: the preset's
 STEPS=${TABLE1_STEPS:-}
 SAVE_FREQ=${TABLE1_SAVE_FREQ:-}
@@ -49,7 +51,7 @@ echo "== 1/4 collect $FRAMES frames of scripted play in scene D, no cameras"
 # 5% of window starts labelled: on 100k frames about CALVIN D's number of annotations (5,124 on 512k frames at
 # ~1%), i.e. ~130 per task rather than ~17; expert noise 0.05 and 600-frame episodes as the demo's play.
 lerobot-spil-collect --scene D --frames "$FRAMES" --no-cameras --repo-id "$REPO" --root "$DATA" \
-  --lang-fraction 0.05 --action-noise 0.05 --episode-frames 600 --seed 0 $( [[ -d $DATA ]] && echo --resume )
+  --lang-fraction 0.05 --action-noise 0.05 --episode-frames "$EPISODE_FRAMES" --seed 0 $( [[ -d $DATA ]] && echo --resume )
 stamp collect
 
 echo "== 2/4 stage 1: skill prior (eq. 2) on the play frames"
