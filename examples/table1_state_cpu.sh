@@ -6,14 +6,14 @@
 # Every stage resumes: a finished stage is skipped (its checkpoint / eval_info.json exists), an interrupted
 # training continues from its last checkpoint (lerobot-train --resume), the collector from its last episode.
 #   bash examples/table1_state_cpu.sh            (or: make table1-cpu)
-# Knobs (environment): TABLE1_OUT, TABLE1_FRAMES, TABLE1_EPISODE_FRAMES (play episode length, default 600),
+# Knobs (environment): TABLE1_OUT, TABLE1_FRAMES, TABLE1_EPISODE_FRAMES (play episode length, default 200),
 # TABLE1_CHAINS, TABLE1_SEEDS ("0 1 2" for mean (std) over seeds), TABLE1_METHODS (subset of
 # "spil spil_no_base hulc"), TABLE1_EVAL_BATCH; TABLE1_PRIOR_STEPS, TABLE1_STEPS and TABLE1_SAVE_FREQ override the
 # presets' step counts (skill_prior_state_cpu.yaml, spil_/hulc_state_cpu.yaml).
 set -euo pipefail
 OUT=${TABLE1_OUT:-outputs/table1_state}
 FRAMES=${TABLE1_FRAMES:-100000}
-EPISODE_FRAMES=${TABLE1_EPISODE_FRAMES:-600}  # each play episode starts at CALVIN's eval start pose
+EPISODE_FRAMES=${TABLE1_EPISODE_FRAMES:-200}  # each play episode starts at CALVIN's eval start pose (README: Table I)
 PRIOR_STEPS=${TABLE1_PRIOR_STEPS:-}  # empty: the preset's
 STEPS=${TABLE1_STEPS:-}
 SAVE_FREQ=${TABLE1_SAVE_FREQ:-}
@@ -48,8 +48,9 @@ sys.exit(json.load(open(f"{last}/training_state/training_step.json"))["step"] < 
 }
 
 echo "== 1/4 collect $FRAMES frames of scripted play in scene D, no cameras"
-# 5% of window starts labelled: on 100k frames about CALVIN D's number of annotations (5,124 on 512k frames at
-# ~1%), i.e. ~130 per task rather than ~17; expert noise 0.05 and 600-frame episodes as the demo's play.
+# 5% of window starts labelled: on 100k frames ~3,400 language episodes (~100 per task; CALVIN D: 5,124 on 512k
+# frames at ~1%); expert noise 0.05 as the demo's play. Play episodes of 200 frames, each starting at CALVIN's
+# eval start pose where every chain starts: 600-frame episodes gave SPIL 0.03 instead of 0.18 at 8,000 steps.
 lerobot-spil-collect --scene D --frames "$FRAMES" --no-cameras --repo-id "$REPO" --root "$DATA" \
   --lang-fraction 0.05 --action-noise 0.05 --episode-frames "$EPISODE_FRAMES" --seed 0 $( [[ -d $DATA ]] && echo --resume )
 stamp collect
