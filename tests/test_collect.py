@@ -179,8 +179,13 @@ def test_stopped_and_resumed_collection_writes_what_an_uninterrupted_one_writes(
     assert all(r.tasks_started for r in ref_play) and len(ref_play) == 6
     # the 2nd language episode of a play episode with at least 2: where the first stop cuts its group
     by_source = Counter(r.source for r in ref_lang)
-    target = next(r for r in ref_lang if by_source[r.source] >= 2 and r.source_start != min(
-        x.source_start for x in ref_lang if x.source == r.source) and r.source != "play_episode:0")
+    target = next(
+        r
+        for r in ref_lang
+        if by_source[r.source] >= 2
+        and r.source_start != min(x.source_start for x in ref_lang if x.source == r.source)
+        and r.source != "play_episode:0"
+    )
     records = sorted([*ref_play, *ref_lang], key=lambda r: r.episode_index)
     frames_before = sum(r.source_end - r.source_start + 1 for r in records if r.episode_index < target.episode_index)
 

@@ -238,11 +238,11 @@ def test_episode_groups_count_as_one_and_a_stop_inside_one_is_recorded(tmp_path)
 
     w = SpilDatasetWriter(REPO, root, cameras=False, resume=True)
     assert w.resume_report.open_group_start == 16 and "unfinished" in str(w.resume_report)
-    with pytest.raises(DatasetWriteInterrupted):  # a stop while finishing it: still the same unfinished group
-        with w.episode_group():
-            w.write_language_episode([_state_frame(0), _state_frame(1)], "open_drawer", "open the drawer",
-                                     "play_episode:16", 0, 1)  # fmt: skip
-            raise DatasetWriteInterrupted(signal.SIGTERM)
+    # a stop while finishing it: still the same unfinished group
+    with pytest.raises(DatasetWriteInterrupted), w.episode_group():
+        w.write_language_episode([_state_frame(0), _state_frame(1)], "open_drawer", "open the drawer",
+                                 "play_episode:16", 0, 1)  # fmt: skip
+        raise DatasetWriteInterrupted(signal.SIGTERM)
     w.close(interrupted=True)
     w = SpilDatasetWriter(REPO, root, cameras=False, resume=True)
     assert w.resume_report.open_group_start == 16 and w.num_episodes == 19
