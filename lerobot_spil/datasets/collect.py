@@ -683,7 +683,10 @@ def parse_args(argv: Sequence[str] | None = None) -> CollectConfig:
         help="comma-separated task names to play and label (e.g. open_drawer,close_drawer), or 'all'",
     )
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--episode-frames", type=int, default=1800, help="frames per play episode (60 s at 30 fps)")
+    p.add_argument("--episode-frames", type=int, default=1800,
+                   help="frames per play episode (60 s at 30 fps). Each episode starts at CALVIN's evaluation start "
+                   "pose, where every LH-MTLC chain starts: shorter episodes give more demonstrations from there "
+                   "(Table I's recipe uses 200)")  # fmt: skip
     p.add_argument("--no-videos", action="store_true", help="store the cameras as PNG instead of MP4")
     p.add_argument(
         "--no-cameras",
