@@ -105,7 +105,9 @@ def main() -> None:
             by_task[r.task_id].append(r)
     tasks = sorted(by_task) if args.tasks is None else args.tasks.split(",")
     rng = np.random.default_rng(args.seed)
-    block_names = CalvinEnv(task=tasks[0], obs_type="state").sim.block_names
+    probe = CalvinEnv(task=tasks[0], obs_type="state")
+    block_names = probe.sim.block_names
+    probe.close()
     eval_robot_obs = initial_condition_to_obs(initial_scene_states()[0], "D", block_names)[0]
     policy, pre, post = load_policy(args.policy_path)
 
