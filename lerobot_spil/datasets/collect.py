@@ -260,9 +260,8 @@ def _restore_run(root: Path, annotator: StreamAnnotator, before: int | None = No
     play = [r for r in schema.load_play_records(root) if keep(r)]
     frames, task_counts = 0, Counter()
     for rec in play:
-        n = rec.source_end - rec.source_start + 1
-        frames += n
-        annotator.window_starts += num_window_starts(n, annotator.config.window)
+        frames += rec.num_frames
+        annotator.window_starts += num_window_starts(rec.num_frames, annotator.config.window)
         task_counts.update(rec.tasks_started or {})
     language = [r for r in schema.load_language_records(root) if keep(r)]
     annotator.labelled = len(language)
@@ -590,7 +589,7 @@ class Collector:
                     plays = simulate_play(cfg, first, done, task_counts)
                 else:
                     plays = background.episodes(first, done, task_counts)
-                recorded = done + (0 if unfinished is None else unfinished.source_end - unfinished.source_start + 1)
+                recorded = done + (0 if unfinished is None else unfinished.num_frames)
                 with tqdm(
                     total=cfg.frames,
                     initial=min(recorded, cfg.frames),
@@ -633,7 +632,7 @@ class Collector:
     def _check_replayed(self, play: PlayEpisode, record: schema.PlayEpisodeRecord) -> None:
         """The play episode simulated again to finish its group is the one the stopped run saved."""
         want = (play_source(play.scene, self.config.seed, play.episode), play.num_frames, play.tasks_started)
-        got = (record.source, record.source_end - record.source_start + 1, record.tasks_started)
+        got = (record.source, record.num_frames, record.tasks_started)
         if want != got:
             raise RuntimeError(
                 f"{self.config.root}: play episode {record.episode_index} is {got[0]} with {got[1]} frames and tasks "

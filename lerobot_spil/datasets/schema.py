@@ -145,6 +145,10 @@ class PlayEpisodeRecord:
     # restored by --resume); None for converted data
     tasks_started: dict[str, int] | None = None
 
+    @property
+    def num_frames(self) -> int:
+        return self.source_end - self.source_start + 1
+
 
 def _append_record(path: Path, record) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
