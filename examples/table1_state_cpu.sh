@@ -7,6 +7,7 @@
 # training continues from its last checkpoint (lerobot-train --resume), the collector from its last episode.
 #   bash examples/table1_state_cpu.sh            (or: make table1-cpu)
 # Knobs (environment): TABLE1_OUT, TABLE1_FRAMES, TABLE1_EPISODE_FRAMES (play episode length, default 200),
+# TABLE1_HOME_PROB (share of the gaps between tasks where the play returns to the eval start pose, default 0.8),
 # TABLE1_CHAINS, TABLE1_SEEDS ("0 1 2" for mean (std) over seeds), TABLE1_METHODS (subset of
 # "spil spil_no_base hulc"), TABLE1_EVAL_BATCH; TABLE1_PRIOR_STEPS, TABLE1_STEPS and TABLE1_SAVE_FREQ override the
 # presets' step counts (skill_prior_state_cpu.yaml, spil_/hulc_state_cpu.yaml).
@@ -14,6 +15,7 @@ set -euo pipefail
 OUT=${TABLE1_OUT:-outputs/table1_state}
 FRAMES=${TABLE1_FRAMES:-100000}
 EPISODE_FRAMES=${TABLE1_EPISODE_FRAMES:-200}  # each play episode starts at CALVIN's eval start pose (README: Table I)
+HOME_PROB=${TABLE1_HOME_PROB:-0.8}  # ... and most tasks start there too (--home-prob)
 PRIOR_STEPS=${TABLE1_PRIOR_STEPS:-}  # empty: the preset's
 STEPS=${TABLE1_STEPS:-}
 SAVE_FREQ=${TABLE1_SAVE_FREQ:-}
@@ -53,7 +55,8 @@ echo "== 1/4 collect $FRAMES frames of scripted play in scene D, no cameras"
 # eval start pose where every chain starts: with 600-frame episodes SPIL scored 0.03, with these 0.18 at 8,000
 # steps (seed 0; seed 1 gave 0.00, see the README).
 lerobot-spil-collect --scene D --frames "$FRAMES" --no-cameras --repo-id "$REPO" --root "$DATA" \
-  --lang-fraction 0.05 --action-noise 0.05 --episode-frames "$EPISODE_FRAMES" --seed 0 $( [[ -d $DATA ]] && echo --resume )
+  --lang-fraction 0.05 --action-noise 0.05 --episode-frames "$EPISODE_FRAMES" \
+  --home-prob "$HOME_PROB" --seed 0 $( [[ -d $DATA ]] && echo --resume )
 stamp collect
 
 echo "== 2/4 stage 1: skill prior (eq. 2) on the play frames"

@@ -72,6 +72,34 @@ def test_play_is_reproducible_from_its_seed():
     assert not np.allclose(a, c)
 
 
+def _task_start_distances(home_prob: float, steps: int = 700) -> np.ndarray:
+    """TCP distance (m) from CALVIN's eval start pose each time the play starts a task."""
+    from lerobot_spil.envs.calvin.chains import EVAL_ROBOT_OBS
+
+    sim = CalvinSim("D", render=False)
+    rng = np.random.default_rng(3)
+    config = PlayConfig(home_prob=home_prob)
+    random_start(sim, rng, config.block_jitter)
+    counts = Counter()
+    actions = play_actions(ScriptedExpert(sim, config.expert, seed=3), rng, config, counts)
+    distances = []
+    for _ in range(steps):
+        started = sum(counts.values())
+        a = next(actions)
+        if sum(counts.values()) > started:  # this action is the first of a new task
+            distances.append(np.linalg.norm(sim.robot_obs()[:3] - EVAL_ROBOT_OBS[:3]))
+        sim.step(a)
+    return np.array(distances)
+
+
+def test_play_returns_to_the_eval_start_pose_between_tasks_when_asked():
+    """--home-prob 1: tasks start where every LH-MTLC chain starts; the default play starts them anywhere."""
+    home, free = _task_start_distances(1.0), _task_start_distances(0.0)
+    assert len(home) >= 4 and len(free) >= 4, (home, free)
+    assert np.mean(home < 0.03) >= 0.75, home  # a held block (place/stack tasks) skips the return
+    assert np.mean(free < 0.03) < 0.5, free
+
+
 def test_cli_validation():
     with pytest.raises(SystemExit):
         parse_args(["--scene", "E", "--frames", "10", "--repo-id", REPO, "--root", "/tmp/x"])
@@ -85,9 +113,12 @@ def test_cli_validation():
 def test_play_options_reach_the_play_config(capsys):
     base = ["--frames", "10", "--repo-id", REPO, "--root", "/tmp/x"]
     default = parse_args(base).play
-    assert (default.pause_prob, default.free_motion_prob, default.expert.action_noise) == (0.25, 0.3, 0.15)
-    cfg = parse_args([*base, "--pause-prob", "0", "--free-motion-prob", "0.5", "--action-noise", "0.05"]).play
-    assert (cfg.pause_prob, cfg.free_motion_prob, cfg.expert.action_noise) == (0.0, 0.5, 0.05)
+    assert (default.pause_prob, default.free_motion_prob, default.home_prob, default.expert.action_noise) == (
+        0.25, 0.3, 0.0, 0.15
+    )  # fmt: skip
+    args = ["--pause-prob", "0", "--free-motion-prob", "0.5", "--home-prob", "0.8", "--action-noise", "0.05"]
+    cfg = parse_args([*base, *args]).play
+    assert (cfg.pause_prob, cfg.free_motion_prob, cfg.home_prob, cfg.expert.action_noise) == (0.0, 0.5, 0.8, 0.05)
     with pytest.raises(SystemExit):
         parse_args([*base, "--pause-prob", "1.5"])
     assert "PlayConfig.pause_prob must be in [0, 1], got 1.5" in capsys.readouterr().err

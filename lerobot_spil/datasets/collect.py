@@ -63,7 +63,7 @@ from lerobot_spil.datasets.annotate import (
 )
 from lerobot_spil.datasets.hub_card import DatasetCardFacts, push_dataset_to_hub
 from lerobot_spil.datasets.writer import DatasetWriteInterrupted, SpilDatasetWriter
-from lerobot_spil.envs.calvin.chains import check_scene, initial_condition_to_obs, initial_scene_states
+from lerobot_spil.envs.calvin.chains import EVAL_ROBOT_OBS, check_scene, initial_condition_to_obs, initial_scene_states
 from lerobot_spil.envs.calvin.expert import ExpertConfig, ScriptedExpert, TaskNotFeasible
 from lerobot_spil.envs.calvin.instructions import InstructionTable
 from lerobot_spil.envs.calvin.tasks import TASK_NAMES, TaskOracle, check_task_names, split_task_list
@@ -82,6 +82,9 @@ class PlayConfig:
         pause_prob: probability of a pause (robot still) before a task.
         pause_steps: range [low, high) of a pause's length in steps.
         free_motion_prob: probability of a free motion through the air before a task.
+        home_prob: probability of a return to CALVIN's evaluation start pose (gripper open) before a task, in
+            place of the free motion; every LH-MTLC chain starts there, so this gives demonstrations from it.
+            0 (default) plays as before, draw for draw.
         block_jitter: std (m) of the random shift of blocks on the desk at the start of an episode.
         expert: the expert's options (noise, speeds, path variation) during play.
     """
@@ -89,13 +92,14 @@ class PlayConfig:
     pause_prob: float = 0.25
     pause_steps: tuple[int, int] = (5, 30)
     free_motion_prob: float = 0.3
+    home_prob: float = 0.0
     block_jitter: float = 0.015
     expert: ExpertConfig = field(
         default_factory=lambda: ExpertConfig(speed_range=(0.5, 1.0), action_noise=0.15, path_variation=0.01)
     )
 
     def __post_init__(self):
-        for name in ("pause_prob", "free_motion_prob"):
+        for name in ("pause_prob", "free_motion_prob", "home_prob"):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ValueError(f"PlayConfig.{name} must be in [0, 1], got {v}")
@@ -134,10 +138,16 @@ def play_actions(
     """
     names = check_task_names(tasks)
     while True:
-        if rng.random() < config.pause_prob:
-            yield from expert.wait(int(rng.integers(*config.pause_steps)))
-        if rng.random() < config.free_motion_prob and expert.geometry.held_block() is None:
-            yield from expert.free_motion()
+        pause = int(rng.integers(*config.pause_steps)) if rng.random() < config.pause_prob else 0
+        empty_hand = expert.geometry.held_block() is None
+        if config.home_prob > 0 and rng.random() < config.home_prob and empty_hand:
+            # back at the start pose, the pause comes after the return: the robot rests there, as at a chain's start
+            yield from expert.return_to(EVAL_ROBOT_OBS[:3], yaw=float(EVAL_ROBOT_OBS[5]))
+            yield from expert.wait(pause)
+        else:
+            yield from expert.wait(pause)
+            if rng.random() < config.free_motion_prob and empty_hand:
+                yield from expert.free_motion()
         weights = np.array([1.0 / (1 + task_counts[t]) for t in names])
         order = rng.choice(len(names), size=len(names), replace=False, p=weights / weights.sum())
         started = False
@@ -730,11 +740,19 @@ def parse_args(argv: Sequence[str] | None = None) -> CollectConfig:
         default=defaults.free_motion_prob,
         help="probability of a free motion through the air before a task",
     )
+    p.add_argument(
+        "--home-prob",
+        type=float,
+        default=defaults.home_prob,
+        help="probability of a return to CALVIN's evaluation start pose (where every chain starts) before a "
+        "task, in place of the free motion",
+    )
     args = p.parse_args(argv)
     try:
         play = PlayConfig(
             pause_prob=args.pause_prob,
             free_motion_prob=args.free_motion_prob,
+            home_prob=args.home_prob,
             expert=ExpertConfig(speed_range=(0.5, 1.0), action_noise=args.action_noise, path_variation=0.01),
         )
         return CollectConfig(

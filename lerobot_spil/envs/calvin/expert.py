@@ -294,6 +294,12 @@ class ScriptedExpert:
         yaw = float(self.rng.uniform(0.6, 2.4))
         yield from self.move(target, yaw=yaw, max_steps=steps or 60, tol=0.02)
 
+    def return_to(self, pos, yaw: float, max_steps: int = 80) -> Iterator[np.ndarray]:
+        """Back to a rest pose (e.g. CALVIN's evaluation start pose) with the gripper open, as a player returns
+        the arm between tasks; the goal is shifted by the path variation."""
+        goal = np.asarray(pos, dtype=float) + self._jitter()
+        yield from self.move(goal, yaw=yaw, gripper=GRIPPER_OPEN, max_steps=max_steps, tol=0.01)
+
     # ── tasks ─────────────────────────────────────────────────────────────────────────────────
 
     def plan(self, task: str) -> Iterator[np.ndarray]:
