@@ -95,6 +95,25 @@ def test_collect_resume_refuses_another_scene_or_seed(collected, tmp_path, capsy
     assert snapshot(root) == before
 
 
+@pytest.mark.parametrize(
+    ("option", "named"),
+    [
+        (("--home-prob", "0.5"), "play.home_prob: collected with 0.0, this run 0.5"),
+        (("--action-noise", "0.05"), "play.expert.action_noise: collected with 0.15, this run 0.05"),
+        (("--episode-frames", "10", "--lang-fraction", "0.02"), "lang_fraction: collected with 0.0, this run 0.02"),
+    ],
+)
+def test_collect_resume_refuses_other_play_options(collected, tmp_path, capsys, option, named):
+    """Frames collected with other play options would mix two datasets into one: refused, naming the option."""
+    root = fresh_copy(collected, tmp_path)
+    before = snapshot(root)
+    rc, out, err = collect_cli(root, capsys, "--resume", *option, frames=40)
+    assert rc == 1, err
+    assert f"{root} was collected with other options than this --resume" in err and named in err, err
+    assert "Traceback" not in err and "window starts" not in out
+    assert snapshot(root) == before
+
+
 def test_collect_resume_with_nothing_to_collect_says_so(collected, tmp_path, capsys):
     root = fresh_copy(collected, tmp_path)
     rc, out, err = collect_cli(root, capsys, "--resume", "--seed", "0", frames=20)

@@ -37,6 +37,7 @@ Example::
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import multiprocessing
 import os
@@ -47,7 +48,7 @@ import sys
 import traceback
 from collections import Counter
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -62,7 +63,7 @@ from lerobot_spil.datasets.annotate import (
     num_window_starts,
 )
 from lerobot_spil.datasets.hub_card import DatasetCardFacts, push_dataset_to_hub
-from lerobot_spil.datasets.writer import DatasetWriteInterrupted, SpilDatasetWriter
+from lerobot_spil.datasets.writer import DatasetWriteInterrupted, SpilDatasetWriter, write_json_atomic
 from lerobot_spil.envs.calvin.chains import EVAL_ROBOT_OBS, check_scene, initial_condition_to_obs, initial_scene_states
 from lerobot_spil.envs.calvin.expert import ExpertConfig, ScriptedExpert, TaskNotFeasible
 from lerobot_spil.envs.calvin.instructions import InstructionTable
@@ -260,6 +261,54 @@ def check_resumed_collection(root: Path, scenes: Sequence[str], seed: int) -> No
         "resume with those options, or use another --root" if ours else "use another --root"
     )
     schema.check_resumed_records(root, expected, hint=hint)
+
+
+OPTIONS_FILE = "meta/spil_collect_options.json"  # the options that shape the data, checked by --resume
+_FEATURE_OPTIONS = ("cameras", "use_videos", "static_size", "gripper_size")
+
+
+def collection_options(config: CollectConfig) -> dict:
+    """The options a collection's frames depend on (not --frames, which --resume may raise, nor speed knobs)."""
+    options = {
+        "scenes": list(config.scenes), "seed": config.seed, "tasks": list(config.tasks),
+        "episode_frames": config.episode_frames, "lang_fraction": config.lang_fraction, "cameras": config.cameras,
+        "use_videos": config.use_videos, "static_size": config.static_size, "gripper_size": config.gripper_size,
+        "play": asdict(config.play),
+    }  # fmt: skip
+    return json.loads(json.dumps(options))  # tuples as lists, as they read back
+
+
+def check_collection_options(root: Path, config: CollectConfig) -> None:
+    """``--resume`` continues a collection only with the options it was started with: a clear error naming each
+    option that differs, before anything is written. Datasets from before the options file are not checked."""
+    path = Path(root) / OPTIONS_FILE
+    if not path.exists():
+        logger.warning("%s: no %s (an older collection); the play options of this resume cannot be checked", root,
+                       OPTIONS_FILE)  # fmt: skip
+        return
+    try:
+        stored = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as e:
+        raise ValueError(f"{path}: not a readable JSON file of collection options ({e})") from e
+
+    def flat(d: dict, prefix: str = "") -> dict:
+        out = {}
+        for k, v in d.items():
+            out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+        return out
+
+    # the options that shape the features (cameras, videos, sizes) are the writer's to check, against info.json
+    want, got = (
+        {k: v for k, v in flat(d).items() if k not in _FEATURE_OPTIONS} for d in (stored, collection_options(config))
+    )
+    diff = [f"{k}: collected with {want.get(k)!r}, this run {got.get(k)!r}" for k in sorted(want | got)
+            if want.get(k) != got.get(k)]  # fmt: skip
+    if diff:
+        raise ValueError(
+            f"{root} was collected with other options than this --resume ({path}): "
+            + "; ".join(diff)
+            + ". Resume with the first run's options, or use another --root"
+        )
 
 
 def _restore_run(root: Path, annotator: StreamAnnotator, before: int | None = None) -> tuple[int, Counter]:
@@ -570,6 +619,7 @@ class Collector:
         shape = lambda n: (n, n, 3)  # noqa: E731
         if cfg.resume:
             check_resumed_collection(cfg.root, cfg.scenes, cfg.seed)
+            check_collection_options(cfg.root, cfg)
         # forked before the writer has threads; with cameras, rendering stays in this process
         background = None if cfg.in_process or cfg.cameras else BackgroundPlay(cfg)
         try:
@@ -588,6 +638,8 @@ class Collector:
                 image_writer_threads=cfg.image_writer_threads,
             )
             with writer:
+                if not cfg.resume:
+                    write_json_atomic(cfg.root / OPTIONS_FILE, collection_options(cfg))
                 unfinished, written = _unfinished_play_episode(cfg.root, writer.resume_report.open_group_start)
                 done, task_counts = 0, Counter()
                 if cfg.resume:

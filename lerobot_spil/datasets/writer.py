@@ -254,7 +254,8 @@ def interrupted_write(root: str | Path) -> str | None:
     )
 
 
-def _write_json_atomic(path: Path, obj) -> None:
+def write_json_atomic(path: Path, obj) -> None:
+    """``obj`` as JSON at ``path``, whole or not at all (a crash leaves the previous file)."""
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "w", encoding="utf-8") as f:
         json.dump(obj, f, indent=1)
@@ -697,7 +698,7 @@ class SpilDatasetWriter:
             "open_group_start": self._open_group_start(total),
             "files": _list_committed_files(self.root),
         }
-        _write_json_atomic(folder / CHECKPOINT_STATE, state)
+        write_json_atomic(folder / CHECKPOINT_STATE, state)
         for old in (self.root / CHECKPOINT_DIR).iterdir():
             if old != folder:
                 shutil.rmtree(old, ignore_errors=True)
