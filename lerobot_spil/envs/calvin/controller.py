@@ -169,6 +169,13 @@ def motor_velocity(target: np.ndarray, current: np.ndarray, gain: float | np.nda
     return gain * (target - current) / dt
 
 
+def _as_slice(index: np.ndarray) -> slice | np.ndarray:
+    """``index`` as a slice where it is a run of consecutive integers (faster to index with), else as it is."""
+    if len(index) and np.array_equal(index, np.arange(index[0], index[0] + len(index))):
+        return slice(int(index[0]), int(index[0]) + len(index))
+    return index
+
+
 class TcpIK:
     """Damped-least-squares IK of a site's pose over a set of hinge joints, with a null-space pull to a rest pose.
 
@@ -197,6 +204,9 @@ class TcpIK:
         self._eps = 1e-8 * np.eye(6)
         self._quat = np.zeros(4)
         self._quat_err = np.zeros(3)
+        # contiguous joint addresses (the robot-only IK model) index as slices: no fancy-index copies per iteration
+        self._qpos = _as_slice(self.qpos_adr)
+        self._dof = _as_slice(self.dof_adr)
 
     def _chol_solve(self, mat: np.ndarray, vec: np.ndarray) -> np.ndarray:
         """x with mat @ x = vec for a symmetric positive definite 6×6 mat (MuJoCo's Cholesky: no numpy overhead)."""
@@ -206,23 +216,26 @@ class TcpIK:
 
     def solve(self, q_start: np.ndarray, target_pos: np.ndarray, target_quat: np.ndarray) -> np.ndarray:
         """Joint positions that put the site at (target_pos, target_quat wxyz), within the joint limits."""
-        m, d, cfg = self.model, self.data, self.config
-        q = np.clip(np.asarray(q_start, dtype=np.float64), self.lower, self.upper)
-        err, jac = self._err, self._jac
+        m, d, cfg, site = self.model, self.data, self.config, self.site_id
+        lower, upper = self.lower, self.upper
+        q = np.minimum(np.maximum(np.asarray(q_start, dtype=np.float64), lower), upper)
+        err, jac, jacp, jacr = self._err, self._jac, self._jacp, self._jacr
+        tol2 = cfg.ik_tolerance**2
         for _ in range(cfg.ik_iterations):
-            d.qpos[self.qpos_adr] = q
+            d.qpos[self._qpos] = q
             mujoco.mj_kinematics(m, d)
             mujoco.mj_comPos(m, d)
-            err[:3] = target_pos - d.site_xpos[self.site_id]
-            mujoco.mju_mat2Quat(self._quat, d.site_xmat[self.site_id])
+            xmat = d.site_xmat[site]
+            np.subtract(target_pos, d.site_xpos[site], out=err[:3])
+            mujoco.mju_mat2Quat(self._quat, xmat)
             # rotation (in the site frame) taking the current orientation to the target; rotate it to world
             mujoco.mju_subQuat(self._quat_err, target_quat, self._quat)
-            err[3:] = d.site_xmat[self.site_id].reshape(3, 3) @ self._quat_err
-            if err @ err < cfg.ik_tolerance**2:
+            err[3:] = xmat.reshape(3, 3) @ self._quat_err
+            if err @ err < tol2:
                 break
-            mujoco.mj_jacSite(m, d, self._jacp, self._jacr, self.site_id)
-            jac[:3] = self._jacp[:, self.dof_adr]
-            jac[3:] = self._jacr[:, self.dof_adr]
+            mujoco.mj_jacSite(m, d, jacp, jacr, site)
+            jac[:3] = jacp[:, self._dof]
+            jac[3:] = jacr[:, self._dof]
             jjt = jac @ jac.T
             dq = jac.T @ self._chol_solve(jjt + self._damp, err)  # damped least squares
             # null-space pull toward the rest pose, projected with the (nearly) undamped pseudo-inverse so that it
@@ -232,5 +245,5 @@ class TcpIK:
             largest = np.abs(dq).max()
             if largest > cfg.ik_max_step:
                 dq *= cfg.ik_max_step / largest
-            q = np.clip(q + dq, self.lower, self.upper)
+            q = np.minimum(np.maximum(q + dq, lower), upper)
         return q
