@@ -169,8 +169,8 @@ def motor_velocity(target: np.ndarray, current: np.ndarray, gain: float | np.nda
     return gain * (target - current) / dt
 
 
-def _as_slice(index: np.ndarray) -> slice | np.ndarray:
-    """``index`` as a slice where it is a run of consecutive integers (faster to index with), else as it is."""
+def as_slice(index: np.ndarray) -> slice | np.ndarray:
+    """A contiguous ascending index array as a slice (cheaper to index with every substep), else unchanged."""
     if len(index) and np.array_equal(index, np.arange(index[0], index[0] + len(index))):
         return slice(int(index[0]), int(index[0]) + len(index))
     return index
@@ -205,8 +205,8 @@ class TcpIK:
         self._quat = np.zeros(4)
         self._quat_err = np.zeros(3)
         # contiguous joint addresses (the robot-only IK model) index as slices: no fancy-index copies per iteration
-        self._qpos = _as_slice(self.qpos_adr)
-        self._dof = _as_slice(self.dof_adr)
+        self._qpos = as_slice(self.qpos_adr)
+        self._dof = as_slice(self.dof_adr)
 
     def _chol_solve(self, mat: np.ndarray, vec: np.ndarray) -> np.ndarray:
         """x with mat @ x = vec for a symmetric positive definite 6×6 mat (MuJoCo's Cholesky: no numpy overhead)."""

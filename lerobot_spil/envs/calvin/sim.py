@@ -27,6 +27,7 @@ from lerobot_spil.envs.calvin.controller import (
     INITIAL_JOINTS,
     ControlConfig,
     TcpIK,
+    as_slice,
     euler_to_quat,
     mat_to_euler,
     motor_velocity,
@@ -59,13 +60,6 @@ LIGHT_OFF_RGBA = (1.0, 1.0, 1.0, 1.0)
 ROBOT_OBS_DIM = 15
 SCENE_OBS_DIM = 24
 _EXTRA_STATE = 10  # target pos (3), target euler (3), gripper action, led, bulb, button pressed last step
-
-
-def _as_slice(index: np.ndarray) -> slice | np.ndarray:
-    """A contiguous ascending index array as a slice (cheaper to index with every substep), else unchanged."""
-    if len(index) and np.array_equal(index, np.arange(index[0], index[0] + len(index))):
-        return slice(int(index[0]), int(index[0]) + len(index))
-    return index
 
 
 @dataclass
@@ -132,8 +126,8 @@ class CalvinSim:
         self._finger_act = np.array([m.actuator(n).id for n in FINGER_JOINTS])
         # motors: arm + fingers, velocity servos whose ctrlrange is the velocity limit (clamped by MuJoCo)
         c = self.control
-        self._motor_act = _as_slice(np.concatenate([self._arm_act, self._finger_act]))
-        self._motor_qpos = _as_slice(np.concatenate([self._arm_qpos, self._finger_qpos]))
+        self._motor_act = as_slice(np.concatenate([self._arm_act, self._finger_act]))
+        self._motor_qpos = as_slice(np.concatenate([self._arm_qpos, self._finger_qpos]))
         self._motor_gain = np.array([c.position_gain] * 7 + [c.gripper_position_gain] * 2)
         self._motor_target = np.zeros(9)
         m.actuator_ctrlrange[self._arm_act] = (-c.max_joint_velocity, c.max_joint_velocity)
