@@ -10,7 +10,8 @@ that begin with a block in the closed gripper are left out (moving the robot wou
     python examples/start_state_diagnostic.py --policy-path outputs/spil/checkpoints/last/pretrained_model \
         --dataset-root data/calvin_d --per-task 3 [--steps 360] [--tasks open_drawer,close_drawer]
 
-State-setting checkpoints (``--env.obs_type=state``) only. Prints a table and the totals.
+State-setting checkpoints (``--env.obs_type=state``) only; each episode runs in the scene its record names.
+Prints a table and the totals.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from tqdm import tqdm
 
 import lerobot_spil  # noqa: F401  (registers the policies and env types)
 from lerobot_spil.datasets import schema
-from lerobot_spil.envs.calvin.chains import initial_condition_to_obs, initial_scene_states
+from lerobot_spil.envs.calvin.chains import EVAL_ROBOT_OBS
 from lerobot_spil.envs.calvin.env import CalvinEnv
 
 START_KINDS = ("data", "eval")
@@ -105,10 +106,6 @@ def main() -> None:
             by_task[r.task_id].append(r)
     tasks = sorted(by_task) if args.tasks is None else args.tasks.split(",")
     rng = np.random.default_rng(args.seed)
-    probe = CalvinEnv(task=tasks[0], obs_type="state")
-    block_names = probe.sim.block_names
-    probe.close()
-    eval_robot_obs = initial_condition_to_obs(initial_scene_states()[0], "D", block_names)[0]
     policy, pre, post = load_policy(args.policy_path)
 
     wins = {kind: defaultdict(int) for kind in START_KINDS}
@@ -118,8 +115,8 @@ def main() -> None:
         robot_obs, scene_obs = frames[rec.episode_index]
         tried[task] += 1
         for kind in START_KINDS:
-            env = CalvinEnv(task=task, obs_type="state", subtask_steps=args.steps)
-            start = (robot_obs if kind == "data" else eval_robot_obs, scene_obs)
+            env = CalvinEnv(scene=rec.scene, task=task, obs_type="state", subtask_steps=args.steps)
+            start = (robot_obs if kind == "data" else EVAL_ROBOT_OBS, scene_obs)
             wins[kind][task] += rollout(policy, pre, post, env, start, rec.instruction, args.steps)
             env.close()
     print("| task | from its data start | from CALVIN's eval start pose |\n|---|---|---|")
