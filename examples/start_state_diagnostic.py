@@ -30,7 +30,7 @@ from tqdm import tqdm
 
 import lerobot_spil  # noqa: F401  (registers the policies and env types)
 from lerobot_spil.datasets import schema
-from lerobot_spil.envs.calvin.chains import EVAL_ROBOT_OBS
+from lerobot_spil.envs.calvin.controller import EVAL_START_ROBOT_OBS
 from lerobot_spil.envs.calvin.env import CalvinEnv
 
 START_KINDS = ("data", "eval")
@@ -116,7 +116,7 @@ def main() -> None:
         tried[task] += 1
         for kind in START_KINDS:
             env = CalvinEnv(scene=rec.scene, task=task, obs_type="state", subtask_steps=args.steps)
-            start = (robot_obs if kind == "data" else EVAL_ROBOT_OBS, scene_obs)
+            start = (robot_obs if kind == "data" else EVAL_START_ROBOT_OBS, scene_obs)
             wins[kind][task] += rollout(policy, pre, post, env, start, rec.instruction, args.steps)
             env.close()
     print("| task | from its data start | from CALVIN's eval start pose |\n|---|---|---|")

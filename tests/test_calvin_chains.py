@@ -100,7 +100,7 @@ def test_initial_condition_to_obs():
     state = {"led": 1, "lightbulb": 1, "slider": "left", "drawer": "open", "red_block": "table",
              "blue_block": "slider_left", "pink_block": "table", "grasped": 0}  # fmt: skip
     robot_obs, scene_obs = C.initial_condition_to_obs(state, "D", ["block_red", "block_blue", "block_pink"])
-    np.testing.assert_allclose(robot_obs, C.EVAL_ROBOT_OBS)
+    np.testing.assert_allclose(robot_obs, C.EVAL_START_ROBOT_OBS)
     assert scene_obs[0] == pytest.approx(0.28) and scene_obs[1] == pytest.approx(0.22)
     assert scene_obs[3] == pytest.approx(0.088) and scene_obs[4] == 1 and scene_obs[5] == 1
     slots = C.block_slots("D")

@@ -74,7 +74,7 @@ def test_play_is_reproducible_from_its_seed():
 
 def _task_start_distances(home_prob: float, steps: int = 700) -> np.ndarray:
     """TCP distance (m) from CALVIN's eval start pose each time the play starts a task."""
-    from lerobot_spil.envs.calvin.chains import EVAL_ROBOT_OBS
+    from lerobot_spil.envs.calvin.controller import EVAL_START_ROBOT_OBS
 
     sim = CalvinSim("D", render=False)
     rng = np.random.default_rng(3)
@@ -87,7 +87,7 @@ def _task_start_distances(home_prob: float, steps: int = 700) -> np.ndarray:
         started = sum(counts.values())
         a = next(actions)
         if sum(counts.values()) > started:  # this action is the first of a new task
-            distances.append(np.linalg.norm(sim.robot_obs()[:3] - EVAL_ROBOT_OBS[:3]))
+            distances.append(np.linalg.norm(sim.robot_obs()[:3] - EVAL_START_ROBOT_OBS[:3]))
         sim.step(a)
     return np.array(distances)
 

@@ -8,7 +8,8 @@ import pytest
 from lerobot.robots import RobotConfig, make_robot_from_config
 from lerobot.utils.feature_utils import build_dataset_frame, hw_to_dataset_features
 
-from lerobot_spil.envs.calvin.chains import EVAL_ROBOT_OBS, initial_condition_to_obs, initial_scene_states
+from lerobot_spil.envs.calvin.chains import initial_condition_to_obs, initial_scene_states
+from lerobot_spil.envs.calvin.controller import EVAL_START_ROBOT_OBS
 from lerobot_spil.robots import CalvinSimRobot, CalvinSimRobotConfig, EESafetyConfig, UnsafeActionError
 from lerobot_spil.robots.robot_features import REL_ACTION_KEYS, STATE_KEYS, rel_action_to_features
 
@@ -54,8 +55,8 @@ def test_observation_matches_the_sim(make_sim):
     frame = build_dataset_frame(hw_to_dataset_features(robot.observation_features, "observation"), obs, "observation")
     np.testing.assert_allclose(frame["observation.state"], robot.sim.robot_obs(), atol=1e-6)
     # CALVIN's evaluation start: the eval reset pose (TCP by FK to within 1e-5 m, same joints)
-    np.testing.assert_allclose(frame["observation.state"][:3], EVAL_ROBOT_OBS[:3], atol=1e-5)
-    np.testing.assert_allclose(frame["observation.state"][7:14], EVAL_ROBOT_OBS[7:14], atol=1e-6)
+    np.testing.assert_allclose(frame["observation.state"][:3], EVAL_START_ROBOT_OBS[:3], atol=1e-5)
+    np.testing.assert_allclose(frame["observation.state"][7:14], EVAL_START_ROBOT_OBS[7:14], atol=1e-6)
 
 
 def test_initial_state_options(make_sim):
@@ -71,7 +72,7 @@ def test_initial_state_options(make_sim):
     )
     np.testing.assert_allclose(r1.sim.robot_obs(), r1b.sim.robot_obs())
     assert np.abs(r1.sim.robot_obs()[7:14] - r2.sim.robot_obs()[7:14]).max() > 1e-3
-    assert np.abs(r1.sim.robot_obs()[7:14] - EVAL_ROBOT_OBS[7:14]).max() > 1e-3  # joint noise applied
+    assert np.abs(r1.sim.robot_obs()[7:14] - EVAL_START_ROBOT_OBS[7:14]).max() > 1e-3  # joint noise applied
 
 
 def test_send_action_steps_the_sim(make_sim):
@@ -156,7 +157,7 @@ def test_ee_pipeline_control_matches_calvin_control(make_sim):
 
 
 def test_ee_pipeline_control_enforces_the_workspace(make_sim):
-    x0 = EVAL_ROBOT_OBS[0]
+    x0 = EVAL_START_ROBOT_OBS[0]
     limited = make_sim(control="ee_pipeline", safety=EESafetyConfig(workspace_max=[x0 + 0.04, 0.25, 0.9]))
     free = make_sim()
     for _ in range(15):

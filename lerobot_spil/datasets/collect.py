@@ -64,7 +64,12 @@ from lerobot_spil.datasets.annotate import (
 )
 from lerobot_spil.datasets.hub_card import DatasetCardFacts, push_dataset_to_hub
 from lerobot_spil.datasets.writer import DatasetWriteInterrupted, SpilDatasetWriter, write_json_atomic
-from lerobot_spil.envs.calvin.chains import EVAL_ROBOT_OBS, check_scene, initial_condition_to_obs, initial_scene_states
+from lerobot_spil.envs.calvin.chains import (
+    EVAL_START_ROBOT_OBS,
+    check_scene,
+    initial_condition_to_obs,
+    initial_scene_states,
+)
 from lerobot_spil.envs.calvin.expert import ExpertConfig, ScriptedExpert, TaskNotFeasible
 from lerobot_spil.envs.calvin.instructions import InstructionTable
 from lerobot_spil.envs.calvin.tasks import TASK_NAMES, TaskOracle, check_task_names, split_task_list
@@ -143,7 +148,7 @@ def play_actions(
         empty_hand = expert.geometry.held_block() is None
         if config.home_prob > 0 and rng.random() < config.home_prob and empty_hand:
             # back at the start pose, the pause comes after the return: the robot rests there, as at a chain's start
-            yield from expert.return_to(EVAL_ROBOT_OBS[:3], yaw=float(EVAL_ROBOT_OBS[5]))
+            yield from expert.return_to(EVAL_START_ROBOT_OBS[:3], yaw=float(EVAL_START_ROBOT_OBS[5]))
             yield from expert.wait(pause)
         else:
             yield from expert.wait(pause)

@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm, trange
 
+from lerobot_spil.envs.calvin.controller import EVAL_START_ROBOT_OBS  # every chain starts there
 from lerobot_spil.envs.calvin.scene_geometry import block_support
 from lerobot_spil.envs.calvin.scene_params import SCENES, get_scene_params
 from lerobot_spil.envs.calvin.tasks import (
@@ -46,13 +47,6 @@ from lerobot_spil.envs.calvin.tasks import (
 
 CHAIN_LENGTH = 5
 NUM_CALVIN_CHAINS = 1000
-
-# CALVIN's evaluation start pose (robot_obs of get_env_state_for_initial_condition): TCP pos, TCP euler xyz,
-# gripper width, 7 joints, last gripper action (open).
-EVAL_ROBOT_OBS = np.array(
-    [0.02586889, -0.2313129, 0.5712808, 3.09045411, -0.02908596, 1.50013585, 0.07999963,
-     -1.21779124, 1.03987629, 2.11978254, -2.34205014, -0.87015899, 1.64119093, 0.55344928, 1.0]
-)  # fmt: skip
 
 SLIDER_LEFT = 0.28  # scene_obs[0] for slider "left" (CALVIN; joint range 0.28 in A/D, 0.304 in B, 0.24 in C)
 DRAWER_OPEN = 0.22  # scene_obs[1] for drawer "open"
@@ -356,7 +350,7 @@ def initial_condition_to_obs(
             raise ValueError(f"block_names {block_names} has no 'block_{color}'") from e
         scene_obs[k : k + 3] = pos
         scene_obs[k + 5] = yaw
-    return EVAL_ROBOT_OBS.copy(), scene_obs
+    return EVAL_START_ROBOT_OBS.copy(), scene_obs
 
 
 # ----------------------------------------------------------------------------------------------------------
