@@ -7,7 +7,8 @@
 # training continues from its last checkpoint (lerobot-train --resume), the collector from its last episode.
 #   bash examples/table1_state_cpu.sh            (or: make table1-cpu)
 # Knobs (environment): TABLE1_OUT, TABLE1_FRAMES, TABLE1_EPISODE_FRAMES (play episode length, default 200),
-# TABLE1_HOME_PROB (share of the gaps between tasks where the play returns to the eval start pose, default 0.8),
+# TABLE1_HOME_PROB (share of the gaps between tasks where the play returns to the eval start pose, default 0: at 0.8
+# SPIL scored 0.06 on both seeds, against 0.18 and 0.00 without; README: Table I),
 # TABLE1_CHAINS, TABLE1_SEEDS ("0 1 2" for mean (std) over seeds), TABLE1_METHODS (subset of
 # "spil spil_no_base hulc"), TABLE1_EVAL_BATCH; TABLE1_PRIOR_STEPS, TABLE1_STEPS and TABLE1_SAVE_FREQ override the
 # presets' step counts (skill_prior_state_cpu.yaml, spil_/hulc_state_cpu.yaml).
@@ -15,7 +16,7 @@ set -euo pipefail
 OUT=${TABLE1_OUT:-outputs/table1_state}
 FRAMES=${TABLE1_FRAMES:-100000}
 EPISODE_FRAMES=${TABLE1_EPISODE_FRAMES:-200}  # each play episode starts at CALVIN's eval start pose (README: Table I)
-HOME_PROB=${TABLE1_HOME_PROB:-0.8}  # ... and most tasks start there too (--home-prob)
+HOME_PROB=${TABLE1_HOME_PROB:-0}  # > 0: tasks start there too (--home-prob); did not help at 0.8
 PRIOR_STEPS=${TABLE1_PRIOR_STEPS:-}  # empty: the preset's
 STEPS=${TABLE1_STEPS:-}
 SAVE_FREQ=${TABLE1_SAVE_FREQ:-}
