@@ -54,7 +54,7 @@ echo "== 1/4 collect $FRAMES frames of scripted play in scene D, no cameras"
 # 5% of window starts labelled: on 100k frames ~3,400 language episodes (~100 per task; CALVIN D: 5,124 on 512k
 # frames at ~1%); expert noise 0.05 as the demo's play. Play episodes of 200 frames, each starting at CALVIN's
 # eval start pose where every chain starts: with 600-frame episodes SPIL scored 0.03, with these 0.18 at 8,000
-# steps (seed 0; seed 1 gave 0.00, see the README).
+# steps (seed 0; seeds 1 and 2 gave 0.00 and 0.12, see the README).
 lerobot-spil-collect --scene D --frames "$FRAMES" --no-cameras --repo-id "$REPO" --root "$DATA" \
   --lang-fraction 0.05 --action-noise 0.05 --episode-frames "$EPISODE_FRAMES" \
   --home-prob "$HOME_PROB" --seed 0 $( [[ -d $DATA ]] && echo --resume )
