@@ -64,12 +64,8 @@ from lerobot_spil.datasets.annotate import (
 )
 from lerobot_spil.datasets.hub_card import DatasetCardFacts, push_dataset_to_hub
 from lerobot_spil.datasets.writer import DatasetWriteInterrupted, SpilDatasetWriter, write_json_atomic
-from lerobot_spil.envs.calvin.chains import (
-    EVAL_START_ROBOT_OBS,
-    check_scene,
-    initial_condition_to_obs,
-    initial_scene_states,
-)
+from lerobot_spil.envs.calvin.chains import check_scene, initial_condition_to_obs, initial_scene_states
+from lerobot_spil.envs.calvin.controller import EVAL_START_ROBOT_OBS
 from lerobot_spil.envs.calvin.expert import ExpertConfig, ScriptedExpert, TaskNotFeasible
 from lerobot_spil.envs.calvin.instructions import InstructionTable
 from lerobot_spil.envs.calvin.tasks import TASK_NAMES, TaskOracle, check_task_names, split_task_list

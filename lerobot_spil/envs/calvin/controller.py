@@ -204,7 +204,7 @@ class TcpIK:
         self._eps = 1e-8 * np.eye(6)
         self._quat = np.zeros(4)
         self._quat_err = np.zeros(3)
-        # contiguous joint addresses (the robot-only IK model) index as slices: no fancy-index copies per iteration
+        # contiguous joint addresses (the arm comes first) index as slices: no fancy-index copies per iteration
         self._qpos = as_slice(self.qpos_adr)
         self._dof = as_slice(self.dof_adr)
 

@@ -388,16 +388,6 @@ def build_scene_xml(params: SceneParams) -> str:
 """
 
 
-def build_robot_xml() -> str:
-    """The robot alone, from the same MJCF every scene includes: the controller's IK model, whose kinematics are
-    the scene's robot's at a fraction of the cost per evaluation (no desk, parts or blocks to place)."""
-    return f"""<mujoco model="calvin_robot">
-  <include file="{COMMON_XML}"/>
-  <include file="{ROBOT_XML}"/>
-</mujoco>
-"""
-
-
 def load_model_assets() -> dict[str, bytes]:
     """The XML files the scene MJCF includes, keyed by the names it includes them under."""
     return {name: (ASSETS_DIR / name).read_bytes() for name in (COMMON_XML, ROBOT_XML)}

@@ -33,13 +33,7 @@ from lerobot_spil.envs.calvin.controller import (
     motor_velocity,
     quat_to_euler,
 )
-from lerobot_spil.envs.calvin.scene_params import (
-    SceneParams,
-    build_robot_xml,
-    build_scene_xml,
-    get_scene_params,
-    load_model_assets,
-)
+from lerobot_spil.envs.calvin.scene_params import SceneParams, build_scene_xml, get_scene_params, load_model_assets
 
 PHYSICS_DT = 1.0 / 240.0
 FPS = 30  # env steps per second (calvin_env control_freq); datasets are recorded at this rate
@@ -47,7 +41,6 @@ SUBSTEPS = 8  # int(240 // 30)
 CONTROL_HZ = 30
 ACTION_MODES = ("rel", "abs")
 ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
-TCP_SITE = "tcp"
 FINGER_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
 DOOR_JOINTS = ("base__slide", "base__drawer")  # scene_obs[0], [1]
 BUTTON_JOINT = "base__button"  # scene_obs[2]
@@ -99,9 +92,7 @@ class CalvinSim:
         self.data = mujoco.MjData(self.model)
         self.block_names: list[str] = self.scene_params.block_names
         self._lookup_names()
-        ik_model = mujoco.MjModel.from_xml_string(build_robot_xml(), load_model_assets())
-        ik_joints = [ik_model.joint(n).id for n in ARM_JOINTS]
-        self._ik = TcpIK(ik_model, ik_model.site(TCP_SITE).id, ik_joints, INITIAL_JOINTS, self.control)
+        self._ik = TcpIK(self.model, self._tcp_site, self._arm_jnt, INITIAL_JOINTS, self.control)
         self._state_size = mujoco.mj_stateSize(self.model, mujoco.mjtState.mjSTATE_INTEGRATION)
         self._cameras = None
         if render:
@@ -144,7 +135,7 @@ class CalvinSim:
         self._block_body = [m.body(n).id for n in self.block_names]
         self._block_qpos = np.array([m.jnt_qposadr[m.body_jntadr[b]] for b in self._block_body])
         self._block_dof = np.array([m.jnt_dofadr[m.body_jntadr[b]] for b in self._block_body])
-        self._tcp_site = m.site(TCP_SITE).id
+        self._tcp_site = m.site("tcp").id
         # button spring: position servo aimed just below the rest position, so that from q = 0 on it pushes up with
         # its full force limit (4 N) like calvin_env's saturated POSITION_CONTROL motor, resting on its 0 limit
         self._button_act = m.actuator("button_spring").id
