@@ -154,3 +154,45 @@ def test_subtask_success_counts_each_task_up_to_the_first_failure():
     assert table["per_task"]["HULC"]["open_drawer"] == {"done": 0, "asked": 1}
     assert "| open_drawer | 50% (1/2) | 0% (0/1) |" in table["markdown"]
     assert "| close_drawer | 50% (1/2) | – |" in table["markdown"]
+
+
+def test_learning_curve_over_checkpoints_and_seeds(tmp_path, capsys):
+    import matplotlib.image
+
+    early = write_eval_info(tmp_path / "s8k", [0, 0, 1, 1])
+    late = [write_eval_info(tmp_path / f"s16k_{i}", g) for i, g in enumerate(([2, 2, 1, 1], [1, 1, 0, 0]))]
+    hulc = write_eval_info(tmp_path / "h8k", [0, 0, 0, 2])
+    out = tmp_path / "curve"
+    spec = f"SPIL=16000:{late[0]},8000:{early},16000:{late[1]}"
+    assert main(["--curve", spec, "--curve", f"HULC=8000:{hulc}", "--out", str(out)]) == 0
+    curve = json.loads((out / "calvin_curve.json").read_text())["methods"]
+    spil, hulc_rows = curve["SPIL"], curve["HULC"]
+    assert [r["steps"] for r in spil] == [8000, 16000]  # sorted by steps
+    # one run: the standard error of its mean chain length
+    assert spil[0]["avg_len"] == pytest.approx(0.5)
+    assert spil[0]["avg_len_err"] == pytest.approx(np.std([0, 0, 1, 1], ddof=1) / 2)
+    assert spil[0]["first_success"] == pytest.approx(0.5)
+    # two runs at one step: their mean, and the std over the runs
+    assert spil[1]["n_runs"] == 2 and spil[1]["avg_len"] == pytest.approx((1.5 + 0.5) / 2)
+    assert spil[1]["avg_len_err"] == pytest.approx(0.5)
+    assert spil[1]["first_success"] == pytest.approx((1.0 + 0.5) / 2)
+    assert hulc_rows[0]["avg_len"] == pytest.approx(0.5) and hulc_rows[0]["first_success"] == pytest.approx(0.25)
+    md = (out / "calvin_curve.md").read_text().splitlines()
+    assert md[3] == "| SPIL | 16000 | 4+4 | 75.0% | 1.00 ± 0.50 |"
+    png = matplotlib.image.imread(out / "calvin_curve.png")
+    assert png.shape[0] > 200 and png.shape[1] > 400 and png[..., :3].std() > 0.01  # a drawn figure, not blank
+    assert "| HULC | 8000 |" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("spec", ["SPIL=eval/a", "SPIL=8k:eval/a", "=8000:eval/a", "SPIL=8000:"])
+def test_bad_curve_spec_is_a_clear_error(tmp_path, spec, capsys):
+    assert main(["--curve", spec, "--out", str(tmp_path / "o")]) == 2
+    assert "METHOD=STEPS:DIR" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+def test_curve_point_without_eval_info_names_the_file(tmp_path, capsys):
+    good = write_eval_info(tmp_path / "a", [1, 0])
+    assert main(["--curve", f"SPIL=8000:{good},16000:{tmp_path / 'missing'}", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "missing does not exist: expected the eval_info.json" in err and not (tmp_path / "o").exists()

@@ -12,6 +12,12 @@ of chains with at least k instructions done, and the average length (mean of ``s
 
 ``--row METHOD=DIR[,DIR...]`` (repeatable) gives a Table I block with one row per method, each over its own runs.
 
+``--curve METHOD=STEPS:DIR[,STEPS:DIR...]`` (repeatable) gives the learning curve instead: average length and
+1-instruction success against training steps, one line per method, as ``calvin_curve.{json,md,png}``. Error bars
+are the standard error of the mean chain length (the std over runs where a step has several)::
+
+    lerobot-spil-report --curve "SPIL=8000:eval/s8k,16000:eval/s16k" --curve "HULC=8000:eval/h8k" --out curves
+
 Below the table, as CALVIN's evaluation prints it, the success rate of each task over the times a chain asked
 for it (a chain asks for its subtasks in order until the first failure). Episode ``k`` of an ``lh_mtlc`` eval
 plays chain ``k % num_chains`` of :func:`chains.sample_chains` (``--num-chains``/``--chain-seed``, default the
@@ -212,10 +218,101 @@ def single_task_table(eval_dirs: list[str]) -> dict:
     return {"tasks": rows, "markdown": "\n".join(lines) + "\n"}
 
 
-def _write_atomic(path: Path, text: str) -> None:
+def _write_atomic(path: Path, text: str | bytes) -> None:
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
+    if isinstance(text, bytes):
+        tmp.write_bytes(text)
+    else:
+        tmp.write_text(text, encoding="utf-8")
     os.replace(tmp, path)
+
+
+def parse_curve_spec(spec: str) -> tuple[str, list[tuple[int, str]]]:
+    """``METHOD=STEPS:DIR[,STEPS:DIR...]`` → (method, [(steps, dir)]); a clear error for anything else."""
+    method, sep, points = spec.partition("=")
+    parsed = []
+    for point in (p for p in points.split(",") if p):
+        steps, colon, path = point.partition(":")
+        if not colon or not path or not steps.strip().isdigit():
+            parsed = []
+            break
+        parsed.append((int(steps), path))
+    if not sep or not method.strip() or not parsed:
+        raise ValueError(
+            f"--curve {spec!r}: expected METHOD=STEPS:DIR[,STEPS:DIR...] with integer training steps, "
+            "e.g. --curve 'SPIL=8000:eval/s8k,16000:eval/s16k'"
+        )
+    return method.strip(), parsed
+
+
+def learning_curve(curves: list[tuple[str, list[tuple[int, np.ndarray]]]]) -> dict:
+    """Average length and 1-instruction success per training step and method (mean over a step's runs).
+
+    The error of a point is the standard error of its mean chain length for one run, the std over runs for several.
+    """
+    methods = {}
+    for method, points in curves:
+        by_step: dict[int, list[np.ndarray]] = {}
+        for steps, lengths in points:
+            by_step.setdefault(steps, []).append(np.asarray(lengths))
+        rows = []
+        for steps, runs in sorted(by_step.items()):
+            lens = [float(r.mean()) for r in runs]
+            err = float(np.std(lens)) if len(runs) > 1 else float(runs[0].std(ddof=1) / math.sqrt(runs[0].size))
+            rows.append(
+                {
+                    "steps": steps,
+                    "n_runs": len(runs),
+                    "n_chains": [int(r.size) for r in runs],
+                    "avg_len": float(np.mean(lens)),
+                    "avg_len_err": err if math.isfinite(err) else 0.0,
+                    "first_success": float(np.mean([np.mean(r >= 1) for r in runs])),
+                }
+            )
+        methods[method] = rows
+    lines = ["| Method | Steps | Chains | 1 | Avg. Len. |", "|---|---:|---:|---:|---|"]
+    for method, rows in methods.items():
+        for r in rows:
+            chains = "+".join(str(n) for n in r["n_chains"])
+            lines.append(
+                f"| {method} | {r['steps']} | {chains} | {100 * r['first_success']:.1f}% "
+                f"| {r['avg_len']:.2f} ± {r['avg_len_err']:.2f} |"
+            )
+    return {"methods": methods, "markdown": "\n".join(lines) + "\n"}
+
+
+def plot_learning_curve(curve: dict) -> bytes:
+    """The learning curve as PNG bytes: average length (left) and 1-instruction success (right) against steps."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_len, ax_first) = plt.subplots(1, 2, figsize=(9.6, 3.8))
+    for method, rows in curve["methods"].items():
+        steps = [r["steps"] for r in rows]
+        ax_len.errorbar(
+            steps,
+            [r["avg_len"] for r in rows],
+            yerr=[r["avg_len_err"] for r in rows],
+            marker="o",
+            capsize=3,
+            label=method,
+        )
+        ax_first.plot(steps, [100 * r["first_success"] for r in rows], marker="o", label=method)
+    ax_len.set(xlabel="training steps", ylabel="Avg. Len. (instructions in a row)", title="LH-MTLC average length")
+    ax_first.set(xlabel="training steps", ylabel="chains with >= 1 instruction done (%)", title="first instruction")
+    for ax in (ax_len, ax_first):
+        ax.grid(alpha=0.3)
+        ax.set_ylim(bottom=0)
+        ax.legend()
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    plt.close(fig)
+    return buf.getvalue()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -227,6 +324,13 @@ def main(argv: list[str] | None = None) -> int:
         default=[],
         metavar="METHOD=DIR[,DIR...]",
         help="one Table I row per method over its eval dirs (repeatable); replaces the positional dirs",
+    )
+    parser.add_argument(
+        "--curve",
+        action="append",
+        default=[],
+        metavar="METHOD=STEPS:DIR[,STEPS:DIR...]",
+        help="learning curve of a method over its checkpoints' eval dirs (repeatable); writes calvin_curve.*",
     )
     parser.add_argument("--method", default="policy", help="row label (default: policy)")
     parser.add_argument("--split", default="D → D", help="Train → Test column (default: D → D)")
@@ -240,6 +344,10 @@ def main(argv: list[str] | None = None) -> int:
         "--single-task", action="store_true", help="success rate per task of single-task evals (--env.task=<task>)"
     )
     args = parser.parse_args(argv)
+    if args.curve:
+        if args.row or args.eval_dirs or args.single_task:
+            parser.error("--curve takes its eval dirs in its own specs; leave out --row, --single-task and eval dirs")
+        return _curve_main(args)
     if bool(args.row) == bool(args.eval_dirs):
         parser.error("give either eval dirs (one row, --method) or one or more --row METHOD=DIR[,DIR...]")
     if args.row and args.single_task:
@@ -276,6 +384,28 @@ def main(argv: list[str] | None = None) -> int:
         print(f"LH-MTLC, no. instructions in a row ({n} chains{' per run' if len(row['n_chains']) > 1 else ''}):")
     print(row["markdown"], end="")
     print(f"written: {out / 'calvin_report.json'}, {out / 'calvin_report.md'}")
+    return 0
+
+
+def _curve_main(args: argparse.Namespace) -> int:
+    try:
+        specs = [parse_curve_spec(c) for c in args.curve]
+        curve = learning_curve([(m, [(s, chain_lengths_from_eval_info(d)) for s, d in pts]) for m, pts in specs])
+    except (FileNotFoundError, ValueError) as e:
+        print(f"lerobot-spil-report: error: {e}", file=sys.stderr)
+        return 2
+    out = Path(args.out) if args.out else Path(specs[0][1][0][1]).parent
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        _write_atomic(out / "calvin_curve.json", json.dumps(curve, indent=2) + "\n")
+        _write_atomic(out / "calvin_curve.md", curve["markdown"])
+        _write_atomic(out / "calvin_curve.png", plot_learning_curve(curve))
+    except OSError as e:
+        print(f"lerobot-spil-report: error: cannot write the curve into {out} ({e})", file=sys.stderr)
+        return 2
+    print("LH-MTLC learning curve:")
+    print(curve["markdown"], end="")
+    print(f"written: {out / 'calvin_curve.json'}, {out / 'calvin_curve.md'}, {out / 'calvin_curve.png'}")
     return 0
 
 
