@@ -289,8 +289,10 @@ def plot_learning_curve(curve: dict) -> bytes:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter, MaxNLocator
 
     fig, (ax_len, ax_first) = plt.subplots(1, 2, figsize=(9.6, 3.8))
+    all_steps = sorted({r["steps"] for rows in curve["methods"].values() for r in rows})
     for method, rows in curve["methods"].items():
         steps = [r["steps"] for r in rows]
         ax_len.errorbar(
@@ -307,6 +309,11 @@ def plot_learning_curve(curve: dict) -> bytes:
     for ax in (ax_len, ax_first):
         ax.grid(alpha=0.3)
         ax.set_ylim(bottom=0)
+        if len(all_steps) <= 8:  # ticks at the evaluated checkpoints
+            ax.set_xticks(all_steps)
+        else:
+            ax.xaxis.set_major_locator(MaxNLocator(8, integer=True))
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x / 1000:g}k" if x >= 1000 else f"{x:g}"))
         ax.legend()
     fig.tight_layout()
     buf = io.BytesIO()
