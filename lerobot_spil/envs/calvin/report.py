@@ -227,22 +227,32 @@ def _write_atomic(path: Path, text: str | bytes) -> None:
     os.replace(tmp, path)
 
 
+def _write_outputs(out: Path, files: dict[str, str | bytes], what: str) -> str | None:
+    """Writes each file into ``out`` atomically; the error message (naming ``what``) when that fails, else None."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        for name, content in files.items():
+            _write_atomic(out / name, content)
+    except OSError as e:
+        return f"cannot write the {what} into {out} ({e})"
+    return None
+
+
 def parse_curve_spec(spec: str) -> tuple[str, list[tuple[int, str]]]:
     """``METHOD=STEPS:DIR[,STEPS:DIR...]`` → (method, [(steps, dir)]); a clear error for anything else."""
     method, sep, points = spec.partition("=")
-    parsed = []
-    for point in (p for p in points.split(",") if p):
-        steps, colon, path = point.partition(":")
-        if not colon or not path or not steps.strip().isdigit():
-            parsed = []
-            break
-        parsed.append((int(steps), path))
-    if not sep or not method.strip() or not parsed:
+    parsed = [p.partition(":") for p in points.split(",") if p]
+    if (
+        not sep
+        or not method.strip()
+        or not parsed
+        or any(not c or not d or not s.strip().isdigit() for s, c, d in parsed)
+    ):
         raise ValueError(
             f"--curve {spec!r}: expected METHOD=STEPS:DIR[,STEPS:DIR...] with integer training steps, "
             "e.g. --curve 'SPIL=8000:eval/s8k,16000:eval/s16k'"
         )
-    return method.strip(), parsed
+    return method.strip(), [(int(s), d) for s, _, d in parsed]
 
 
 def learning_curve(curves: list[tuple[str, list[tuple[int, np.ndarray]]]]) -> dict:
@@ -377,12 +387,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     first = Path(args.eval_dirs[0] if args.eval_dirs else parse_row_spec(args.row[0])[1][0])
     out = Path(args.out) if args.out else (first if first.is_dir() else first.parent)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        _write_atomic(out / "calvin_report.json", json.dumps(row, indent=2) + "\n")
-        _write_atomic(out / "calvin_report.md", row["markdown"])
-    except OSError as e:
-        print(f"lerobot-spil-report: error: cannot write the report into {out} ({e})", file=sys.stderr)
+    error = _write_outputs(out, {"calvin_report.json": json.dumps(row, indent=2) + "\n",
+                                 "calvin_report.md": row["markdown"]}, "report")  # fmt: skip
+    if error:
+        print(f"lerobot-spil-report: error: {error}", file=sys.stderr)
         return 2
     if args.single_task:
         print("Single-task evaluation, success per task:")
@@ -402,13 +410,11 @@ def _curve_main(args: argparse.Namespace) -> int:
         print(f"lerobot-spil-report: error: {e}", file=sys.stderr)
         return 2
     out = Path(args.out) if args.out else Path(specs[0][1][0][1]).parent
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        _write_atomic(out / "calvin_curve.json", json.dumps(curve, indent=2) + "\n")
-        _write_atomic(out / "calvin_curve.md", curve["markdown"])
-        _write_atomic(out / "calvin_curve.png", plot_learning_curve(curve))
-    except OSError as e:
-        print(f"lerobot-spil-report: error: cannot write the curve into {out} ({e})", file=sys.stderr)
+    files = {"calvin_curve.json": json.dumps(curve, indent=2) + "\n", "calvin_curve.md": curve["markdown"],
+             "calvin_curve.png": plot_learning_curve(curve)}  # fmt: skip
+    error = _write_outputs(out, files, "curve")
+    if error:
+        print(f"lerobot-spil-report: error: {error}", file=sys.stderr)
         return 2
     print("LH-MTLC learning curve:")
     print(curve["markdown"], end="")
