@@ -108,6 +108,8 @@ def test_cli_validation():
     cfg = parse_args(["--scene", "a,B", "--frames", "10", "--repo-id", REPO, "--root", "/tmp/x", "--no-videos"])
     assert cfg.scenes == ("A", "B") and not cfg.use_videos and cfg.lang_fraction == 0.01 and cfg.cameras
     assert not parse_args(["--frames", "10", "--repo-id", REPO, "--root", "/tmp/x", "--no-cameras"]).cameras
+    with pytest.raises(SystemExit):  # a window that cannot hold CALVIN's cut (16-31 frames) and end margin (16)
+        parse_args(["--frames", "10", "--repo-id", REPO, "--root", "/tmp/x", "--lang-window", "40"])
 
 
 def test_play_options_reach_the_play_config(capsys):
@@ -363,6 +365,32 @@ def test_killed_collector_leaves_a_loadable_dataset_and_resumes(tmp_path):
     assert ds.meta.total_episodes == len(play) + len(schema.load_language_records(root))
     info = json.loads((root / "meta" / "info.json").read_text())
     assert info["total_episodes"] == ds.meta.total_episodes
+
+
+@pytest.mark.slow
+def test_longer_annotation_window_labels_the_slow_tasks(tmp_path):
+    """The expert turns a block by 90° in more frames than a 64-frame window's cut part holds, so CALVIN's window
+    never labels a rotation here; ``--lang-window 96`` does, with windows up to 96 frames that still end with the
+    task (the same play: the window changes only the annotation)."""
+    common = ["--scene", "D", "--frames", "1200", "--episode-frames", "200", "--no-cameras", "--repo-id", REPO,
+              "--lang-fraction", "0.1", "--seed", "0", "--tasks", "rotate_red_block_right,rotate_blue_block_left,"
+              "rotate_pink_block_right,open_drawer"]  # fmt: skip
+    short, long = tmp_path / "w64", tmp_path / "w96"
+    assert main([*common, "--root", str(short)]) == 0
+    assert main([*common, "--root", str(long), "--lang-window", "96"]) == 0
+    (a, _), (b, _) = (_columns(r, [schema.STATE, schema.ACTION, "episode_index"]) for r in (short, long))
+    play_a, play_b = ([p.episode_index for p in schema.load_play_records(r)] for r in (short, long))
+    assert len(play_a) == len(play_b) == 6
+    for key in (schema.STATE, schema.ACTION):  # the play episodes, frame for frame the same
+        np.testing.assert_array_equal(a[key][np.isin(a["episode_index"], play_a)],
+                                      b[key][np.isin(b["episode_index"], play_b)])  # fmt: skip
+    rotations = [[r for r in schema.load_language_records(root) if r.task_id.startswith("rotate")]
+                 for root in (short, long)]  # fmt: skip
+    assert not rotations[0], [(r.task_id, r.source_start, r.source_end) for r in rotations[0]]
+    assert len(rotations[1]) >= 3
+    assert all(64 < r.source_end - r.source_start + 1 <= 96 for r in rotations[1])
+    options = json.loads((long / "meta" / "spil_collect_options.json").read_text())
+    assert options["lang_window"] == 96
 
 
 @pytest.mark.slow

@@ -101,6 +101,7 @@ def test_collect_resume_refuses_another_scene_or_seed(collected, tmp_path, capsy
         (("--home-prob", "0.5"), "play.home_prob: collected with 0.0, this run 0.5"),
         (("--action-noise", "0.05"), "play.expert.action_noise: collected with 0.15, this run 0.05"),
         (("--episode-frames", "10", "--lang-fraction", "0.02"), "lang_fraction: collected with 0.0, this run 0.02"),
+        (("--lang-window", "96"), "lang_window: collected with 64, this run 96"),
     ],
 )
 def test_collect_resume_refuses_other_play_options(collected, tmp_path, capsys, option, named):

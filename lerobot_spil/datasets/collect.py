@@ -182,6 +182,9 @@ class CollectConfig:
     repo_id: str
     root: Path
     lang_fraction: float = 0.01
+    # frames of an annotation window (CALVIN's 64). The annotation covers at most this many frames up to the
+    # task's end, so a task the expert takes longer over keeps its first motions unlabelled
+    lang_window: int = AnnotationConfig.window
     tasks: tuple[str, ...] = TASK_NAMES  # tasks played and labelled (e.g. one easy task for a sanity check)
     seed: int = 0
     episode_frames: int = 1800
@@ -208,11 +211,19 @@ class CollectConfig:
             raise ValueError(f"--episode-frames must be >= 2, got {self.episode_frames}")
         if not 0.0 <= self.lang_fraction <= 1.0:
             raise ValueError(f"--lang-fraction must be in [0, 1], got {self.lang_fraction}")
+        try:
+            self.annotation()
+        except ValueError as e:
+            raise ValueError(f"--lang-window {self.lang_window}: {e}") from None
         if self.static_size < 8 or self.gripper_size < 8:
             raise ValueError(
                 f"image sizes must be >= 8, got --static-size {self.static_size} --gripper-size {self.gripper_size}"
             )
         self.root = Path(self.root)
+
+    def annotation(self) -> AnnotationConfig:
+        """CALVIN's annotation rules at this collection's window length and language fraction."""
+        return AnnotationConfig(window=self.lang_window, lang_fraction=self.lang_fraction)
 
 
 _PLAY_SOURCE = re.compile(r"mujoco:(?P<scene>[^:]+):seed=(?P<seed>-?\d+):episode=(?P<episode>\d+)")
@@ -273,6 +284,7 @@ def collection_options(config: CollectConfig) -> dict:
     options = {
         "scenes": list(config.scenes), "seed": config.seed, "tasks": list(config.tasks),
         "episode_frames": config.episode_frames, "lang_fraction": config.lang_fraction, "cameras": config.cameras,
+        "lang_window": config.lang_window,
         "use_videos": config.use_videos, "static_size": config.static_size, "gripper_size": config.gripper_size,
         "play": asdict(config.play),
     }  # fmt: skip
@@ -291,6 +303,7 @@ def check_collection_options(root: Path, config: CollectConfig) -> None:
         stored = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, json.JSONDecodeError) as e:
         raise ValueError(f"{path}: not a readable JSON file of collection options ({e})") from e
+    stored.setdefault("lang_window", AnnotationConfig.window)  # collections from before --lang-window used 64
 
     def flat(d: dict, prefix: str = "") -> dict:
         out = {}
@@ -418,9 +431,7 @@ def simulate_play_episode(
         columns["abs_actions"].append(np.concatenate([target_pos, target_euler, [action[6]]]))
         sim.step(action, mode="rel")
     rng = annotation_rng(cfg, episode)
-    candidates = find_candidates(
-        infos, oracle.completed, rng, AnnotationConfig(lang_fraction=cfg.lang_fraction), cfg.tasks
-    )
+    candidates = find_candidates(infos, oracle.completed, rng, cfg.annotation(), cfg.tasks)
     stack = lambda key, dtype: np.asarray(columns[key], dtype=dtype)  # noqa: E731
     return PlayEpisode(
         episode=episode, scene=sim.scene, robot_obs=stack("robot_obs", np.float32),
@@ -554,7 +565,7 @@ class Collector:
     def __init__(self, config: CollectConfig):
         self.config = config
         self.instructions = InstructionTable.default_train()
-        self.annotator = StreamAnnotator(AnnotationConfig(lang_fraction=config.lang_fraction))
+        self.annotator = StreamAnnotator(config.annotation())
 
     def write_play_episode(
         self, writer: SpilDatasetWriter, play: PlayEpisode, progress: tqdm | None = None
@@ -710,8 +721,8 @@ class Collector:
             description=(
                 f"Scripted play (lerobot-spil-collect, seed {cfg.seed}) in CALVIN scene(s) "
                 f"{', '.join(cfg.scenes)}: {cfg.frames} play frames at {schema.FPS} fps in play episodes of up to "
-                f"{cfg.episode_frames} frames. Language fraction {cfg.lang_fraction} of 64-frame window starts "
-                f"(CALVIN's automatic annotation), measured {self.annotator.fraction:.4f} "
+                f"{cfg.episode_frames} frames. Language fraction {cfg.lang_fraction} of {cfg.lang_window}-frame "
+                f"window starts (CALVIN's automatic annotation), measured {self.annotator.fraction:.4f} "
                 f"({self.annotator.labelled} language episodes)."
                 + ("" if cfg.tasks == TASK_NAMES else f" Play and labels restricted to {', '.join(cfg.tasks)}.")
                 + ("" if cfg.cameras else " No camera features: robot_obs and scene_obs only (CALVIN's state setting).")
@@ -738,7 +749,10 @@ def parse_args(argv: Sequence[str] | None = None) -> CollectConfig:
     p.add_argument("--frames", type=int, required=True, help="play frames to record (language copies not counted)")
     p.add_argument("--repo-id", required=True, help="dataset id, e.g. local/calvin_d")
     p.add_argument("--root", type=Path, required=True, help="dataset folder")
-    p.add_argument("--lang-fraction", type=float, default=0.01, help="share of 64-frame window starts labelled")
+    p.add_argument("--lang-fraction", type=float, default=0.01, help="share of annotation window starts labelled")
+    p.add_argument("--lang-window", type=int, default=AnnotationConfig.window,
+                   help="frames of an annotation window (CALVIN: 64); the task must end in its last 16 frames, so "
+                   "a longer window also labels the first motions of tasks the expert takes longer over")  # fmt: skip
     p.add_argument(
         "--tasks",
         default="all",
@@ -814,6 +828,7 @@ def parse_args(argv: Sequence[str] | None = None) -> CollectConfig:
             repo_id=args.repo_id,
             root=args.root,
             lang_fraction=args.lang_fraction,
+            lang_window=args.lang_window,
             seed=args.seed,
             tasks=TASK_NAMES if args.tasks == "all" else tuple(split_task_list(args.tasks)),
             episode_frames=args.episode_frames,
