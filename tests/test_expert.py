@@ -10,7 +10,14 @@ from lerobot_spil.envs.calvin.expert import (
     block_grasp_yaw,
     wrap_angle,
 )
-from lerobot_spil.envs.calvin.expert_table import format_table, main, prepare_episode, run_episode
+from lerobot_spil.envs.calvin.expert_table import (
+    episode_frames,
+    format_frames_table,
+    format_table,
+    main,
+    prepare_episode,
+    run_episode,
+)
 from lerobot_spil.envs.calvin.sim import CalvinSim
 from lerobot_spil.envs.calvin.tasks import TaskOracle
 
@@ -48,6 +55,18 @@ def test_expert_with_noise_and_variation_still_succeeds(sim):
     cfg = ExpertConfig(speed_range=(0.5, 1.0), action_noise=0.15, path_variation=0.01)
     assert run_episode(sim, "close_drawer", 3, cfg)
     assert run_episode(sim, "turn_on_led", 4, cfg)
+
+
+def test_steps_to_success_say_what_an_annotation_window_can_hold(sim):
+    """The expert's steps until the oracle sees the task done: an LED press fits CALVIN's 64-frame window, a
+    90° block turn does not; with fewer steps allowed than it needs, the same seeded episode fails (None)."""
+    led, turn = episode_frames(sim, "turn_on_led", 4), episode_frames(sim, "rotate_red_block_left", 4)
+    assert led is not None and turn is not None and led < 40 < 64 < turn, (led, turn)
+    assert episode_frames(sim, "rotate_red_block_left", 4, max_steps=turn - 1) is None
+    assert episode_frames(sim, "rotate_red_block_left", 4, max_steps=turn) == turn
+    text = format_frames_table({"turn_on_led": {"D": [led, None]}, "rotate_red_block_left": {"D": [turn]}}, ["D"], 64)
+    assert f"| turn_on_led | {led} | 0% |" in text and f"| rotate_red_block_left | {turn} | 100% |" in text
+    assert "| **all** |  | **50%** |" in text  # 1 of the 2 successes is longer than 64 steps
 
 
 def test_noise_changes_the_path_but_a_seed_reproduces_it(sim):

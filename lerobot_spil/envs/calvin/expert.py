@@ -346,20 +346,28 @@ class ScriptedExpert:
 
     def run(self, task: str, max_steps: int = 360, oracle=None, stop_on_success: bool = True) -> bool:
         """Carry out ``task`` in the sim (at most ``max_steps`` steps); True when the oracle saw it done."""
+        return self.frames_to_success(task, max_steps, oracle, stop_on_success) is not None
+
+    def frames_to_success(
+        self, task: str, max_steps: int = 360, oracle=None, stop_on_success: bool = True
+    ) -> int | None:
+        """Carry out ``task`` like :meth:`run`; the number of steps after which the oracle first saw it done
+        (None: not within ``max_steps``). CALVIN labels a task only within 64 frames of its end, so this says how
+        much of a demonstration an annotation window can hold."""
         from lerobot_spil.envs.calvin.tasks import TaskOracle
 
         oracle = oracle or TaskOracle()
         start = self.sim.get_info()
-        done = False
+        first = None
         for i, action in enumerate(self.plan(task)):
             if i >= max_steps:
                 break
             self.sim.step(action, mode="rel")
-            if task in oracle.completed(start, self.sim.get_info(), [task]):
-                done = True
+            if first is None and task in oracle.completed(start, self.sim.get_info(), [task]):
+                first = i + 1
                 if stop_on_success:
                     break
-        return done
+        return first
 
     # ── blocks ───────────────────────────────────────────────────────────────────────────────
 

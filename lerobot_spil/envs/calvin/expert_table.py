@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from lerobot_spil.datasets.annotate import AnnotationConfig
 from lerobot_spil.envs.calvin.chains import check_scene, initial_condition_to_obs, initial_scene_states
 from lerobot_spil.envs.calvin.env import EP_LEN
 from lerobot_spil.envs.calvin.expert import ExpertConfig, ScriptedExpert, TaskNotFeasible
@@ -124,10 +125,22 @@ def run_episode(
     max_steps: int = EPISODE_STEPS,
 ) -> bool:
     """One seeded episode: prepare a start state for ``task``, let the expert try; True on oracle success."""
+    return episode_frames(sim, task, seed, expert_config, oracle, max_steps) is not None
+
+
+def episode_frames(
+    sim,
+    task: str,
+    seed: int,
+    expert_config: ExpertConfig | None = None,
+    oracle: TaskOracle | None = None,
+    max_steps: int = EPISODE_STEPS,
+) -> int | None:
+    """:func:`run_episode`, returning the steps the expert took until the oracle saw the task done (None: failed)."""
     rng = np.random.default_rng(seed)
     prepare_episode(sim, task, rng, expert_config)
     expert = ScriptedExpert(sim, expert_config, seed=int(rng.integers(2**31)))
-    return expert.run(task, max_steps=max_steps, oracle=oracle)
+    return expert.frames_to_success(task, max_steps=max_steps, oracle=oracle)
 
 
 def episode_seed(seed: int, scene: str, task: str, episode: int) -> int:
@@ -139,21 +152,22 @@ def episode_seed(seed: int, scene: str, task: str, episode: int) -> int:
 
 def _scene_cells(
     scene: str, tasks: Sequence[str], episodes: int, seed: int, expert_config: ExpertConfig | None, queue=None
-) -> dict[str, float]:
-    """Success rate of every task in one scene (a worker's share of the table)."""
+) -> dict[str, list[int | None]]:
+    """Steps to success of every episode of every task in one scene (a worker's share of the table)."""
     from lerobot_spil.envs.calvin.sim import CalvinSim
 
-    sim, oracle, rates = CalvinSim(scene, render=False), TaskOracle(), {}
+    sim, oracle, frames = CalvinSim(scene, render=False), TaskOracle(), {}
     for task in tasks:
-        wins = 0
+        frames[task] = []
         for e in range(episodes):
+            n = None
             with contextlib.suppress(TaskNotFeasible):  # a failed preparation counts as a failure of the expert
-                wins += run_episode(sim, task, episode_seed(seed, scene, task, e), expert_config, oracle)
+                n = episode_frames(sim, task, episode_seed(seed, scene, task, e), expert_config, oracle)
+            frames[task].append(n)
             if queue is not None:
                 queue.put(1)
-        rates[task] = wins / episodes
     sim.close()
-    return rates
+    return frames
 
 
 def success_table(
@@ -170,6 +184,20 @@ def success_table(
     ``workers`` > 1 runs scenes in parallel processes; results do not depend on it (every episode is seeded
     on its own).
     """
+    frames = frames_table(tasks, scenes, episodes, seed, expert_config, progress, workers)
+    return {t: {s: float(np.mean([n is not None for n in row[s]])) for s in scenes} for t, row in frames.items()}
+
+
+def frames_table(
+    tasks: Sequence[str],
+    scenes: Sequence[str],
+    episodes: int,
+    seed: int = 0,
+    expert_config: ExpertConfig | None = None,
+    progress: bool = True,
+    workers: int = 1,
+) -> dict[str, dict[str, list[int | None]]]:
+    """``{task: {scene: [steps to success, or None, per episode]}}``: the episodes behind :func:`success_table`."""
     total = len(tasks) * len(scenes) * episodes
     bar = tqdm(total=total, desc="expert episodes", disable=not progress)
     if workers <= 1:
@@ -212,6 +240,23 @@ def format_table(table: dict[str, dict[str, float]], scenes: Sequence[str], epis
     return "\n".join(lines)
 
 
+def format_frames_table(frames: dict[str, dict[str, list[int | None]]], scenes: Sequence[str], window: int) -> str:
+    """Markdown table: median steps the expert took to success per cell, and the share of successes longer
+    than ``window`` (CALVIN's annotation window: the first steps of such a demonstration are never labelled)."""
+    lines = ["| task (median steps to success) | " + " | ".join(scenes) + f" | > {window} steps |",
+             "|---|" + "---:|" * (len(scenes) + 1)]  # fmt: skip
+    done_all = []
+    for task, row in frames.items():
+        done = [[n for n in row[s] if n is not None] for s in scenes]
+        done_all += [n for d in done for n in d]
+        cells = [f"{np.median(d):.0f}" if d else "–" for d in done]
+        longer = [n > window for d in done for n in d]
+        lines.append(f"| {task} | " + " | ".join(cells) + f" | {100 * np.mean(longer) if longer else 0:.0f}% |")
+    longer = np.mean([n > window for n in done_all]) if done_all else 0.0
+    lines.append("| **all** | " + " | ".join("" for _ in scenes) + f" | **{100 * longer:.0f}%** |")
+    return "\n".join(lines)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--episodes", type=int, default=20, help="seeded episodes per (task, scene) cell")
@@ -220,25 +265,43 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--noise", type=float, default=0.0, help="expert action noise (ExpertConfig.action_noise)")
     parser.add_argument("--path-variation", type=float, default=0.0, help="ExpertConfig.path_variation (m)")
+    parser.add_argument("--speed-range", default=None,
+                        help="LO,HI: each plan draws its speed from this range (the collector's play: 0.5,1.0); "
+                        "default: full speed")  # fmt: skip
     parser.add_argument("--workers", type=int, default=1, help="processes (scenes run in parallel)")
     parser.add_argument("--output", type=Path, default=None, help="write the markdown table (and a .json) here")
+    parser.add_argument("--frames", action="store_true",
+                        help="also print the median steps to success per cell, and the share longer than CALVIN's "
+                        "64-frame annotation window")  # fmt: skip
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error(f"--episodes must be >= 1, got {args.episodes}")
     try:
         scenes = [check_scene(s) for s in args.scenes.split(",")]
         tasks = list(TASK_NAMES) if args.tasks == "all" else check_task_names(args.tasks.split(","))
-        config = ExpertConfig(action_noise=args.noise, path_variation=args.path_variation)
+        speed_range = None
+        if args.speed_range is not None:
+            try:
+                speed_range = tuple(float(v) for v in args.speed_range.split(","))
+            except ValueError:
+                speed_range = ()
+            if len(speed_range) != 2:
+                raise ValueError(f"--speed-range must be LO,HI (two numbers), got {args.speed_range!r}")
+        config = ExpertConfig(action_noise=args.noise, path_variation=args.path_variation, speed_range=speed_range)
         if args.output is not None:  # before the episodes run, not after: an unwritable --output loses nothing
             args.output.parent.mkdir(parents=True, exist_ok=True)
     except (ValueError, OSError) as e:
         parser.error(str(e))
-    table = success_table(tasks, scenes, args.episodes, args.seed, config, workers=args.workers)
+    frames = frames_table(tasks, scenes, args.episodes, args.seed, config, workers=args.workers)
+    table = {t: {s: float(np.mean([n is not None for n in row[s]])) for s in scenes} for t, row in frames.items()}
     text = format_table(table, scenes, args.episodes)
+    if args.frames:
+        text += "\n\n" + format_frames_table(frames, scenes, AnnotationConfig.window)
     print(text)
     if args.output is not None:
         args.output.write_text(text + "\n", encoding="utf-8")
-        args.output.with_suffix(".json").write_text(json.dumps(table, indent=1), encoding="utf-8")
+        saved = {"success": table, "frames": frames} if args.frames else table
+        args.output.with_suffix(".json").write_text(json.dumps(saved, indent=1), encoding="utf-8")
     return 0
 
 
