@@ -184,8 +184,12 @@ def success_table(
     ``workers`` > 1 runs scenes in parallel processes; results do not depend on it (every episode is seeded
     on its own).
     """
-    frames = frames_table(tasks, scenes, episodes, seed, expert_config, progress, workers)
-    return {t: {s: float(np.mean([n is not None for n in row[s]])) for s in scenes} for t, row in frames.items()}
+    return success_rates(frames_table(tasks, scenes, episodes, seed, expert_config, progress, workers))
+
+
+def success_rates(frames: dict[str, dict[str, list[int | None]]]) -> dict[str, dict[str, float]]:
+    """``{task: {scene: success rate}}`` of a :func:`frames_table`."""
+    return {t: {s: float(np.mean([n is not None for n in ns])) for s, ns in row.items()} for t, row in frames.items()}
 
 
 def frames_table(
@@ -293,7 +297,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, OSError) as e:
         parser.error(str(e))
     frames = frames_table(tasks, scenes, args.episodes, args.seed, config, workers=args.workers)
-    table = {t: {s: float(np.mean([n is not None for n in row[s]])) for s in scenes} for t, row in frames.items()}
+    table = success_rates(frames)
     text = format_table(table, scenes, args.episodes)
     if args.frames:
         text += "\n\n" + format_frames_table(frames, scenes, AnnotationConfig.window)
