@@ -7,6 +7,8 @@
 # training continues from its last checkpoint (lerobot-train --resume), the collector from its last episode.
 #   bash examples/table1_state_cpu.sh            (or: make table1-cpu)
 # Knobs (environment): TABLE1_OUT, TABLE1_FRAMES, TABLE1_EPISODE_FRAMES (play episode length, default 200),
+# TABLE1_LANG_WINDOW (annotation window in frames, default 96: the expert's block turns take 110-180 steps and
+# CALVIN's 64 frames labelled none of them),
 # TABLE1_HOME_PROB (share of the gaps between tasks where the play returns to the eval start pose, default 0: at 0.8
 # SPIL scored 0.06 on both seeds, against 0.18 and 0.00 without; README: Table I),
 # TABLE1_CHAINS, TABLE1_SEEDS ("0 1 2" for mean (std) over seeds), TABLE1_METHODS (subset of
@@ -17,6 +19,7 @@ OUT=${TABLE1_OUT:-outputs/table1_state}
 FRAMES=${TABLE1_FRAMES:-100000}
 EPISODE_FRAMES=${TABLE1_EPISODE_FRAMES:-200}  # each play episode starts at CALVIN's eval start pose (README: Table I)
 HOME_PROB=${TABLE1_HOME_PROB:-0}  # > 0: tasks start there too (--home-prob); did not help at 0.8
+LANG_WINDOW=${TABLE1_LANG_WINDOW:-96}  # annotation window, frames (CALVIN: 64; README: Table I)
 PRIOR_STEPS=${TABLE1_PRIOR_STEPS:-}  # empty: the preset's
 STEPS=${TABLE1_STEPS:-}
 SAVE_FREQ=${TABLE1_SAVE_FREQ:-}
@@ -57,7 +60,7 @@ echo "== 1/4 collect $FRAMES frames of scripted play in scene D, no cameras"
 # steps (seed 0; seeds 1 and 2 gave 0.00 and 0.12, see the README).
 lerobot-spil-collect --scene D --frames "$FRAMES" --no-cameras --repo-id "$REPO" --root "$DATA" \
   --lang-fraction 0.05 --action-noise 0.05 --episode-frames "$EPISODE_FRAMES" \
-  --home-prob "$HOME_PROB" --seed 0 $( [[ -d $DATA ]] && echo --resume )
+  --home-prob "$HOME_PROB" --lang-window "$LANG_WINDOW" --seed 0 $( [[ -d $DATA ]] && echo --resume )
 stamp collect
 
 echo "== 2/4 stage 1: skill prior (eq. 2) on the play frames"

@@ -1,5 +1,5 @@
-"""The in-memory window reads of camera-free datasets (lerobot_spil.datasets.fast_frames) give exactly what
-LeRobot's own DatasetReader.get_item gives, and other datasets keep LeRobot's path."""
+"""The in-memory window reads of camera-free and PNG-camera datasets (lerobot_spil.datasets.fast_frames) give
+exactly what LeRobot's own DatasetReader.get_item gives, and other datasets (videos) keep LeRobot's path."""
 
 import numpy as np
 import pytest
@@ -42,12 +42,34 @@ def blind_dataset(tmp_path_factory):
     return root
 
 
-def _open(root, keys=("action", "observation.state", "observation.environment_state")):
+def _collect_with_cameras(root, *flags):
+    args = ["--scene", "D", "--frames", "240", "--episode-frames", "80", "--lang-fraction", "0.05", "--static-size",
+            "16", "--gripper-size", "12", "--repo-id", "local/fast_blind", "--root", str(root), "--seed", "0",
+            *flags]  # fmt: skip
+    assert collect(args) == 0
+    return root
+
+
+@pytest.fixture(scope="module")
+def png_dataset(tmp_path_factory):
+    return _collect_with_cameras(tmp_path_factory.mktemp("fast") / "png", "--no-videos")
+
+
+STATE_KEYS = ("action", "observation.state", "observation.environment_state")
+CAMERA_KEYS = ("observation.images.static", "observation.images.gripper")
+
+
+def _open(root, keys=STATE_KEYS):
     return LeRobotDataset("local/fast_blind", root=root, delta_timestamps={k: [d / 30 for d in WINDOW] for k in keys})
 
 
-def test_every_item_equals_lerobots_own_read(blind_dataset):
-    ds = _open(blind_dataset)
+@pytest.mark.parametrize(
+    ("data", "keys"),
+    [("blind_dataset", STATE_KEYS), ("png_dataset", STATE_KEYS + CAMERA_KEYS), ("png_dataset", ("action",))],
+    ids=["state", "png-windows", "png-single-frames"],
+)
+def test_every_item_equals_lerobots_own_read(request, data, keys):
+    ds = _open(request.getfixturevalue(data), keys)
     reader = ds._ensure_reader()
     original = DatasetReader.get_item._lerobot_get_item
     tasks = set()
@@ -88,3 +110,11 @@ def test_a_replaced_hf_dataset_is_read_afresh(blind_dataset):
     np.testing.assert_array_equal(
         ds[7]["action"].numpy(), DatasetReader.get_item._lerobot_get_item(reader, 7)["action"].numpy()
     )
+
+
+def test_video_datasets_keep_lerobots_path(tmp_path):
+    root = _collect_with_cameras(tmp_path / "video")
+    ds = _open(root, ("action",) + CAMERA_KEYS)
+    reader = ds._ensure_reader()
+    item = ds[3]
+    assert fast_frames._columns(reader) is None and item["observation.images.static"].shape == (6, 3, 16, 16)

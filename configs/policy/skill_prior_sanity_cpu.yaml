@@ -15,6 +15,6 @@ batch_size: 64
 steps: 600
 save_freq: 600
 log_freq: 100
-num_workers: 1              # loads the next batch while this one trains (loading, not the update, bounds a step)
+num_workers: 0              # in-process: PNG frames are decoded once and read from memory (datasets/fast_frames.py)
 env_eval_freq: 0            # no env rollouts during stage 1: it has no policy to act with
 seed: 0

@@ -30,6 +30,6 @@ batch_size: 16              # = play_batch_size + language_batch_size
 steps: 1600
 save_freq: 1600
 log_freq: 50
-num_workers: 1              # decodes the next batch's PNG frames while this one trains
+num_workers: 0              # in-process: PNG frames are decoded once and read from memory (datasets/fast_frames.py)
 env_eval_freq: 0            # the script evaluates the last checkpoint with lerobot-eval
 seed: 0
