@@ -7,8 +7,8 @@
 # training continues from its last checkpoint (lerobot-train --resume), the collector from its last episode.
 #   bash examples/table1_state_cpu.sh            (or: make table1-cpu)
 # Knobs (environment): TABLE1_OUT, TABLE1_FRAMES, TABLE1_EPISODE_FRAMES (play episode length, default 200),
-# TABLE1_LANG_WINDOW (annotation window in frames, default 96: the expert's block turns take 110-180 steps and
-# CALVIN's 64 frames labelled none of them),
+# TABLE1_LANG_WINDOW (annotation window in frames, default CALVIN's 64; 96 labels the expert's block turns, which
+# 64 almost never does, but took SPIL from 0.18 to 0.06: README, Table I),
 # TABLE1_HOME_PROB (share of the gaps between tasks where the play returns to the eval start pose, default 0: at 0.8
 # SPIL scored 0.06 on both seeds, against 0.18 and 0.00 without; README: Table I),
 # TABLE1_CHAINS, TABLE1_SEEDS ("0 1 2" for mean (std) over seeds), TABLE1_METHODS (subset of
@@ -19,7 +19,7 @@ OUT=${TABLE1_OUT:-outputs/table1_state}
 FRAMES=${TABLE1_FRAMES:-100000}
 EPISODE_FRAMES=${TABLE1_EPISODE_FRAMES:-200}  # each play episode starts at CALVIN's eval start pose (README: Table I)
 HOME_PROB=${TABLE1_HOME_PROB:-0}  # > 0: tasks start there too (--home-prob); did not help at 0.8
-LANG_WINDOW=${TABLE1_LANG_WINDOW:-96}  # annotation window, frames (CALVIN: 64; README: Table I)
+LANG_WINDOW=${TABLE1_LANG_WINDOW:-64}  # annotation window, frames (CALVIN's; README: Table I)
 PRIOR_STEPS=${TABLE1_PRIOR_STEPS:-}  # empty: the preset's
 STEPS=${TABLE1_STEPS:-}
 SAVE_FREQ=${TABLE1_SAVE_FREQ:-}
@@ -54,8 +54,9 @@ sys.exit(json.load(open(f"{last}/training_state/training_step.json"))["step"] < 
 }
 
 echo "== 1/4 collect $FRAMES frames of scripted play in scene D, no cameras"
-# 5% of window starts labelled: on 100k frames ~3,400 language episodes (~100 per task; CALVIN D: 5,124 on 512k
-# frames at ~1%); expert noise 0.05 as the demo's play. Play episodes of 200 frames, each starting at CALVIN's
+# 5% of window starts labelled: on 100k frames 3,398 language episodes (35-177 per task, but the six block turns
+# 0-21: the expert takes 110-180 steps over one; CALVIN D: 5,124 on 512k frames at ~1%); expert noise 0.05 as
+# the demo's play. Play episodes of 200 frames, each starting at CALVIN's
 # eval start pose where every chain starts: with 600-frame episodes SPIL scored 0.03, with these 0.18 at 8,000
 # steps (seed 0; seeds 1 and 2 gave 0.00 and 0.12, see the README).
 lerobot-spil-collect --scene D --frames "$FRAMES" --no-cameras --repo-id "$REPO" --root "$DATA" \
