@@ -4,7 +4,8 @@
 #   collect open_drawer play -> stage 1 -> SPIL -> lerobot-eval --env.task=open_drawer, trained vs untrained
 # Play episodes are short (100 frames) and start from CALVIN's initial states, as the evaluation does: half of
 # them start with the drawer closed and open it; in the others the expert can only move freely. SPIL sees the
-# TCP pose and gripper width besides the images (spil_sanity_cpu.yaml: state_features 16).
+# two cameras only, as in the paper; SANITY_SPIL_ARGS="--policy.state_features=16" adds the TCP pose and gripper
+# width (HULC's proprio option).
 # The "untrained" policy is the same SPIL config after 1 optimiser step on the same data and prior.
 #   bash examples/sanity_single_task.sh
 # Re-run only some stages: SANITY_SKIP_COLLECT=1 (reuse the data), SANITY_SKIP_PRIOR=1 (reuse data and prior).
@@ -27,7 +28,7 @@ steps() { [[ -z $1 ]] || echo "--steps=$1 --save_freq=$1"; }  # a step count tha
 
 SKIP_COLLECT=${SANITY_SKIP_COLLECT:-0}  # 1: reuse $DATA from an earlier run (stage 1 and SPIL re-run)
 SKIP_PRIOR=${SANITY_SKIP_PRIOR:-0}      # 1: also reuse the stage-1 prior in $OUT/prior (only SPIL + eval re-run)
-SPIL_ARGS=${SANITY_SPIL_ARGS:-}         # extra lerobot-train args (both SPIL runs), e.g. "--policy.state_features=0"
+SPIL_ARGS=${SANITY_SPIL_ARGS:-}         # extra lerobot-train args (both SPIL runs), e.g. "--policy.state_features=16"
 
 SECONDS=0
 if [[ $SKIP_PRIOR == 1 ]]; then rm -rf "$OUT"/{spil,untrained,eval_spil,eval_untrained}
