@@ -9,9 +9,9 @@ policy:
   static_shift_pad: 3
   gripper_shift_pad: 2
   visual_features: 32       # per camera, demo size
-  # Images only, as the paper. HULC's proprio option (TCP pose + gripper width) is --policy.state_features=16
-  # (2 x 32 + 16 = 80, divisible by the 8 plan-transformer heads): it was needed at 1,600 steps, not at 2,400.
-  state_features: 0
+  # Images only (state_features: default 0), as the paper. HULC's proprio option (TCP pose + gripper width) is
+  # --policy.state_features=16 (2 x 32 + 16 = 80, divisible by the 8 plan-transformer heads): it was needed at
+  # 1,600 steps, not at 2,400.
   goal_hidden_dim: 128
   plan_transformer_feedforward: 128
   plan_sequence_features: 256
