@@ -170,23 +170,6 @@ def _scene_cells(
     return frames
 
 
-def success_table(
-    tasks: Sequence[str],
-    scenes: Sequence[str],
-    episodes: int,
-    seed: int = 0,
-    expert_config: ExpertConfig | None = None,
-    progress: bool = True,
-    workers: int = 1,
-) -> dict[str, dict[str, float]]:
-    """``{task: {scene: success rate}}`` over ``episodes`` seeded episodes per cell.
-
-    ``workers`` > 1 runs scenes in parallel processes; results do not depend on it (every episode is seeded
-    on its own).
-    """
-    return success_rates(frames_table(tasks, scenes, episodes, seed, expert_config, progress, workers))
-
-
 def success_rates(frames: dict[str, dict[str, list[int | None]]]) -> dict[str, dict[str, float]]:
     """``{task: {scene: success rate}}`` of a :func:`frames_table`."""
     return {t: {s: float(np.mean([n is not None for n in ns])) for s, ns in row.items()} for t, row in frames.items()}
@@ -201,7 +184,12 @@ def frames_table(
     progress: bool = True,
     workers: int = 1,
 ) -> dict[str, dict[str, list[int | None]]]:
-    """``{task: {scene: [steps to success, or None, per episode]}}``: the episodes behind :func:`success_table`."""
+    """``{task: {scene: [steps to success, or None, per episode]}}`` over ``episodes`` seeded episodes per cell
+    (:func:`success_rates` turns it into the success table).
+
+    ``workers`` > 1 runs scenes in parallel processes; results do not depend on it (every episode is seeded
+    on its own).
+    """
     total = len(tasks) * len(scenes) * episodes
     bar = tqdm(total=total, desc="expert episodes", disable=not progress)
     if workers <= 1:
