@@ -11,6 +11,7 @@ from lerobot_spil.envs.calvin.chains import Chain, initial_scene_states, sample_
 from lerobot_spil.envs.calvin.configuration_calvin import EnvOptionError
 from lerobot_spil.envs.calvin.env import CalvinEnv
 from lerobot_spil.envs.calvin.instructions import InstructionTable
+from lerobot_spil.envs.calvin.pybullet_replay import load_replays
 
 NOOP = np.array([0, 0, 0, 0, 0, 0, 1.0], dtype=np.float32)
 EVAL = InstructionTable.default_eval()
@@ -439,3 +440,27 @@ def test_chain_tasks_subset_env(tmp_path):
         make_env_config("calvin_d", chain_tasks="open_drawr,close_drawer")
     with pytest.raises(EnvOptionError, match="--env.chain_tasks draws LH-MTLC chains"):
         make_env_config("calvin_d", task="open_drawer", chain_tasks="close_drawer")
+
+
+def test_env_controller_option_reaches_the_sim():
+    """--env.controller=pybullet drives the robot with PyBullet's IK; the default stays the converged one."""
+    with pytest.raises(EnvOptionError, match="--env.controller: got 'bullet'"):
+        make_env_config("calvin_d", controller="bullet")
+    paths = {}
+    for controller in ("converged", "pybullet"):
+        cfg = make_env_config("calvin_d", obs_type="state", task="open_drawer", controller=controller)
+        vec = cfg.create_envs(n_envs=1)[cfg.task][0]
+        try:
+            vec.reset(seed=[0])
+            sim = vec.envs[0].unwrapped.sim
+            assert sim.control.ik_method == controller
+            for _ in range(12):
+                obs, *_ = vec.step(np.array([[1.0, 0, 0, 0, 0, 0, 1.0]], dtype=np.float32))
+            paths[controller] = obs["agent_pos"][0, :3].copy()
+        finally:
+            vec.close()
+    # 12 steps of +x from the eval start pose, as recorded in PyBullet CALVIN: the pybullet controller ends on
+    # the recording, the converged one drifts sideways by ~7 mm
+    recorded = load_replays()["axis0+1"][1][12, :3]
+    assert np.linalg.norm(paths["pybullet"] - recorded) < 0.002, (paths, recorded)
+    assert np.linalg.norm(paths["converged"] - recorded) > 0.005, (paths, recorded)

@@ -23,6 +23,7 @@ from lerobot.envs.utils import _LazyAsyncVectorEnv, freeze_after_episode_end
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGES, OBS_STATE
 
 from lerobot_spil.envs.calvin.chains import NUM_CALVIN_CHAINS, check_scene
+from lerobot_spil.envs.calvin.controller import CONTROLLERS
 from lerobot_spil.envs.calvin.env import (
     EP_LEN,
     LH_MTLC,
@@ -129,6 +130,9 @@ class CalvinEnvConfig(EnvConfig):
         fast_render: no shadows/reflections/skybox (much faster on CPU).
         strict_push_into: push_into_drawer also requires the robot not to touch the block (calvin_env's
             docstring); default False is what calvin_env's code does (see ``tasks.push_object_into``).
+        controller: robot controller preset: ``"converged"`` (default: the IK the scripted expert and every
+            dataset and result here use) or ``"pybullet"`` (PyBullet's own IK as calvin_env calls it, which
+            follows the recorded PyBullet paths closer; README: MuJoCo CALVIN vs PyBullet).
     """
 
     task: str | None = LH_MTLC
@@ -146,6 +150,7 @@ class CalvinEnvConfig(EnvConfig):
     render_scale: int = 2
     fast_render: bool = True
     strict_push_into: bool = False
+    controller: str = "converged"
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=lambda: dict(ENV_TO_POLICY_KEYS))
 
@@ -159,6 +164,8 @@ class CalvinEnvConfig(EnvConfig):
                 setattr(self, name, check(value))
             except ValueError as e:
                 raise EnvOptionError(f"--env.{name}: {e}") from None
+        if self.controller not in CONTROLLERS:
+            raise EnvOptionError(f"--env.controller: got {self.controller!r}; expected one of {list(CONTROLLERS)}")
         if self.preset_scene is not None and self.scene != self.preset_scene:
             raise EnvOptionError(
                 f"env type {self.type} is scene {self.preset_scene}; got --env.scene={self.scene!r} "
@@ -220,6 +227,7 @@ class CalvinEnvConfig(EnvConfig):
             "render_scale": self.render_scale,
             "fast_render": self.fast_render,
             "strict_push_into": self.strict_push_into,
+            "controller": self.controller,
         }
 
     def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, Any]]:

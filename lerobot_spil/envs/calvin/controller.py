@@ -3,13 +3,14 @@
 calvin_env (`calvin_env/robot/robot.py`) turns a relative action into motion like this, and so does this module:
 1. the 7-D action in [-1, 1] is scaled by 0.02 m / 0.05 rad and ADDED to a stored target pose (position + Euler
    xyz angles, component-wise, no wrapping); the target is reset to the measured TCP pose on reset;
-2. inverse kinematics of the TCP for that target (PyBullet's damped least squares with the null space pulled
-   toward the initial joints; here `TcpIK`), clipped to the joint limits;
+2. inverse kinematics of the TCP for that target: PyBullet's calculateInverseKinematics as calvin_env calls it
+   (damped least squares with orientation and a null space pulled toward the initial joints, λ = 0.6, up to 20
+   iterations; here `TcpIK`), clipped to the joint limits;
 3. joint position control with PyBullet's POSITION_CONTROL motor law, evaluated at every physics substep:
    commanded joint velocity = position_gain * (q_target - q) / dt, clipped to the maximum joint velocity (2 rad/s
    for the arm, 1 m/s for the fingers), with a force limit (200 N·m for the arm; 200 N to close the gripper, 2 N
    to open it). `motor_velocity()` is that law; the MJCF's velocity servos realise it (arm servo gain = force
-   limit / velocity limit, so a blocked joint pushes with at most 200 N·m, 40 N·m at the wrist; the finger servo
+   limit / velocity limit, so a blocked joint pushes with at most 200 N·m; the finger servo
    squeezes a held block with ~20 N, see panda_longer_finger.xml for why not 200).
 
 Euler angles are extrinsic xyz (= scipy "xyz" = PyBullet getEulerFromQuaternion), quaternions are MuJoCo's wxyz.
@@ -53,36 +54,73 @@ GRIPPER_OPEN = 1.0
 GRIPPER_CLOSE = -1.0
 
 
+IK_METHODS = ("converged", "pybullet")
+# Named controllers: overrides of the ControlConfig defaults. "pybullet" is PyBullet's IK as calvin_env calls it
+# (bullet3 PhysicsServerCommandProcessor / IKTrajectoryHelper / BussIK defaults) with calvin_env's joint forces.
+CONTROLLERS: dict[str, dict] = {
+    "converged": {},
+    "pybullet": {
+        "ik_method": "pybullet",
+        "ik_iterations": 20,
+        "ik_damping": 0.6,
+        "ik_max_step": math.pi / 4,
+        "ik_null_space_gain": 0.001,
+        "position_gain": 0.095,
+        "max_wrist_force": 200.0,
+    },
+}
+
+
 @dataclass
 class ControlConfig:
     """calvin_env's control constants (conf/robot/panda.yaml, robot.py, PyBullet motor defaults).
+
+    Two presets (``CONTROLLERS``; ``ControlConfig.preset(name)``, ``--env.controller``):
+    - ``"converged"`` (the defaults): an IK that converges in a few iterations and a gain fitted to calvin_env's
+      single-axis step responses (README: profile table). The scripted expert, the collected datasets and every
+      measured result of this project use it.
+    - ``"pybullet"``: PyBullet's own IK as calvin_env calls it (``ik_method="pybullet"``: λ = 0.6, 20 iterations,
+      stop on the position error only) and calvin_env's 200 N·m at every joint. Along the recorded PyBullet
+      paths (``python -m lerobot_spil.envs.calvin.pybullet_replay``) it follows free motion to ~1 mm where
+      ``"converged"`` drifts by centimetres; the scripted expert is not tuned to it yet (README).
 
     Args:
         max_rel_pos: metres of TCP target motion per unit of relative action (calvin_env max_rel_pos, 0.02).
         max_rel_orn: radians of target Euler change per unit of relative action (max_rel_orn, 0.05).
         position_gain: arm motor gain (dimensionless): the fraction of the joint position error the motor removes
-            in one physics substep, as PyBullet's POSITION_CONTROL positionGain. PyBullet's nominal 0.1 makes the
-            first +x step 11.4 mm; 0.082 reproduces calvin_env's MEASURED step responses (10, 15, 17.5, 18.5,
-            19 mm for +x; 0.022, 0.042, 0.047, 0.049 rad for +yaw), which PyBullet's IK and solver slow down.
+            in one physics substep, as PyBullet's POSITION_CONTROL positionGain (PyBullet's default 0.1). Fitted to
+            calvin_env's measured step responses (10, 15, 17.5, 18.5, 19 mm for +x; 0.022, 0.042, 0.047, 0.049 rad
+            for +yaw): 0.082 with the converged IK, 0.095 with PyBullet's (0.1 overshoots the second +yaw step
+            by 17%).
         gripper_position_gain: finger motor gain; PyBullet's 0.1 reproduces the measured 0.080 -> 0.006 m close in
             3 steps and open in ~6.
         max_joint_velocity: arm joint velocity limit in rad/s (calvin_env maxVelocity 2).
         max_joint_force: motor force limit of arm joints 1–4 in N·m (calvin_env max_joint_force 200).
-        max_wrist_force: motor force limit of the wrist joints 5–7 in N·m. calvin_env uses 200 for all joints;
-            40 keeps the light wrist and fingers from pressing 2–3 cm into whatever they are driven against (MuJoCo's
-            contacts are soft in proportion to the effective mass behind them), and changes no measured profile.
+        max_wrist_force: motor force limit of the wrist joints 5–7 in N·m. calvin_env uses 200 for all joints
+            (the "pybullet" preset; a weaker wrist lets the hand tilt when a finger presses on the desk, and the
+            recorded paths then drift twice as far); 40 keeps the light wrist and fingers from pressing 2–3 cm into
+            whatever they are driven against under the converged IK, and changes no measured profile.
         gripper_open_width: per-finger target when open, metres (0.04; the reported width is the sum, 0.08).
         gripper_open_force: finger force when opening, N (calvin_env max_joint_force / 100 = 2).
         gripper_close_force: finger force limit when closing, N (200). The finger servo (kv 50 in the MJCF) makes
             the actual squeeze on a held block ~20 N: firm, without the finger sinking into the block.
         gripper_max_velocity: finger velocity limit in m/s (1).
-        ik_iterations: at most this many damped-least-squares iterations per env step.
-        ik_tolerance: stop iterating when the 6-D pose error (m, rad) is below this.
-        ik_damping: damping λ of the least squares (J Jᵀ + λ² I): keeps steps bounded near singularities
-            (a stretched arm, an unreachable target) at a small cost in convergence speed elsewhere.
-        ik_max_step: largest joint change (rad, max over joints) of one IK iteration, so that a target far from the
-            TCP (the target runs ahead when the robot is blocked) cannot flip the arm to another IK branch.
-        ik_null_space_gain: fraction of the distance to the initial joints removed per iteration in J's null space.
+        ik_method: ``"converged"``: damped least squares that stops once the 6-D pose error (m, rad) is below
+            ``ik_tolerance``, the null-space pull projected with the undamped pseudo-inverse. ``"pybullet"``:
+            PyBullet's calculateInverseKinematics (see ``TcpIK``).
+        ik_iterations: at most this many IK iterations per env step (PyBullet's maxNumIterations default: 20).
+        ik_tolerance: the error below which the IK stops: the 6-D pose error (converged), or the position error
+            in m at the start of an iteration, which then still runs (pybullet; its residualThreshold, 1e-4).
+        ik_damping: damping λ of the least squares (J Jᵀ + λ² I). 0.05 keeps steps bounded near singularities
+            at a small cost in convergence speed. PyBullet's BussIK uses 0.6: one iteration then goes only part of
+            the way, so a pure rotation (which never trips the position check) turns by one damped iteration per
+            step, which is calvin_env's sluggish +yaw profile.
+        ik_max_step: largest joint change (rad, max over joints) of one IK iteration; 0.3 stops a target far from
+            the TCP (it runs ahead when the robot is blocked) from flipping the arm to another IK branch.
+            PyBullet: 45° (BussIK's MaxAngleDLS).
+        ik_null_space_gain: fraction of the distance to the initial joints removed per iteration in J's null
+            space (PyBullet: 0.001, IKTrajectoryHelper's stayCloseToZeroGain; calvin_env's ±7 joint limits never
+            add its joint-limit term).
     """
 
     max_rel_pos: float = MAX_REL_POS
@@ -96,6 +134,7 @@ class ControlConfig:
     gripper_open_force: float = 2.0
     gripper_close_force: float = 200.0
     gripper_max_velocity: float = 1.0
+    ik_method: str = "converged"
     ik_iterations: int = 3
     ik_tolerance: float = 1e-4
     ik_damping: float = 0.05
@@ -124,6 +163,15 @@ class ControlConfig:
                 raise ValueError(f"ControlConfig.{name} must be in (0, 1], got {getattr(self, name)!r}")
         if self.ik_iterations < 1:
             raise ValueError(f"ControlConfig.ik_iterations must be >= 1, got {self.ik_iterations!r}")
+        if self.ik_method not in IK_METHODS:
+            raise ValueError(f"ControlConfig.ik_method must be one of {IK_METHODS}, got {self.ik_method!r}")
+
+    @classmethod
+    def preset(cls, name: str) -> ControlConfig:
+        """The named controller (``CONTROLLERS``): "converged" (the defaults) or "pybullet"."""
+        if name not in CONTROLLERS:
+            raise ValueError(f"unknown CALVIN controller {name!r}; expected one of {list(CONTROLLERS)}")
+        return cls(**CONTROLLERS[name])
 
 
 def euler_to_mat(euler: np.ndarray) -> np.ndarray:
@@ -180,7 +228,16 @@ class TcpIK:
     """Damped-least-squares IK of a site's pose over a set of hinge joints, with a null-space pull to a rest pose.
 
     Works on its own MjData so that solving never touches the simulation state. Like PyBullet's
-    calculateInverseKinematics with rest poses, it starts from the current joints and iterates a few times.
+    calculateInverseKinematics with rest poses, it starts from the current joints and iterates; the result lies
+    within the joint limits. Two methods (``ControlConfig.ik_method``):
+    - ``"converged"``: iterate until the 6-D pose error is below the tolerance, clipping to the joint limits at
+      every iteration; the null-space pull is projected with the (nearly) undamped pseudo-inverse so that it does
+      not leak into the task.
+    - ``"pybullet"``: PyBullet's method for calvin_env's call (limits ±7, ranges 7, rest pose = initial joints:
+      bullet3 IKTrajectoryHelper, BussIK ``Jacobian::CalcDeltaThetasDLSwithNullspace``). One iteration is
+      dθ = J⁺e + (I − J⁺J)·g·(rest − θ) with the damped J⁺ = Jᵀ(JJᵀ + λ²I)⁻¹, scaled so that no joint moves more
+      than ``ik_max_step``; it stops after the iteration that starts within the tolerance of the target POSITION
+      (the orientation never stops it), and the joint limits clip only the result.
     """
 
     def __init__(
@@ -207,6 +264,24 @@ class TcpIK:
         # contiguous joint addresses (the arm comes first) index as slices: no fancy-index copies per iteration
         self._qpos = as_slice(self.qpos_adr)
         self._dof = as_slice(self.dof_adr)
+        self.iterations = 0  # iterations the last solve ran (diagnostics)
+
+    def _pose_error(self, q: np.ndarray, target_pos: np.ndarray, target_quat: np.ndarray) -> np.ndarray:
+        """The 6-D error (world frame: position, rotation vector) of the site at joints q; fills the Jacobian."""
+        m, d, site, err = self.model, self.data, self.site_id, self._err
+        d.qpos[self._qpos] = q
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        xmat = d.site_xmat[site]
+        np.subtract(target_pos, d.site_xpos[site], out=err[:3])
+        mujoco.mju_mat2Quat(self._quat, xmat)
+        # rotation (in the site frame) taking the current orientation to the target; rotate it to world
+        mujoco.mju_subQuat(self._quat_err, target_quat, self._quat)
+        err[3:] = xmat.reshape(3, 3) @ self._quat_err
+        mujoco.mj_jacSite(m, d, self._jacp, self._jacr, site)
+        self._jac[:3] = self._jacp[:, self._dof]
+        self._jac[3:] = self._jacr[:, self._dof]
+        return err
 
     def _chol_solve(self, mat: np.ndarray, vec: np.ndarray) -> np.ndarray:
         """x with mat @ x = vec for a symmetric positive definite 6×6 mat (MuJoCo's Cholesky: no numpy overhead)."""
@@ -216,30 +291,20 @@ class TcpIK:
 
     def solve(self, q_start: np.ndarray, target_pos: np.ndarray, target_quat: np.ndarray) -> np.ndarray:
         """Joint positions that put the site at (target_pos, target_quat wxyz), within the joint limits."""
-        m, d, cfg, site = self.model, self.data, self.config, self.site_id
+        if self.config.ik_method == "pybullet":
+            return self._solve_pybullet(q_start, target_pos, target_quat)
+        cfg, jac = self.config, self._jac
         lower, upper = self.lower, self.upper
         q = np.minimum(np.maximum(np.asarray(q_start, dtype=np.float64), lower), upper)
-        err, jac, jacp, jacr = self._err, self._jac, self._jacp, self._jacr
         tol2 = cfg.ik_tolerance**2
+        self.iterations = 0
         for _ in range(cfg.ik_iterations):
-            d.qpos[self._qpos] = q
-            mujoco.mj_kinematics(m, d)
-            mujoco.mj_comPos(m, d)
-            xmat = d.site_xmat[site]
-            np.subtract(target_pos, d.site_xpos[site], out=err[:3])
-            mujoco.mju_mat2Quat(self._quat, xmat)
-            # rotation (in the site frame) taking the current orientation to the target; rotate it to world
-            mujoco.mju_subQuat(self._quat_err, target_quat, self._quat)
-            err[3:] = xmat.reshape(3, 3) @ self._quat_err
+            self.iterations += 1
+            err = self._pose_error(q, target_pos, target_quat)
             if err @ err < tol2:
                 break
-            mujoco.mj_jacSite(m, d, jacp, jacr, site)
-            jac[:3] = jacp[:, self._dof]
-            jac[3:] = jacr[:, self._dof]
             jjt = jac @ jac.T
             dq = jac.T @ self._chol_solve(jjt + self._damp, err)  # damped least squares
-            # null-space pull toward the rest pose, projected with the (nearly) undamped pseudo-inverse so that it
-            # does not leak into the task
             pull = cfg.ik_null_space_gain * (self.rest - q)
             dq += pull - jac.T @ self._chol_solve(jjt + self._eps, jac @ pull)
             largest = np.abs(dq).max()
@@ -247,3 +312,26 @@ class TcpIK:
                 dq *= cfg.ik_max_step / largest
             q = np.minimum(np.maximum(q + dq, lower), upper)
         return q
+
+    def _solve_pybullet(self, q_start: np.ndarray, target_pos: np.ndarray, target_quat: np.ndarray) -> np.ndarray:
+        cfg, jac, sol = self.config, self._jac, self._sol
+        q = np.asarray(q_start, dtype=np.float64).copy()
+        tol2 = cfg.ik_tolerance**2
+        self.iterations = 0
+        for _ in range(cfg.ik_iterations):
+            self.iterations += 1
+            err = self._pose_error(q, target_pos, target_quat)
+            converged = err[:3] @ err[:3] <= tol2  # PyBullet checks the position only, then runs this iteration
+            damped = jac @ jac.T + self._damp
+            mujoco.mju_cholFactor(damped, 0.0)  # U = JJᵀ + λ²I, symmetric positive definite
+            # J⁺e + (I - J⁺J) pull = pull + J⁺(e - J pull), with the damped J⁺ = JᵀU⁻¹ as PyBullet
+            pull = cfg.ik_null_space_gain * (self.rest - q)
+            mujoco.mju_cholSolve(sol, damped, err - jac @ pull)
+            dq = pull + jac.T @ sol
+            largest = np.abs(dq).max()
+            if largest > cfg.ik_max_step:
+                dq *= cfg.ik_max_step / largest
+            q += dq
+            if converged:
+                break
+        return np.minimum(np.maximum(q, self.lower), self.upper)

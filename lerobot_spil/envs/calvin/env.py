@@ -49,6 +49,7 @@ from lerobot_spil.envs.calvin.chains import (
     symbolic_state_from_info,
     task_preconditions_hold,
 )
+from lerobot_spil.envs.calvin.controller import ControlConfig
 from lerobot_spil.envs.calvin.instructions import InstructionTable
 from lerobot_spil.envs.calvin.sim import FPS
 from lerobot_spil.envs.calvin.tasks import TASK_NAMES, TaskOracle
@@ -110,6 +111,8 @@ class CalvinEnv(gym.Env):
             each is checked with :func:`chains.chain_is_valid`.
         chain_tasks: draw the ``lh_mtlc`` chains from these tasks only, by CALVIN's rules
             (:func:`chains.sample_chains`); a subset spanning fewer than 5 task categories gives shorter chains.
+        controller: the robot controller preset (``controller.CONTROLLERS``): ``"converged"`` (default; what the
+            scripted expert and the datasets use) or ``"pybullet"`` (PyBullet's IK as calvin_env calls it).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": FPS}
@@ -134,8 +137,10 @@ class CalvinEnv(gym.Env):
         obs_type: str = OBS_PIXELS,
         chains: Sequence[Chain] | None = None,
         chain_tasks: Sequence[str] | None = None,
+        controller: str = "converged",
     ):
         super().__init__()
+        self.control = ControlConfig.preset(controller)
         self.scene = check_scene(scene)
         self.protocol = check_protocol(task)
         if subtask_steps < 1:
@@ -228,6 +233,7 @@ class CalvinEnv(gym.Env):
                 gripper_size=self.gripper_size,
                 render=self.obs_type == OBS_PIXELS,
                 fast_render=self.fast_render,
+                control=self.control,
             )
         return self._sim
 
