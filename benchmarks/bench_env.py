@@ -8,6 +8,8 @@ CALVIN's evaluation start pose:
 - physics only: 8 × mj_step per env step (no control, no observations) — the floor set by MuJoCo itself;
 - sim, no cameras: CalvinSim step() + robot_obs() + scene_obs() + get_info() (what the task oracle needs);
 - sim, both cameras: the same plus render() of the 200×200 static and 84×84 gripper cameras (fast render path);
+- sim, no cameras, pybullet controller: as "sim, no cameras" with ``--env.controller=pybullet`` (PyBullet's IK, up
+  to 20 damped iterations a step instead of ~3);
 - vector env: ``calvin_d``'s ``create_envs(n_envs=1)`` (LeRobot's SyncVectorEnv of CalvinEnv behind its
   freeze-after-episode-end wrapper) stepped as ``lerobot-eval`` does: ``step`` then ``call("task_description")``,
   with ``--env.obs_type=state`` (no cameras) and the default ``pixels_agent_pos`` (both cameras); this includes
@@ -31,6 +33,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
+from lerobot_spil.envs.calvin.controller import ControlConfig  # noqa: E402
 from lerobot_spil.envs.calvin.sim import SUBSTEPS, CalvinSim  # noqa: E402
 
 
@@ -107,6 +110,9 @@ def main() -> None:
         ("sim, no cameras", timed(env_blind), ""),
         ("sim, both cameras", timed(env_cameras), ""),
     ]
+    sim.close()
+    sim = CalvinSim(args.scene, render=False, control=ControlConfig.preset("pybullet"))
+    rows.append(("sim, no cameras, pybullet IK", timed(env_blind), ""))
     sim.close()
     for obs_type, label, target in (
         ("state", "vector env, no cameras", ">= 2000"),
