@@ -58,7 +58,8 @@ echo "== 1/4 collect $FRAMES frames of scripted play in scene D, no cameras"
 # 0-21: the expert takes 110-180 steps over one; CALVIN D: 5,124 on 512k frames at ~1%); expert noise 0.05 as
 # the demo's play. Play episodes of 200 frames, each starting at CALVIN's
 # eval start pose where every chain starts: with 600-frame episodes SPIL scored 0.03, with these 0.18 at 8,000
-# steps (seed 0; seeds 1 and 2 gave 0.00 and 0.12, see the README).
+# steps (seed 0; seeds 1 and 2 gave 0.00 and 0.12) on a stage 1 trained on the 600-frame play. With this script's
+# own stage 1 on this play SPIL scored 0.05-0.06 in every run so far (README: Table I).
 lerobot-spil-collect --scene D --frames "$FRAMES" --no-cameras --repo-id "$REPO" --root "$DATA" \
   --lang-fraction 0.05 --action-noise 0.05 --episode-frames "$EPISODE_FRAMES" \
   --home-prob "$HOME_PROB" --lang-window "$LANG_WINDOW" --seed 0 $( [[ -d $DATA ]] && echo --resume )
