@@ -3,15 +3,16 @@
 calvin_env (`calvin_env/robot/robot.py`) turns a relative action into motion like this, and so does this module:
 1. the 7-D action in [-1, 1] is scaled by 0.02 m / 0.05 rad and ADDED to a stored target pose (position + Euler
    xyz angles, component-wise, no wrapping); the target is reset to the measured TCP pose on reset;
-2. inverse kinematics of the TCP for that target: PyBullet's calculateInverseKinematics as calvin_env calls it
-   (damped least squares with orientation and a null space pulled toward the initial joints, λ = 0.6, up to 20
-   iterations; here `TcpIK`), clipped to the joint limits;
+2. inverse kinematics of the TCP for that target (damped least squares with a null space pulled toward the
+   initial joints; here `TcpIK`), clipped to the joint limits: by default one that converges in a few iterations,
+   or, with the "pybullet" preset, PyBullet's calculateInverseKinematics as calvin_env calls it (λ = 0.6, up to 20
+   iterations);
 3. joint position control with PyBullet's POSITION_CONTROL motor law, evaluated at every physics substep:
    commanded joint velocity = position_gain * (q_target - q) / dt, clipped to the maximum joint velocity (2 rad/s
    for the arm, 1 m/s for the fingers), with a force limit (200 N·m for the arm; 200 N to close the gripper, 2 N
    to open it). `motor_velocity()` is that law; the MJCF's velocity servos realise it (arm servo gain = force
-   limit / velocity limit, so a blocked joint pushes with at most 200 N·m; the finger servo
-   squeezes a held block with ~20 N, see panda_longer_finger.xml for why not 200).
+   limit / velocity limit, so a blocked joint pushes with at most 200 N·m, 40 N·m at the wrist by default; the
+   finger servo squeezes a held block with ~20 N, see panda_longer_finger.xml for why not 200).
 
 Euler angles are extrinsic xyz (= scipy "xyz" = PyBullet getEulerFromQuaternion), quaternions are MuJoCo's wxyz.
 """
