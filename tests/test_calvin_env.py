@@ -444,7 +444,7 @@ def test_chain_tasks_subset_env(tmp_path):
 
 def test_env_controller_option_reaches_the_sim():
     """--env.controller=pybullet drives the robot with PyBullet's IK; the default stays the converged one."""
-    with pytest.raises(EnvOptionError, match="--env.controller: got 'bullet'"):
+    with pytest.raises(EnvOptionError, match="--env.controller: unknown CALVIN controller 'bullet'"):
         make_env_config("calvin_d", controller="bullet")
     paths = {}
     for controller in ("converged", "pybullet"):

@@ -23,7 +23,7 @@ from lerobot.envs.utils import _LazyAsyncVectorEnv, freeze_after_episode_end
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGES, OBS_STATE
 
 from lerobot_spil.envs.calvin.chains import NUM_CALVIN_CHAINS, check_scene
-from lerobot_spil.envs.calvin.controller import CONTROLLERS
+from lerobot_spil.envs.calvin.controller import check_controller
 from lerobot_spil.envs.calvin.env import (
     EP_LEN,
     LH_MTLC,
@@ -158,14 +158,17 @@ class CalvinEnvConfig(EnvConfig):
     preset_scene: ClassVar[str | None] = None
 
     def __post_init__(self):
-        for name, check in (("task", check_protocol), ("scene", check_scene), ("obs_type", check_obs_type)):
+        for name, check in (
+            ("task", check_protocol),
+            ("scene", check_scene),
+            ("obs_type", check_obs_type),
+            ("controller", check_controller),
+        ):
             value = LH_MTLC if name == "task" and self.task is None else getattr(self, name)
             try:
                 setattr(self, name, check(value))
             except ValueError as e:
                 raise EnvOptionError(f"--env.{name}: {e}") from None
-        if self.controller not in CONTROLLERS:
-            raise EnvOptionError(f"--env.controller: got {self.controller!r}; expected one of {list(CONTROLLERS)}")
         if self.preset_scene is not None and self.scene != self.preset_scene:
             raise EnvOptionError(
                 f"env type {self.type} is scene {self.preset_scene}; got --env.scene={self.scene!r} "

@@ -170,9 +170,14 @@ class ControlConfig:
     @classmethod
     def preset(cls, name: str) -> ControlConfig:
         """The named controller (``CONTROLLERS``): "converged" (the defaults) or "pybullet"."""
-        if name not in CONTROLLERS:
-            raise ValueError(f"unknown CALVIN controller {name!r}; expected one of {list(CONTROLLERS)}")
-        return cls(**CONTROLLERS[name])
+        return cls(**CONTROLLERS[check_controller(name)])
+
+
+def check_controller(name: str) -> str:
+    """A controller preset name (``CONTROLLERS``), else a ValueError naming the choices."""
+    if name not in CONTROLLERS:
+        raise ValueError(f"unknown CALVIN controller {name!r}; expected one of {list(CONTROLLERS)}")
+    return name
 
 
 def euler_to_mat(euler: np.ndarray) -> np.ndarray:
@@ -268,7 +273,7 @@ class TcpIK:
         self.iterations = 0  # iterations the last solve ran (diagnostics)
 
     def _pose_error(self, q: np.ndarray, target_pos: np.ndarray, target_quat: np.ndarray) -> np.ndarray:
-        """The 6-D error (world frame: position, rotation vector) of the site at joints q; fills the Jacobian."""
+        """The 6-D error (world frame: position, rotation vector) of the site at joints q (sets the kinematics)."""
         m, d, site, err = self.model, self.data, self.site_id, self._err
         d.qpos[self._qpos] = q
         mujoco.mj_kinematics(m, d)
@@ -279,10 +284,14 @@ class TcpIK:
         # rotation (in the site frame) taking the current orientation to the target; rotate it to world
         mujoco.mju_subQuat(self._quat_err, target_quat, self._quat)
         err[3:] = xmat.reshape(3, 3) @ self._quat_err
-        mujoco.mj_jacSite(m, d, self._jacp, self._jacr, site)
+        return err
+
+    def _jacobian(self) -> np.ndarray:
+        """The site's 6×n Jacobian over the IK joints at the joints of the last ``_pose_error``."""
+        mujoco.mj_jacSite(self.model, self.data, self._jacp, self._jacr, self.site_id)
         self._jac[:3] = self._jacp[:, self._dof]
         self._jac[3:] = self._jacr[:, self._dof]
-        return err
+        return self._jac
 
     def _chol_solve(self, mat: np.ndarray, vec: np.ndarray) -> np.ndarray:
         """x with mat @ x = vec for a symmetric positive definite 6×6 mat (MuJoCo's Cholesky: no numpy overhead)."""
@@ -294,7 +303,7 @@ class TcpIK:
         """Joint positions that put the site at (target_pos, target_quat wxyz), within the joint limits."""
         if self.config.ik_method == "pybullet":
             return self._solve_pybullet(q_start, target_pos, target_quat)
-        cfg, jac = self.config, self._jac
+        cfg = self.config
         lower, upper = self.lower, self.upper
         q = np.minimum(np.maximum(np.asarray(q_start, dtype=np.float64), lower), upper)
         tol2 = cfg.ik_tolerance**2
@@ -304,6 +313,7 @@ class TcpIK:
             err = self._pose_error(q, target_pos, target_quat)
             if err @ err < tol2:
                 break
+            jac = self._jacobian()
             jjt = jac @ jac.T
             dq = jac.T @ self._chol_solve(jjt + self._damp, err)  # damped least squares
             pull = cfg.ik_null_space_gain * (self.rest - q)
@@ -315,7 +325,7 @@ class TcpIK:
         return q
 
     def _solve_pybullet(self, q_start: np.ndarray, target_pos: np.ndarray, target_quat: np.ndarray) -> np.ndarray:
-        cfg, jac, sol = self.config, self._jac, self._sol
+        cfg, sol = self.config, self._sol
         q = np.asarray(q_start, dtype=np.float64).copy()
         tol2 = cfg.ik_tolerance**2
         self.iterations = 0
@@ -323,6 +333,7 @@ class TcpIK:
             self.iterations += 1
             err = self._pose_error(q, target_pos, target_quat)
             converged = err[:3] @ err[:3] <= tol2  # PyBullet checks the position only, then runs this iteration
+            jac = self._jacobian()
             damped = jac @ jac.T + self._damp
             mujoco.mju_cholFactor(damped, 0.0)  # U = JJᵀ + λ²I, symmetric positive definite
             # J⁺e + (I - J⁺J) pull = pull + J⁺(e - J pull), with the damped J⁺ = JᵀU⁻¹ as PyBullet
