@@ -147,3 +147,24 @@ def test_stream_annotator_pays_back_a_shortfall():
 def test_config_validation(kwargs, match):
     with pytest.raises(ValueError, match=match):
         AnnotationConfig(**kwargs)
+
+
+def test_overlapping_windows_of_one_task_count_as_one_demonstration():
+    """Labelling window starts gives one task completion several nearly identical language episodes; the
+    demonstration count merges windows of one task and one source that overlap, and nothing else."""
+    from lerobot_spil.datasets.schema import LanguageEpisodeRecord, count_demonstrations
+
+    def rec(i, task, source, start, end):
+        return LanguageEpisodeRecord(i, task, "an instruction", source, start, end)
+
+    records = [
+        rec(0, "open_drawer", "play_episode:0", 10, 73),
+        rec(1, "open_drawer", "play_episode:0", 13, 76),  # the same completion, cut 3 frames later
+        rec(2, "open_drawer", "play_episode:0", 70, 120),  # touches the chain above: still the same
+        rec(3, "open_drawer", "play_episode:0", 150, 199),  # a second opening in the same play episode
+        rec(4, "open_drawer", "play_episode:5", 12, 75),  # same frames, another play episode
+        rec(5, "close_drawer", "play_episode:0", 20, 80),  # same frames, another task
+    ]
+    assert count_demonstrations(records) == {"close_drawer": 1, "open_drawer": 3}
+    assert count_demonstrations(list(reversed(records))) == {"close_drawer": 1, "open_drawer": 3}
+    assert count_demonstrations([]) == {}

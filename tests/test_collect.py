@@ -401,6 +401,7 @@ def test_no_cameras_collects_the_same_play_without_images(tmp_path, capsys):
     common = ["--scene", "D", "--frames", "200", "--episode-frames", "100", "--repo-id", REPO, "--lang-fraction",
               "0.05", "--seed", "2", "--static-size", "16", "--gripper-size", "16", "--no-videos"]  # fmt: skip
     assert main([*common, "--root", str(blind), "--no-cameras"]) == 0
+    report = capsys.readouterr().out
     assert main([*common, "--root", str(seeing)]) == 0
     keys = [schema.STATE, schema.ENV_STATE, schema.ACTION, "episode_index", "task_index"]
     (a, ds_a), (b, ds_b) = _columns(blind, keys), _columns(seeing, keys)
@@ -409,6 +410,12 @@ def test_no_cameras_collects_the_same_play_without_images(tmp_path, capsys):
         np.testing.assert_array_equal(a[key], b[key])
     records = schema.load_language_records(blind)
     assert records and records == schema.load_language_records(seeing)
+    # the summary says how many different demonstrations the language episodes hold, per task
+    demos = schema.count_demonstrations(records)
+    assert f"{len(records)} language episodes" in report
+    assert f"of {sum(demos.values())} distinct demonstrations" in report
+    task, n = sorted(Counter(r.task_id for r in records).items())[0]
+    assert f"'{task}': '{n}/{demos[task]}'" in report
     assert "No camera features" in _card_description(["--no-cameras"])
     assert "No camera features" not in _card_description([])
 

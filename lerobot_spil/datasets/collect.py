@@ -732,10 +732,12 @@ class Collector:
 
     def report(self) -> None:
         a = self.annotator
+        demos = schema.count_demonstrations(schema.load_language_records(self.config.root))
         print(
             f"{self.config.root}: {a.window_starts} window starts, {a.labelled} language episodes "
-            f"(fraction {a.fraction:.4f}, requested {self.config.lang_fraction}); per task: "
-            f"{dict(sorted(a.counts.items()))}"
+            f"(fraction {a.fraction:.4f}, requested {self.config.lang_fraction}) of {sum(demos.values())} distinct "
+            f"demonstrations (overlapping windows of one task count once); per task, episodes/demonstrations: "
+            f"{ {t: f'{n}/{demos.get(t, 0)}' for t, n in sorted(a.counts.items())} }"
         )
 
 

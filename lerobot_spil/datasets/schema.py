@@ -206,6 +206,29 @@ def truncate_language_records(root: str | Path, num_episodes: int) -> None:
     _truncate_records(language_records_path(root), LanguageEpisodeRecord, num_episodes)
 
 
+def count_demonstrations(records: list[LanguageEpisodeRecord]) -> dict[str, int]:
+    """Distinct demonstrations per task behind a dataset's language episodes.
+
+    Annotation labels window starts, so one task done once in the play is often labelled several times, by
+    windows a few frames apart. Windows of one task from one source whose frame ranges overlap count as one
+    demonstration: this, not the number of language episodes, is how many different ways of doing a task the
+    policy sees.
+    """
+    spans: dict[tuple[str, str], list[tuple[int, int]]] = {}
+    for r in records:
+        spans.setdefault((r.task_id, r.source), []).append((r.source_start, r.source_end))
+    counts: dict[str, int] = {}
+    for (task, _), windows in spans.items():
+        end = None
+        for start, stop in sorted(windows):
+            if end is None or start > end:
+                counts[task] = counts.get(task, 0) + 1
+                end = stop
+            else:
+                end = max(end, stop)
+    return dict(sorted(counts.items()))
+
+
 def play_records_path(root: str | Path) -> Path:
     return Path(root) / PLAY_RECORDS_FILE
 
