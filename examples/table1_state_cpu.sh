@@ -7,6 +7,8 @@
 # training continues from its last checkpoint (lerobot-train --resume), the collector from its last episode.
 #   bash examples/table1_state_cpu.sh            (or: make table1-cpu)
 # Knobs (environment): TABLE1_OUT, TABLE1_FRAMES, TABLE1_EPISODE_FRAMES (play episode length, default 200),
+# TABLE1_LANG_FRACTION (share of annotation window starts labelled, default 0.05; with TABLE1_FRAMES=500000 and
+# 0.015: 1,910 distinct demonstrations instead of 463, SPIL 0.10 and 0.03, HULC 0.09; README: Table I),
 # TABLE1_LANG_WINDOW (annotation window in frames, default CALVIN's 64; 96 labels the expert's block turns, which
 # 64 almost never does, but took SPIL from 0.18 to 0.06: README, Table I),
 # TABLE1_HOME_PROB (share of the gaps between tasks where the play returns to the eval start pose, default 0: at 0.8
@@ -20,6 +22,7 @@ FRAMES=${TABLE1_FRAMES:-100000}
 EPISODE_FRAMES=${TABLE1_EPISODE_FRAMES:-200}  # each play episode starts at CALVIN's eval start pose (README: Table I)
 HOME_PROB=${TABLE1_HOME_PROB:-0}  # > 0: tasks start there too (--home-prob); did not help at 0.8
 LANG_WINDOW=${TABLE1_LANG_WINDOW:-64}  # annotation window, frames (CALVIN's; README: Table I)
+LANG_FRACTION=${TABLE1_LANG_FRACTION:-0.05}  # share of window starts labelled (CALVIN: 0.01)
 PRIOR_STEPS=${TABLE1_PRIOR_STEPS:-}  # empty: the preset's
 STEPS=${TABLE1_STEPS:-}
 SAVE_FREQ=${TABLE1_SAVE_FREQ:-}
@@ -61,7 +64,7 @@ echo "== 1/4 collect $FRAMES frames of scripted play in scene D, no cameras"
 # steps (seed 0; seeds 1 and 2 gave 0.00 and 0.12) on a stage 1 trained on the 600-frame play. With this script's
 # own stage 1 on this play SPIL scored 0.05-0.06 in every run so far (README: Table I).
 lerobot-spil-collect --scene D --frames "$FRAMES" --no-cameras --repo-id "$REPO" --root "$DATA" \
-  --lang-fraction 0.05 --action-noise 0.05 --episode-frames "$EPISODE_FRAMES" \
+  --lang-fraction "$LANG_FRACTION" --action-noise 0.05 --episode-frames "$EPISODE_FRAMES" \
   --home-prob "$HOME_PROB" --lang-window "$LANG_WINDOW" --seed 0 $( [[ -d $DATA ]] && echo --resume )
 stamp collect
 
