@@ -240,6 +240,22 @@ def test_resume_after_error_completes_the_same_dataset(tmp_path, capsys):
     assert ds[ds.num_frames - 1]["task"] == "open the drawer"
 
 
+def test_summary_counts_overlapping_annotations_of_one_task_once(tmp_path, capsys):
+    # Two overlapping open_drawer windows (one demonstration labelled twice), a third one apart, and a close.
+    annotations = (
+        (5001, 5003, "open_drawer", "open the drawer"),
+        (5002, 5003, "open_drawer", "pull the drawer open"),
+        (5020, 5023, "open_drawer", "open the drawer"),
+        (5021, 5024, "close_drawer", "close the drawer"),
+    )
+    raw = make_calvin_split(tmp_path / "task_D_D" / "training", SMALL_SEGMENTS, annotations, extra_keys=False)
+    root = tmp_path / "ds"
+    assert main(["--raw-dir", str(raw.path), "--repo-id", REPO, "--root", str(root), "--no-use-videos"]) == 0
+    out = capsys.readouterr().out
+    assert "4 language of 3 distinct demonstrations" in out, out
+    assert schema.count_demonstrations(schema.load_language_records(root)) == {"close_drawer": 1, "open_drawer": 2}
+
+
 def test_resume_refuses_a_different_split(tmp_path, capsys):
     raw = small_split(tmp_path)
     root = tmp_path / "ds"

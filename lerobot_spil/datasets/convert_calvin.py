@@ -336,9 +336,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{args.root} holds every episode finished before the error; fix the input and rerun with --resume",
                   file=sys.stderr)  # fmt: skip
         return 1
+    demos = schema.count_demonstrations(schema.load_language_records(args.root))
     print(
         f"{args.root}: {writer.num_episodes} episodes ({writer.num_play_episodes} play, "
-        f"{writer.num_language_episodes} language), {writer.num_frames} frames"
+        f"{writer.num_language_episodes} language of {sum(demos.values())} distinct demonstrations), "
+        f"{writer.num_frames} frames"
     )
     return 0
 
