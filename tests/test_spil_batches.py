@@ -83,12 +83,32 @@ def test_other_datasets_and_play_only_settings_get_lerobots_sampler(meta, regist
     batches.register_batch_recipe(batches.BatchRecipe.for_dataset(meta, "spil", 3, 2))
     other = batches.recipe_sampler([0, 50], [50, 100], drop_n_last_frames=9, shuffle=True)
     assert type(other) is EpisodeAwareSampler and len(other) == 82  # not the registered dataset: unchanged
-    for play, language in ((4, 0), (None, 0)):  # SPIL without language windows; stage 1
-        batches.register_batch_recipe(batches.BatchRecipe.for_dataset(meta, "x", play, language))
-        sampler = batches.recipe_sampler(eps["dataset_from_index"], eps["dataset_to_index"], drop_n_last_frames=4)
-        assert type(sampler) is EpisodeAwareSampler and set(sampler.indices) == {
-            f + k for f in (0, 30, 60) for k in range(26)
-        }
+    batches.register_batch_recipe(batches.BatchRecipe.for_dataset(meta, "x", None, 0))  # stage 1
+    sampler = batches.recipe_sampler(eps["dataset_from_index"], eps["dataset_to_index"], drop_n_last_frames=4)
+    assert type(sampler) is EpisodeAwareSampler and set(sampler.indices) == {
+        f + k for f in (0, 30, 60) for k in range(26)
+    }
+
+
+@pytest.mark.parametrize("play, language", [(4, 0), (0, 4)])
+def test_one_kind_at_a_fixed_count_fills_every_batch(meta, registry, play, language):
+    """play_batch_size=0 or language_batch_size=0: 78 starts of the one kind used do not divide into batches of
+    4, yet every batch of lerobot-train's loader (drop_last=False) holds 4 windows of that kind, the last of
+    each epoch included (it used to hold 2, which the policy refuses); the starts are drawn pass after pass."""
+    from torch.utils.data import BatchSampler
+
+    eps = meta.episodes
+    batches.register_batch_recipe(batches.BatchRecipe.for_dataset(meta, "x", play, language))
+    sampler = batches.recipe_sampler(eps["dataset_from_index"], eps["dataset_to_index"], drop_n_last_frames=4,
+                                     shuffle=True)  # fmt: skip
+    first = (0, 30, 60) if play else (90, 120, 150)
+    starts = {f + k for f in first for k in range(26)}
+    order = []
+    for _ in range(2):  # two epochs
+        drawn = list(BatchSampler(sampler, 4, drop_last=False))
+        assert [len(b) for b in drawn] == [4] * 20
+        order += sum(drawn, [])
+    assert sorted(order[:78]) == sorted(order[78:156]) == sorted(starts)  # passes over the starts, one by one
 
 
 def test_spil_registers_its_recipe_under_lerobot_train_and_checks_each_batch(meta, registry, tmp_path):

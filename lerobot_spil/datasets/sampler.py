@@ -16,8 +16,10 @@ dataset it returns
 - a :class:`PlayLanguageSampler` for stage 2: the sampler's positions come in blocks of ``play`` play starts
   then ``language`` language starts, so with ``--batch_size = play + language`` every batch, on every process
   under DDP (accelerate hands out whole batches), is one block;
+- the same sampler with one stream for a setting with one kind at a fixed count (``play_batch_size=0`` or
+  ``language_batch_size=0``), so that no batch, the last of an epoch included, falls short of it;
 - LeRobot's own ``EpisodeAwareSampler`` over the play episodes only, for stage 1 (language episodes are
-  copies of play windows) or a play-only setting;
+  copies of play windows);
 
 and for any other dataset LeRobot's sampler with the arguments it was given. Nothing else of lerobot-train
 changes: its loop, resume (the sampler keeps EpisodeAwareSampler's ``epoch``/``start_index`` state), DDP and
@@ -270,10 +272,17 @@ def recipe_sampler(
                 f"{drop_n_first_frames + drop_n_last_frames} are dropped from each, e.g. min_window_size - 1)"
             )
         kinds[name] = episodes
-    if recipe.play is None or recipe.language == 0 or recipe.play == 0:
-        name = "language" if recipe.play == 0 else "play"
-        sampler = EpisodeAwareSampler(dataset_from_indices, dataset_to_indices, kinds[name], seed=seed, **frames)
-        logger.info("%s: batches of %s windows only (%d window starts)", recipe.policy, name, len(sampler))
+    if recipe.play is None:  # stage 1: play windows, as many as --batch_size
+        sampler = EpisodeAwareSampler(dataset_from_indices, dataset_to_indices, kinds["play"], seed=seed, **frames)
+        logger.info("%s: batches of play windows only (%d window starts)", recipe.policy, len(sampler))
+    elif recipe.language == 0 or recipe.play == 0:
+        # One kind at a fixed count: still whole blocks, so the last batch of an epoch is never short.
+        name, per_batch = ("language", recipe.language) if recipe.play == 0 else ("play", recipe.play)
+        stream = EpisodeAwareSampler(dataset_from_indices, dataset_to_indices, kinds[name], seed=seed, **frames)
+        sampler = PlayLanguageSampler(*((None, stream) if name == "language" else (stream, None)),
+                                      recipe.play, recipe.language)  # fmt: skip
+        logger.info("%s: every batch holds %d %s windows only (%d window starts, an epoch is %d batches)",
+                    recipe.policy, per_batch, name, len(stream), sampler.blocks_per_epoch)  # fmt: skip
     else:  # one seed per stream, so that the two shuffles are independent
         stream_seeds = np.random.SeedSequence([seed, 0x5B11]).generate_state(2)
         play, language = (
