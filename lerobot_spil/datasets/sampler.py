@@ -15,9 +15,8 @@ dataset it returns
 
 - a :class:`PlayLanguageSampler` for stage 2: the sampler's positions come in blocks of ``play`` play starts
   then ``language`` language starts, so with ``--batch_size = play + language`` every batch, on every process
-  under DDP (accelerate hands out whole batches), is one block;
-- the same sampler with one stream for a setting with one kind at a fixed count (``play_batch_size=0`` or
-  ``language_batch_size=0``), so that no batch, the last of an epoch included, falls short of it;
+  under DDP (accelerate hands out whole batches), is one block; with one kind at 0 (``play_batch_size=0`` or
+  ``language_batch_size=0``) the blocks hold the other kind only, and no batch falls short of it;
 - LeRobot's own ``EpisodeAwareSampler`` over the play episodes only, for stage 1 (language episodes are
   copies of play windows);
 
@@ -275,24 +274,20 @@ def recipe_sampler(
     if recipe.play is None:  # stage 1: play windows, as many as --batch_size
         sampler = EpisodeAwareSampler(dataset_from_indices, dataset_to_indices, kinds["play"], seed=seed, **frames)
         logger.info("%s: batches of play windows only (%d window starts)", recipe.policy, len(sampler))
-    elif recipe.language == 0 or recipe.play == 0:
-        # One kind at a fixed count: still whole blocks, so the last batch of an epoch is never short.
-        name, per_batch = ("language", recipe.language) if recipe.play == 0 else ("play", recipe.play)
-        stream = EpisodeAwareSampler(dataset_from_indices, dataset_to_indices, kinds[name], seed=seed, **frames)
-        sampler = PlayLanguageSampler(*((None, stream) if name == "language" else (stream, None)),
-                                      recipe.play, recipe.language)  # fmt: skip
-        logger.info("%s: every batch holds %d %s windows only (%d window starts, an epoch is %d batches)",
-                    recipe.policy, per_batch, name, len(stream), sampler.blocks_per_epoch)  # fmt: skip
-    else:  # one seed per stream, so that the two shuffles are independent
+    else:  # one seed per stream, so that the two shuffles are independent; a kind at 0 gets no stream
         stream_seeds = np.random.SeedSequence([seed, 0x5B11]).generate_state(2)
-        play, language = (
-            EpisodeAwareSampler(dataset_from_indices, dataset_to_indices, kinds[name], seed=int(s), **frames)
-            for name, s in (("play", stream_seeds[0]), ("language", stream_seeds[1]))
-        )
-        sampler = PlayLanguageSampler(play, language, recipe.play, recipe.language)
+        counts = {"play": recipe.play, "language": recipe.language}
+        streams = {
+            name: EpisodeAwareSampler(dataset_from_indices, dataset_to_indices, kinds[name], seed=int(s), **frames)
+            if counts[name] else None
+            for name, s in zip(counts, stream_seeds, strict=True)
+        }  # fmt: skip
+        # Whole blocks, also with one kind only, so that no batch (the last of an epoch included) falls short.
+        sampler = PlayLanguageSampler(streams["play"], streams["language"], recipe.play, recipe.language)
         logger.info(
-            "%s: every batch holds %d play + %d language windows (Algorithm 2); %d play and %d language window "
-            "starts, an epoch is %d batches", recipe.policy, recipe.play, recipe.language, len(play), len(language),
+            "%s: every batch holds %d play + %d language windows (Algorithm 2); %s window starts, an epoch is %d "
+            "batches", recipe.policy, recipe.play, recipe.language,
+            " and ".join(f"{len(st)} {name}" for name, st in streams.items() if st is not None),
             sampler.blocks_per_epoch,
         )  # fmt: skip
     recipe.sampler = sampler
