@@ -252,6 +252,59 @@ def test_each_sub_env_keeps_its_own_plan_goal_and_decoder_state():
             torch.testing.assert_close(policy._rollout.get("plan")[0], plans[s][env])
 
 
+def _shuffle_plan_modules(policy: HULCPolicy) -> None:
+    """New random weights for plan recognition and plan proposal (nothing else changes)."""
+    torch.manual_seed(123)
+    for module in (policy.model.plan_recognition, policy.model.plan_proposal):
+        for p in module.parameters():
+            p.data.normal_(0.0, 0.5)
+
+
+@pytest.mark.parametrize("latent_plan", [True, False])
+def test_without_the_latent_plan_actions_and_action_loss_do_not_depend_on_the_plan_modules(latent_plan):
+    """``latent_plan=False`` (the ablation): other weights for plan recognition and proposal change neither the
+    actions nor the action loss, and the plan KL weighs 0; with the plan (the method) both change."""
+    policy = make_hulc(state=True, latent_plan=latent_plan, replan_every=3)
+    policy.eval()
+    obs = state_observation(batch=2)
+    batch = state_window_batch(2, 2)
+
+    def act_and_loss():
+        policy.reset()
+        torch.manual_seed(7)  # the same action samples
+        actions = torch.stack([policy.select_action(obs) for _ in range(4)])
+        terms, logs = policy.model.compute_loss(batch)
+        return actions, terms["nll"].item(), logs["plan_kl"]
+
+    actions, nll, kl = act_and_loss()
+    _shuffle_plan_modules(policy)
+    actions_after, nll_after, kl_after = act_and_loss()
+    if latent_plan:
+        assert not torch.equal(actions, actions_after) and nll != pytest.approx(nll_after, rel=1e-4)
+        assert kl > 0
+    else:
+        torch.testing.assert_close(actions, actions_after)
+        assert nll == pytest.approx(nll_after, rel=1e-6) and kl == kl_after == 0.0
+
+
+def test_plan_source_proposal_conditions_the_action_loss_on_plan_proposal_alone():
+    """``compute_loss(plan_source="proposal")`` (examples/plan_gap_diagnostic.py): the decoder gets plan
+    proposal's plan, so other plan recognition weights leave its action loss as it was, and move the default
+    (recognition) one; an unknown source is refused."""
+    policy = make_hulc(state=True, plan_sampling="mode")
+    policy.eval()
+    batch = state_window_batch(2, 2)
+    before = {s: policy.model.compute_loss(batch, plan_source=s)[0]["nll"].item() for s in ("recognition", "proposal")}
+    torch.manual_seed(5)
+    for p in policy.model.plan_recognition.parameters():
+        p.data.normal_(0.0, 0.5)
+    after = {s: policy.model.compute_loss(batch, plan_source=s)[0]["nll"].item() for s in ("recognition", "proposal")}
+    assert after["proposal"] == pytest.approx(before["proposal"], rel=1e-6)
+    assert abs(after["recognition"] - before["recognition"]) > 1e-5  # an untrained decoder: a small change
+    with pytest.raises(ValueError, match="plan_source must be one of"):
+        policy.model.compute_loss(batch, plan_source="posterior")
+
+
 def test_play_task_at_inference_is_an_error():
     policy = make_hulc(state=True)
     policy.eval()

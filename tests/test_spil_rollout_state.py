@@ -94,6 +94,22 @@ def test_sub_envs_that_need_a_skill_at_the_same_step_share_one_network_pass(prio
     assert [call.args[0].shape[0] for call in plan.call_args_list] == [2, 1, 1, 1, 1]
 
 
+@pytest.mark.parametrize("latent_plan", [True, False])
+def test_without_the_latent_plan_skills_do_not_depend_on_plan_proposal(prior_dir, latent_plan):
+    """``latent_plan=False`` (the ablation): other plan proposal weights leave the actions as they were; with the
+    plan (the method) they change them."""
+    policy = make_policy(prior_dir, latent_plan=latent_plan)
+    before = run(policy, [0, 1])
+    torch.manual_seed(123)
+    for p in policy.model.plan_proposal.parameters():
+        p.data.normal_(0.0, 0.5)
+    after = run(policy, [0, 1])
+    if latent_plan:
+        assert (before - after).abs().max() > 1e-3
+    else:
+        torch.testing.assert_close(before, after, rtol=0, atol=1e-6)
+
+
 def test_reset_restarts_every_sub_env(prior_dir):
     policy = make_policy(prior_dir)
     first = run(policy, [0, 1])

@@ -136,6 +136,10 @@ class HULCEncoderConfig(PreTrainedConfig):
     clip_projection_dim: int = 32  # ProjVisLang output size
     # Plan sampling at inference: "sample" from the plan proposal (code) or its "mode".
     plan_sampling: str = "sample"
+    # False: an ablation without the latent plan. The decoder (hulc) or skill selector (spil) gets an all-zero
+    # plan in training and at inference, and the plan KL weighs 0. Plan recognition still trains through the
+    # contrastive loss (its sequence feature). True: the method (paper, code).
+    latent_plan: bool = True
 
     # Loss terms of HULC that both policies have (defaults: SPIL's; HULCConfig sets HULC's own), and how a batch's
     # windows are weighed: "code" averages the play and the language windows' losses, (L_play + L_lang) / 2, each

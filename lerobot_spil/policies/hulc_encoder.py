@@ -119,6 +119,9 @@ class VisionLanguageProjection(nn.Module):
         return (F.cross_entropy(logits, labels) + F.cross_entropy(logits.T, labels)) / 2
 
 
+PLAN_SOURCES = ("recognition", "proposal", "zero")  # which plan the decoder gets in latent_plans
+
+
 def plan_distribution(logits: Tensor, categoricals: int, classes: int) -> Independent:
     """HULC's discrete plan: ``categoricals`` independent one-hot categoricals (straight-through samples)."""
     # float32 even under autocast: bf16 probabilities fail the distribution's simplex check.
@@ -368,28 +371,41 @@ class HULCEncoder(nn.Module):
             goal = goal.index_put((play,), self.visual_goal_encoder(emb[play, last[play]]))
         return goal, lang_goal
 
-    def latent_plans(self, emb: Tensor, frames: Tensor, goal: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    def latent_plans(
+        self, emb: Tensor, frames: Tensor, goal: Tensor, plan_source: str = "recognition"
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """(plan (B, categoricals·classes), plan recognition logits, plan proposal logits, plan recognition's
         sequence feature (B, F)).
 
         The plan comes from plan recognition over the window's ``frames``: sampled straight-through in training,
         its mode in evaluation (so evaluation losses are deterministic); :meth:`plan_kl` pulls plan proposal
-        (first frame + goal) towards it."""
+        (first frame + goal) towards it. ``plan_source`` (diagnostics, e.g. ``examples/plan_gap_diagnostic.py``)
+        can give the decoder another plan instead: "proposal", the plan inference would act on
+        (:meth:`propose_plan` from the first frame and the goal), or "zero"."""
         cfg = self.config
+        if plan_source not in PLAN_SOURCES:
+            raise ValueError(f"plan_source must be one of {PLAN_SOURCES}, got {plan_source!r}")
         rec_logits, seq_feat = self.plan_recognition(emb, frames)
         prop_logits = self.plan_proposal(emb[:, 0], goal)
         recognition = plan_distribution(rec_logits, cfg.plan_categoricals, cfg.plan_classes)
         plan = recognition.rsample() if self.training else plan_mode(recognition, cfg.plan_classes)
+        if plan_source == "proposal":
+            proposal = plan_distribution(prop_logits, cfg.plan_categoricals, cfg.plan_classes)
+            plan = proposal.sample() if cfg.plan_sampling == "sample" else plan_mode(proposal, cfg.plan_classes)
+        if not cfg.latent_plan or plan_source == "zero":  # the ablation without a plan
+            plan = torch.zeros_like(plan)
         return plan.flatten(1), rec_logits, prop_logits, seq_feat
 
     def plan_kl(self, rec_logits: Tensor, prop_logits: Tensor, rows=slice(None)) -> Tensor:
         """HULC's balanced plan KL between recognition and proposal, mean over the windows ``rows``."""
         cfg = self.config
-        return balanced_kl(
+        kl = balanced_kl(
             plan_distribution(rec_logits[rows], cfg.plan_categoricals, cfg.plan_classes),
             plan_distribution(prop_logits[rows], cfg.plan_categoricals, cfg.plan_classes),
             cfg.kl_balancing_mix,
         ).mean()
+        # Without a plan (``latent_plan`` off) the KL weighs 0 but stays in the graph (DDP sees every parameter).
+        return kl if cfg.latent_plan else 0.0 * kl
 
     def loss_groups(self, is_lang: Tensor) -> dict[str, Tensor | slice]:
         """The groups of windows whose losses are averaged (``loss_weighting``): "code": the play and the language
@@ -404,6 +420,8 @@ class HULCEncoder(nn.Module):
         cfg = self.config
         proposal = plan_distribution(self.plan_proposal(emb, goal), cfg.plan_categoricals, cfg.plan_classes)
         plan = proposal.sample() if cfg.plan_sampling == "sample" else plan_mode(proposal, cfg.plan_classes)
+        if not cfg.latent_plan:
+            plan = torch.zeros_like(plan)
         return plan.flatten(1).to(emb.dtype)
 
     def clip_windows(self, batch: dict, is_lang: Tensor, batch_size: int, window: int) -> Tensor:

@@ -131,11 +131,14 @@ class HULC(HULCEncoder):
         width = self.decoder_perception.stop - self.decoder_perception.start
         self.action_decoder = ActionDecoder(config, width)
 
-    def compute_loss(self, batch: dict[str, Tensor]) -> tuple[dict[str, Tensor], dict[str, float]]:
+    def compute_loss(
+        self, batch: dict[str, Tensor], plan_source: str = "recognition"
+    ) -> tuple[dict[str, Tensor], dict[str, float]]:
         """The terms of HULC's loss on a batch of windows (play and language), each weighed over the windows as
         ``loss_weighting`` says, for :func:`hulc_objective`: ``nll`` (pose NLL of the logistic mixture, summed
         over the 6 dims), ``gripper_ce``, ``plan_kl``, ``clip``; and the logs (plain floats, over all windows).
-        The batch is not modified."""
+        The batch is not modified.
+        ``plan_source`` picks the plan the decoder gets (:meth:`latent_plans`; diagnostics only)."""
         cfg = self.config
         b, t = self.window_shape(batch)
         device = batch[ACTION].device
@@ -146,7 +149,7 @@ class HULC(HULCEncoder):
         emb, state, frames = self.pad_windows(emb, batch[STATE], valid)
         sentence = self.sentence_embeddings(batch) if bool(is_lang.any()) else None
         goal, lang_goal = self.latent_goals(emb, valid, is_lang, sentence)
-        plan, rec_logits, prop_logits, seq_feat = self.latent_plans(emb, frames, goal)
+        plan, rec_logits, prop_logits, seq_feat = self.latent_plans(emb, frames, goal, plan_source)
         logit_probs, log_scales, means, gripper_logits, _ = self.action_decoder(
             plan.to(emb.dtype), emb[..., self.decoder_perception], goal
         )

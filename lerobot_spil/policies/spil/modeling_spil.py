@@ -284,13 +284,16 @@ class SPIL(HULCEncoder):
 
     # ---------------------------------------------------------------------------------------------- training
 
-    def compute_loss(self, batch: dict[str, Tensor]) -> tuple[dict[str, Tensor], dict[str, float]]:
+    def compute_loss(
+        self, batch: dict[str, Tensor], plan_source: str = "recognition"
+    ) -> tuple[dict[str, Tensor], dict[str, float]]:
         """The terms of :func:`spil_objective` on a batch of windows (play and language), and the logs.
 
         Terms, each weighed over the windows as ``loss_weighting`` says: ``huber`` (L_huber: Huber loss on the 6
         pose dims + the code's gripper hinge loss), ``skill`` and ``cat`` (L_skill, L_cat on the language
         windows), ``plan_kl`` (HULC's balanced plan KL) and ``clip`` (HULC's contrastive loss). Logs: plain
         floats, the action loss and plan KL over all windows. The batch is not modified.
+        ``plan_source`` picks the plan the decoder gets (:meth:`latent_plans`; diagnostics only).
         """
         cfg, n_h = self.config, self.skill_horizon
         b, t = self.window_shape(batch)
@@ -311,7 +314,7 @@ class SPIL(HULCEncoder):
         # proposal from the first frame and the goal.
         sentence = self.sentence_embeddings(batch) if bool(is_lang.any()) else None
         goal, lang_goal = self.latent_goals(emb, valid, is_lang, sentence)
-        plan, rec_logits, prop_logits, seq_feat = self.latent_plans(emb, frames, goal)
+        plan, rec_logits, prop_logits, seq_feat = self.latent_plans(emb, frames, goal, plan_source)
 
         # f_λ: one skill embedding per N_h frames (n + 1 = ceil(T / N_h) skills), decoded by the frozen f_θ.
         starts = torch.arange(0, t, n_h, device=device)
@@ -401,6 +404,8 @@ class SPIL(HULCEncoder):
         cfg, selector = self.config, self.skill_embedding_selector
         proposal = plan_distribution(logits, cfg.plan_categoricals, cfg.plan_classes)
         plan = proposal.sample() if cfg.plan_sampling == "sample" else plan_mode(proposal, cfg.plan_classes)
+        if not cfg.latent_plan:  # the ablation without a plan
+            plan = torch.zeros_like(plan)
         goal_plan = torch.cat([goal, plan.flatten(1).to(dtype)], dim=-1)
         plan_input = selector.plan_constant(goal_plan) if selector.fast_step else goal_plan
         return plan_input, goal_plan[:, goal.shape[-1] :]
