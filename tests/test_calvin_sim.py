@@ -56,6 +56,18 @@ def test_euler_conventions_are_extrinsic_xyz():
         np.testing.assert_allclose(rot, rz @ ry @ rx, atol=1e-12)
         np.testing.assert_allclose(mat_to_euler(rot), e, atol=1e-9)
         np.testing.assert_allclose(quat_to_euler(euler_to_quat(e)), e, atol=1e-9)
+        # the closed-form quaternion is the rotation matrix's (up to the sign MuJoCo picks), with w >= 0
+        quat, expected = euler_to_quat(e), np.empty(4)
+        mujoco.mju_mat2Quat(expected, rot.ravel())
+        assert quat[0] >= 0 and np.isclose(np.linalg.norm(quat), 1.0)
+        np.testing.assert_allclose(quat, expected * np.sign(expected[0]), atol=1e-12)
+        # a quaternion from anywhere on the sphere (either sign) gives the angles of its matrix
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        mat = np.empty(9)
+        mujoco.mju_quat2Mat(mat, q)
+        np.testing.assert_allclose(quat_to_euler(q), mat_to_euler(mat.reshape(3, 3)), atol=1e-9)
+        np.testing.assert_allclose(quat_to_euler(-q), quat_to_euler(q), atol=1e-9)
 
 
 def test_observation_layout_and_default_scene_state(sim):

@@ -170,3 +170,27 @@ def test_robot_flips_the_switch_and_the_bulb_follows(sim):
     for goal in ([sx, 0.08, 0.68], [sx, 0.08, 0.62], [sx, 0.07, 0.60], [sx, 0.06, 0.58]):
         move_to(sim, goal)
     assert sim.scene_obs()[3] < 0.044 and sim.scene_obs()[4] == 0
+
+
+@pytest.mark.parametrize("scale", [0.5, 1.0])
+def test_native_motor_law_follows_the_per_substep_law(scale):
+    """The fast path (the motor law run by MuJoCo for the substeps where no velocity command saturates) moves the
+    robot exactly as the law evaluated in Python at every substep, on paths that use both."""
+    fast, reference = CalvinSim("D", render=False), CalvinSim("D", render=False)
+    reference.fast_motors = False
+    rng = np.random.default_rng(0)
+    laws = []
+    for t in range(60):
+        if t % 9 == 0:  # piecewise-constant actions, like the recorded PyBullet paths; the gripper flips too
+            action = rng.uniform(-1, 1, 7) * scale
+            action[6] = np.sign(action[6])
+        fast.step(action)
+        reference.step(action)
+        laws.append(fast.python_substeps)
+        np.testing.assert_allclose(fast.data.qpos, reference.data.qpos, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(fast.data.qvel, reference.data.qvel, rtol=0, atol=1e-7)
+    assert reference.python_substeps == 8
+    if scale == 0.5:
+        assert laws.count(0) >= 30  # at moderate speed the fast path carries most steps
+    else:
+        assert any(0 < n < 8 for n in laws)  # full-speed commands saturate: the law ran in Python, then natively

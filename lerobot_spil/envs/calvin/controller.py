@@ -202,17 +202,34 @@ def mat_to_euler(mat: np.ndarray) -> np.ndarray:
 
 
 def euler_to_quat(euler: np.ndarray) -> np.ndarray:
-    """Quaternion (wxyz) of extrinsic xyz Euler angles."""
-    quat = np.empty(4)
-    mujoco.mju_mat2Quat(quat, euler_to_mat(np.asarray(euler, dtype=np.float64)).ravel())
-    return quat
+    """Quaternion (wxyz, w >= 0) of extrinsic xyz Euler angles: qz ⊗ qy ⊗ qx, in closed form (once per env step)."""
+    ex, ey, ez = np.asarray(euler, dtype=np.float64).tolist()
+    hx, hy, hz = 0.5 * ex, 0.5 * ey, 0.5 * ez
+    cx, sx, cy, sy, cz, sz = math.cos(hx), math.sin(hx), math.cos(hy), math.sin(hy), math.cos(hz), math.sin(hz)
+    quat = np.array(
+        [
+            cz * cy * cx + sz * sy * sx,
+            cz * cy * sx - sz * sy * cx,
+            cz * sy * cx + sz * cy * sx,
+            sz * cy * cx - cz * sy * sx,
+        ]
+    )
+    return -quat if quat[0] < 0 else quat
 
 
 def quat_to_euler(quat: np.ndarray) -> np.ndarray:
-    """Extrinsic xyz Euler angles of a quaternion (wxyz)."""
-    mat = np.empty(9)
-    mujoco.mju_quat2Mat(mat, np.asarray(quat, dtype=np.float64))
-    return mat_to_euler(mat.reshape(3, 3))
+    """Extrinsic xyz Euler angles of a unit quaternion (wxyz), as mat_to_euler of its rotation matrix."""
+    return np.array(quat_to_euler_tuple(*np.asarray(quat, dtype=np.float64).tolist()))
+
+
+def quat_to_euler_tuple(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """quat_to_euler on plain floats (the scene observation converts three blocks a step)."""
+    sin_ey = 2.0 * (w * y - x * z)
+    return (
+        math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y)),
+        math.asin(max(-1.0, min(1.0, sin_ey))),
+        math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)),
+    )
 
 
 def motor_velocity(target: np.ndarray, current: np.ndarray, gain: float | np.ndarray, dt: float) -> np.ndarray:
@@ -258,55 +275,60 @@ class TcpIK:
         self.upper = model.jnt_range[joint_ids, 1].copy()
         self.rest = np.asarray(rest, dtype=np.float64).copy()
         self.config = config
-        self._jacp = np.zeros((3, model.nv))
-        self._jacr = np.zeros((3, model.nv))
+        jac = np.zeros((6, model.nv))  # rows: translation (3), rotation (3); mj_jacSite fills the two halves
+        self._jacp, self._jacr = jac[:3], jac[3:]
         self._err = np.zeros(6)
-        self._jac = np.zeros((6, len(joint_ids)))
         self._sol = np.zeros(6)
         self._damp = config.ik_damping**2 * np.eye(6)
         self._eps = 1e-8 * np.eye(6)
         self._quat = np.zeros(4)
         self._quat_err = np.zeros(3)
+        self._err_pos, self._err_rot = self._err[:3], self._err[3:]  # views: the two halves of the error
+        self._pull = np.zeros(len(joint_ids))
+        self._dq = np.zeros(len(joint_ids))
+        self._damped = np.zeros((6, 6))  # J Jᵀ + λ² I, factorised in place
+        self._undamped = np.zeros((6, 6))  # J Jᵀ + ε I
+        self._task_sol = np.zeros(6)
+        self._null_rhs = np.zeros(6)
+        self._null_sol = np.zeros(6)
         # contiguous joint addresses (the arm comes first) index as slices: no fancy-index copies per iteration
         self._qpos = as_slice(self.qpos_adr)
         self._dof = as_slice(self.dof_adr)
+        if not isinstance(self._qpos, slice) or not isinstance(self._dof, slice):
+            raise ValueError(f"TcpIK: the IK joints {joint_ids} must be contiguous in qpos and qvel")
+        # views into this MjData (its arrays are never reallocated): no attribute look-up or copy per iteration
+        self._jac = jac[:, self._dof]  # 6 × n over the IK joints (a view where the joints are contiguous)
+        self._arm_qpos = self.data.qpos[self._qpos]
+        self._site_xpos = self.data.site_xpos[site_id]
+        self._site_xmat = self.data.site_xmat[site_id]
         self.iterations = 0  # iterations the last solve ran (diagnostics)
 
     def _pose_error(self, q: np.ndarray, target_pos: np.ndarray, target_quat: np.ndarray) -> np.ndarray:
         """The 6-D error (world frame: position, rotation vector) of the site at joints q (sets the kinematics)."""
-        m, d, site, err = self.model, self.data, self.site_id, self._err
-        d.qpos[self._qpos] = q
+        m, d, err, xmat = self.model, self.data, self._err, self._site_xmat
+        self._arm_qpos[:] = q
         mujoco.mj_kinematics(m, d)
         mujoco.mj_comPos(m, d)
-        xmat = d.site_xmat[site]
-        np.subtract(target_pos, d.site_xpos[site], out=err[:3])
+        np.subtract(target_pos, self._site_xpos, out=self._err_pos)
         mujoco.mju_mat2Quat(self._quat, xmat)
         # rotation (in the site frame) taking the current orientation to the target; rotate it to world
         mujoco.mju_subQuat(self._quat_err, target_quat, self._quat)
-        err[3:] = xmat.reshape(3, 3) @ self._quat_err
+        mujoco.mju_mulMatVec3(self._err_rot, xmat, self._quat_err)
         return err
 
     def _jacobian(self) -> np.ndarray:
         """The site's 6×n Jacobian over the IK joints at the joints of the last ``_pose_error``."""
         mujoco.mj_jacSite(self.model, self.data, self._jacp, self._jacr, self.site_id)
-        self._jac[:3] = self._jacp[:, self._dof]
-        self._jac[3:] = self._jacr[:, self._dof]
         return self._jac
-
-    def _chol_solve(self, mat: np.ndarray, vec: np.ndarray) -> np.ndarray:
-        """x with mat @ x = vec for a symmetric positive definite 6×6 mat (MuJoCo's Cholesky: no numpy overhead)."""
-        mujoco.mju_cholFactor(mat, 1e-12)
-        mujoco.mju_cholSolve(self._sol, mat, vec)
-        return self._sol.copy()
 
     def solve(self, q_start: np.ndarray, target_pos: np.ndarray, target_quat: np.ndarray) -> np.ndarray:
         """Joint positions that put the site at (target_pos, target_quat wxyz), within the joint limits."""
         if self.config.ik_method == "pybullet":
             return self._solve_pybullet(q_start, target_pos, target_quat)
         cfg = self.config
-        lower, upper = self.lower, self.upper
+        lower, upper, pull, dq = self.lower, self.upper, self._pull, self._dq
         q = np.minimum(np.maximum(np.asarray(q_start, dtype=np.float64), lower), upper)
-        tol2 = cfg.ik_tolerance**2
+        tol2, gain, max_step = cfg.ik_tolerance**2, cfg.ik_null_space_gain, cfg.ik_max_step
         self.iterations = 0
         for _ in range(cfg.ik_iterations):
             self.iterations += 1
@@ -315,13 +337,25 @@ class TcpIK:
                 break
             jac = self._jacobian()
             jjt = jac @ jac.T
-            dq = jac.T @ self._chol_solve(jjt + self._damp, err)  # damped least squares
-            pull = cfg.ik_null_space_gain * (self.rest - q)
-            dq += pull - jac.T @ self._chol_solve(jjt + self._eps, jac @ pull)
-            largest = np.abs(dq).max()
-            if largest > cfg.ik_max_step:
-                dq *= cfg.ik_max_step / largest
-            q = np.minimum(np.maximum(q + dq, lower), upper)
+            # dq = Jᵀ(JJᵀ + λ²I)⁻¹ e (damped least squares) + (I − J⁺J) pull, J⁺ undamped: one Jᵀ product for both
+            np.add(jjt, self._damp, out=self._damped)
+            mujoco.mju_cholFactor(self._damped, 1e-12)
+            mujoco.mju_cholSolve(self._task_sol, self._damped, err)
+            np.subtract(self.rest, q, out=pull)
+            pull *= gain
+            np.add(jjt, self._eps, out=self._undamped)
+            mujoco.mju_cholFactor(self._undamped, 1e-12)
+            np.dot(jac, pull, out=self._null_rhs)
+            mujoco.mju_cholSolve(self._null_sol, self._undamped, self._null_rhs)
+            np.subtract(self._task_sol, self._null_sol, out=self._task_sol)
+            np.dot(jac.T, self._task_sol, out=dq)
+            dq += pull
+            largest = max(map(abs, dq.tolist()))
+            if largest > max_step:
+                dq *= max_step / largest
+            q += dq
+            np.maximum(q, lower, out=q)
+            np.minimum(q, upper, out=q)
         return q
 
     def _solve_pybullet(self, q_start: np.ndarray, target_pos: np.ndarray, target_quat: np.ndarray) -> np.ndarray:

@@ -31,7 +31,7 @@ from lerobot_spil.envs.calvin.controller import (
     euler_to_quat,
     mat_to_euler,
     motor_velocity,
-    quat_to_euler,
+    quat_to_euler_tuple,
 )
 from lerobot_spil.envs.calvin.scene_params import SceneParams, build_scene_xml, get_scene_params, load_model_assets
 
@@ -87,6 +87,8 @@ class CalvinSim:
         self.scene = scene
         self.scene_params: SceneParams = get_scene_params(scene)
         self.control = control if control is not None else ControlConfig()
+        self.fast_motors = True  # False: the motor law in Python at every substep, always (tests compare the two)
+        self.python_substeps = 0
         self.model = mujoco.MjModel.from_xml_string(build_scene_xml(self.scene_params), load_model_assets())
         self.model.opt.timestep = PHYSICS_DT
         self.data = mujoco.MjData(self.model)
@@ -95,6 +97,7 @@ class CalvinSim:
         self._ik = TcpIK(self.model, self._tcp_site, self._arm_jnt, INITIAL_JOINTS, self.control)
         self._state_size = mujoco.mj_stateSize(self.model, mujoco.mjtState.mjSTATE_INTEGRATION)
         self._cameras = None
+        self._shown_lights: tuple[int, int] | None = None  # (led, bulb) the geom colours show now
         if render:
             sizes = {"static": as_hw(static_size, "static"), "gripper": as_hw(gripper_size, "gripper")}
             self._cameras = CameraRig(self.model, sizes, fast=fast_render)
@@ -129,6 +132,7 @@ class CalvinSim:
         kv = np.array([c.max_joint_force] * 4 + [c.max_wrist_force] * 3) / c.max_joint_velocity
         m.actuator_gainprm[self._arm_act, 0] = kv
         m.actuator_biasprm[self._arm_act, 2] = -kv
+        self._prepare_motor_laws()
         self._part_qpos = np.array([m.jnt_qposadr[jid(n)] for n in (*DOOR_JOINTS, BUTTON_JOINT, SWITCH_JOINT)])
         self._button_mid = 0.5 * m.jnt_range[jid(BUTTON_JOINT), 1]
         self._switch_mid = 0.5 * m.jnt_range[jid(SWITCH_JOINT), 1]
@@ -155,6 +159,65 @@ class CalvinSim:
             else:
                 labels.append((name, "base_link"))
         self._geom_label = [labels[b] for b in m.geom_bodyid]
+        self._make_views()
+
+    def _make_views(self) -> None:
+        """Views into MjData read every step (its arrays are never reallocated): no look-up or fancy-index copy."""
+        d = self.data
+        self._tcp_xpos, self._tcp_xmat = d.site_xpos[self._tcp_site], d.site_xmat[self._tcp_site]
+        self._arm_q = d.qpos[as_slice(self._arm_qpos)]
+        self._finger_q = d.qpos[as_slice(self._finger_qpos)]
+        self._motor_q = d.qpos[self._motor_qpos]
+        self._motor_ctrl = d.ctrl[self._motor_act]
+        if not all(isinstance(v, slice) for v in (self._motor_qpos, self._motor_act)) or any(
+            v.base is None for v in (self._arm_q, self._finger_q)
+        ):
+            raise ValueError("CalvinSim: the robot's joints and actuators must be contiguous in qpos and ctrl")
+        self._part_q = [d.qpos[adr : adr + 1] for adr in self._part_qpos]  # slider, drawer, button, switch
+        # scene_obs: the blocks' positions (qpos -> obs indices) and quaternions, gathered in one index each
+        self._block_pos_qpos = np.concatenate([np.arange(adr, adr + 3) for adr in self._block_qpos])
+        self._scene_obs_pos = np.concatenate([np.arange(6 + 6 * i, 9 + 6 * i) for i in range(len(self._block_qpos))])
+        self._scene_obs_euler = self._scene_obs_pos + 3
+        self._block_quat_qpos = np.stack([np.arange(adr + 3, adr + 7) for adr in self._block_qpos])
+        self._block_views = [
+            (
+                name,
+                d.qpos[adr : adr + 3],  # position
+                d.qpos[adr + 3 : adr + 7],  # quaternion wxyz
+                d.qvel[dof : dof + 3],  # linear velocity (world)
+                d.qvel[dof + 3 : dof + 6],  # angular velocity (body frame)
+                d.xmat[body],
+            )
+            for name, body, adr, dof in zip(
+                self.block_names, self._block_body, self._block_qpos, self._block_dof, strict=True
+            )
+        ]
+
+    def _prepare_motor_laws(self) -> None:
+        """The motors' two equivalent forms (see ``_run_substeps``), as actuator parameters to switch between.
+
+        - "velocity" (the MJCF's): ctrl is the commanded velocity v = gain · (target − q) / dt, clamped to the
+          velocity limit by ctrlrange, recomputed in Python at every substep; force = kv · (v − q̇).
+        - "position": ctrl is the target itself and MuJoCo evaluates force = kv · (gain/dt · (target − q) − q̇),
+          the same law while the velocity command stays inside its limit, so all substeps run in one mj_step call.
+        """
+        m, act = self.model, self._motor_act
+        kv = m.actuator_gainprm[act, 0].copy()
+        self._motor_saturation = m.actuator_ctrlrange[act, 1] * PHYSICS_DT / self._motor_gain  # |error| limit
+        velocity = (m.actuator_gainprm[act].copy(), m.actuator_biasprm[act].copy(), m.actuator_ctrllimited[act].copy())
+        gain, bias = velocity[0].copy(), velocity[1].copy()
+        kp = kv * self._motor_gain / PHYSICS_DT
+        gain[:, 0], bias[:, 1], bias[:, 2] = kp, -kp, -kv
+        self._motor_laws = {"velocity": velocity, "position": (gain, bias, np.zeros_like(velocity[2]))}
+        self._motor_law = "velocity"
+
+    def _use_motor_law(self, law: str) -> None:
+        if law != self._motor_law:
+            gain, bias, limited = self._motor_laws[law]
+            act = self._motor_act
+            self.model.actuator_gainprm[act], self.model.actuator_biasprm[act] = gain, bias
+            self.model.actuator_ctrllimited[act] = limited
+            self._motor_law = law
 
     # ------------------------------------------------------------------------------------------------ reset
     def reset(self, robot_obs: np.ndarray | None = None, scene_obs: np.ndarray | None = None) -> None:
@@ -188,6 +251,7 @@ class CalvinSim:
         self._gripper_action = float(gripper)
         # calvin_env's reset ends with one physics step (here with the motors holding still): resting blocks
         # settle into contact, so the first info already reports what they stand on.
+        self._use_motor_law("velocity")  # ctrl 0: hold still
         d.ctrl[:] = 0.0
         d.ctrl[self._button_act] = self._button_rest_ctrl
         mujoco.mj_step(m, d)
@@ -223,8 +287,7 @@ class CalvinSim:
             self._target_pos = a[:3].copy()
             self._target_euler = a[3:6].copy()
         self._gripper_action = GRIPPER_OPEN if a[6] > 0 else GRIPPER_CLOSE
-        q_now = self.data.qpos[self._arm_qpos]
-        self._q_target = self._ik.solve(q_now, self._target_pos, euler_to_quat(self._target_euler))
+        self._q_target = self._ik.solve(self._arm_q, self._target_pos, euler_to_quat(self._target_euler))
         self._run_substeps()
         self._update_scene_logic()
 
@@ -235,11 +298,23 @@ class CalvinSim:
         self._motor_target[:7] = self._q_target
         force = c.gripper_open_force if opening else c.gripper_close_force
         m.actuator_forcerange[self._finger_act] = (-force, force)
-        for _ in range(SUBSTEPS):
-            d.ctrl[self._motor_act] = motor_velocity(
-                self._motor_target, d.qpos[self._motor_qpos], self._motor_gain, PHYSICS_DT
-            )
+        # PyBullet's motor law (motor_velocity) clamps the commanded velocity only where a joint is further than
+        # `_motor_saturation` from its target. The target is fixed within the env step and the error only shrinks
+        # while a joint moves toward it (a blocked joint keeps it), so once no joint is that far the clamp does not
+        # act again this step, and MuJoCo runs the same law natively for the remaining substeps in one call.
+        remaining = SUBSTEPS
+        target, q, ctrl = self._motor_target, self._motor_q, self._motor_ctrl
+        while remaining:
+            if self.fast_motors and (np.abs(target - q) <= self._motor_saturation).all():
+                self._use_motor_law("position")
+                ctrl[:] = target
+                mujoco.mj_step(m, d, remaining)
+                break
+            self._use_motor_law("velocity")
+            ctrl[:] = motor_velocity(target, q, self._motor_gain, PHYSICS_DT)
             mujoco.mj_step(m, d)
+            remaining -= 1
+        self.python_substeps = SUBSTEPS - remaining  # diagnostics: substeps of the last step run in Python
         # Poses (bodies, sites, cameras) of the state reached. Contacts stay those of the last substep's collision
         # detection, as PyBullet's getContactPoints after stepSimulation; a full mj_forward would cost ~10 % more.
         mujoco.mj_kinematics(m, d)
@@ -247,50 +322,54 @@ class CalvinSim:
         mujoco.mj_camlight(m, d)
 
     def _update_scene_logic(self) -> None:
-        button = float(self.data.qpos[self._part_qpos[2]])
+        button = float(self._part_q[2][0])
         pressed = button > self._button_mid
         if pressed and not self._lights.button_pressed:  # rising edge toggles the LED
             self._lights.led = 1 - self._lights.led
         self._lights.button_pressed = pressed
-        self._lights.lightbulb = int(float(self.data.qpos[self._part_qpos[3]]) > self._switch_mid)
+        self._lights.lightbulb = int(float(self._part_q[3][0]) > self._switch_mid)
         self._apply_light_colours()
 
     def _apply_light_colours(self) -> None:
+        shown = (self._lights.led, self._lights.lightbulb)
+        if shown == self._shown_lights:
+            return
         for name, geom in self._light_geom.items():
             on = getattr(self._lights, name)
             self.model.geom_rgba[geom] = LIGHT_ON_RGBA[name] if on else LIGHT_OFF_RGBA
+        self._shown_lights = shown
 
     # ------------------------------------------------------------------------------------------------ observe
     def tcp_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """Measured TCP position (3,) and orientation quaternion wxyz (4,), world frame."""
         quat = np.empty(4)
-        mujoco.mju_mat2Quat(quat, self.data.site_xmat[self._tcp_site])
-        return self.data.site_xpos[self._tcp_site].copy(), quat
+        mujoco.mju_mat2Quat(quat, self._tcp_xmat)
+        return self._tcp_xpos.copy(), quat
 
     def gripper_width(self) -> float:
-        return float(self.data.qpos[self._finger_qpos].sum())
+        fingers = self._finger_q
+        return float(fingers[0] + fingers[1])
 
     def robot_obs(self) -> np.ndarray:
-        d = self.data
-        return np.concatenate(
-            [
-                d.site_xpos[self._tcp_site],
-                mat_to_euler(d.site_xmat[self._tcp_site].reshape(3, 3)),
-                [self.gripper_width()],
-                d.qpos[self._arm_qpos],
-                [self._gripper_action],
-            ]
-        )
+        obs = np.empty(ROBOT_OBS_DIM)
+        obs[:3] = self._tcp_xpos
+        obs[3:6] = mat_to_euler(self._tcp_xmat.reshape(3, 3))
+        obs[6] = self.gripper_width()
+        obs[7:14] = self._arm_q
+        obs[14] = self._gripper_action
+        return obs
 
     def scene_obs(self) -> np.ndarray:
-        d = self.data
         obs = np.empty(SCENE_OBS_DIM)
-        obs[:4] = d.qpos[self._part_qpos]
+        qpos = self.data.qpos
+        obs[:4] = qpos[self._part_qpos]
         obs[4] = self._lights.lightbulb
         obs[5] = self._lights.led
-        for i, adr in enumerate(self._block_qpos):
-            obs[6 + 6 * i : 9 + 6 * i] = d.qpos[adr : adr + 3]
-            obs[9 + 6 * i : 12 + 6 * i] = quat_to_euler(d.qpos[adr + 3 : adr + 7])
+        obs[self._scene_obs_pos] = qpos[self._block_pos_qpos]
+        angles: list[float] = []
+        for quat in qpos[self._block_quat_qpos].tolist():
+            angles += quat_to_euler_tuple(*quat)
+        obs[self._scene_obs_euler] = angles
         return obs
 
     def contacts(self) -> dict[str, set[tuple[str, str]]]:
@@ -309,37 +388,35 @@ class CalvinSim:
 
     def get_info(self) -> dict:
         """calvin_env's `info`: robot TCP + contacts, door/button/switch joints, lights, blocks (xyzw quats)."""
-        d = self.data
         contacts = self.contacts()
         pos, quat = self.tcp_pose()
-        joints = d.qpos[self._part_qpos]
+        slider, drawer, button, switch = (float(q[0]) for q in self._part_q)
         movable = {}
-        for name, body, adr, dof in zip(
-            self.block_names, self._block_body, self._block_qpos, self._block_dof, strict=True
-        ):
-            q = d.qpos[adr + 3 : adr + 7]
-            rot = d.xmat[body].reshape(3, 3)
+        for name, block_pos, block_quat, lin_vel, ang_vel, xmat in self._block_views:
+            w, x, y, z = block_quat.tolist()
+            world_ang_vel = np.empty(3)
+            mujoco.mju_mulMatVec3(world_ang_vel, xmat, ang_vel)  # free joint: local angular velocity -> world
             movable[name] = {
-                "current_pos": d.qpos[adr : adr + 3].copy(),
-                "current_orn": np.array([q[1], q[2], q[3], q[0]]),
+                "current_pos": block_pos.copy(),
+                "current_orn": np.array([x, y, z, w]),
                 "contacts": contacts[name],
-                "current_lin_vel": d.qvel[dof : dof + 3].copy(),
-                "current_ang_vel": rot @ d.qvel[dof + 3 : dof + 6],  # free joint: local angular velocity -> world
+                "current_lin_vel": lin_vel.copy(),
+                "current_ang_vel": world_ang_vel,
             }
         return {
             "robot_info": {
                 "tcp_pos": pos,
-                "tcp_orn": np.array([quat[1], quat[2], quat[3], quat[0]]),
+                "tcp_orn": quat[[1, 2, 3, 0]],
                 "gripper_opening_width": self.gripper_width(),
                 "contacts": contacts["robot"],
             },
             "scene_info": {
                 "doors": {
-                    DOOR_JOINTS[0]: {"current_state": float(joints[0])},
-                    DOOR_JOINTS[1]: {"current_state": float(joints[1])},
+                    DOOR_JOINTS[0]: {"current_state": slider},
+                    DOOR_JOINTS[1]: {"current_state": drawer},
                 },
-                "buttons": {BUTTON_JOINT: {"joint_state": float(joints[2])}},
-                "switches": {SWITCH_JOINT: {"joint_state": float(joints[3])}},
+                "buttons": {BUTTON_JOINT: {"joint_state": button}},
+                "switches": {SWITCH_JOINT: {"joint_state": switch}},
                 "lights": {
                     "lightbulb": {"logical_state": int(self._lights.lightbulb)},
                     "led": {"logical_state": int(self._lights.led)},
