@@ -335,7 +335,7 @@ class CalvinEnv(gym.Env):
         a = np.asarray(action, dtype=np.float64).reshape(-1)
         if a.shape != (7,):
             raise ValueError(f"CalvinEnv: action has shape {np.shape(action)}, expected (7,) (CALVIN rel action)")
-        if not np.all(np.isfinite(a)):
+        if not np.isfinite(a).all():
             raise ValueError(
                 f"CalvinEnv: action {a.tolist()} contains NaN or inf at step {self._steps_in_subtask} of subtask "
                 f"{self.current_subtask!r}; the simulation state was not changed"

@@ -89,6 +89,7 @@ class CalvinSim:
         self.control = control if control is not None else ControlConfig()
         self.fast_motors = True  # False: the motor law in Python at every substep, always (tests compare the two)
         self.python_substeps = 0
+        self._finger_force = None  # the finger actuators' force limit now set in the model (N)
         self.model = mujoco.MjModel.from_xml_string(build_scene_xml(self.scene_params), load_model_assets())
         self.model.opt.timestep = PHYSICS_DT
         self.data = mujoco.MjData(self.model)
@@ -277,10 +278,10 @@ class CalvinSim:
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (7,):
             raise ValueError(f"action has shape {a.shape}, expected (7,): {action!r}")
-        if not np.all(np.isfinite(a)):
+        if not np.isfinite(a).all():
             raise ValueError(f"action {a.tolist()} contains NaN or inf; the simulation state was not changed")
         if mode == "rel":
-            rel = np.clip(a[:6], -1.0, 1.0)
+            rel = np.minimum(np.maximum(a[:6], -1.0), 1.0)
             self._target_pos = self._target_pos + self.control.max_rel_pos * rel[:3]
             self._target_euler = self._target_euler + self.control.max_rel_orn * rel[3:]
         else:
@@ -297,7 +298,9 @@ class CalvinSim:
         self._motor_target[7:] = c.gripper_open_width if opening else 0.0
         self._motor_target[:7] = self._q_target
         force = c.gripper_open_force if opening else c.gripper_close_force
-        m.actuator_forcerange[self._finger_act] = (-force, force)
+        if force != self._finger_force:
+            m.actuator_forcerange[self._finger_act] = (-force, force)
+            self._finger_force = force
         # PyBullet's motor law (motor_velocity) clamps the commanded velocity only where a joint is further than
         # `_motor_saturation` from its target. The target is fixed within the env step and the error only shrinks
         # while a joint moves toward it (a blocked joint keeps it), so once no joint is that far the clamp does not
