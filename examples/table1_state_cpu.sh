@@ -7,8 +7,9 @@
 # training continues from its last checkpoint (lerobot-train --resume), the collector from its last episode.
 #   bash examples/table1_state_cpu.sh            (or: make table1-cpu)
 # Knobs (environment): TABLE1_OUT, TABLE1_FRAMES, TABLE1_EPISODE_FRAMES (play episode length, default 200),
-# TABLE1_LANG_FRACTION (share of annotation window starts labelled, default 0.05; with TABLE1_FRAMES=500000 and
-# 0.015: 1,910 distinct demonstrations instead of 463, SPIL 0.10 and 0.03, HULC 0.09; README: Table I),
+# TABLE1_LANG_FRACTION (share of annotation window starts labelled, default 0.015: on the default 500,000 frames
+# 5,138 language episodes of 1,910 distinct demonstrations; TABLE1_FRAMES=100000 TABLE1_LANG_FRACTION=0.05 is the
+# earlier 463-demonstration data; README: Table I), TABLE1_RECIPE (stage-2 recipe, "language" or "paper", below),
 # TABLE1_LANG_WINDOW (annotation window in frames, default CALVIN's 64; 96 labels the expert's block turns, which
 # 64 almost never does, but took SPIL from 0.18 to 0.06: README, Table I),
 # TABLE1_HOME_PROB (share of the gaps between tasks where the play returns to the eval start pose, default 0: at 0.8
@@ -18,11 +19,11 @@
 # presets' step counts (skill_prior_state_cpu.yaml, spil_/hulc_state_cpu.yaml).
 set -euo pipefail
 OUT=${TABLE1_OUT:-outputs/table1_state}
-FRAMES=${TABLE1_FRAMES:-100000}
+FRAMES=${TABLE1_FRAMES:-500000}  # 1,910 distinct demonstrations at 1.5% labelled (100k at 5%: 463)
 EPISODE_FRAMES=${TABLE1_EPISODE_FRAMES:-200}  # each play episode starts at CALVIN's eval start pose (README: Table I)
 HOME_PROB=${TABLE1_HOME_PROB:-0}  # > 0: tasks start there too (--home-prob); did not help at 0.8
 LANG_WINDOW=${TABLE1_LANG_WINDOW:-64}  # annotation window, frames (CALVIN's; README: Table I)
-LANG_FRACTION=${TABLE1_LANG_FRACTION:-0.05}  # share of window starts labelled (CALVIN: 0.01)
+LANG_FRACTION=${TABLE1_LANG_FRACTION:-0.015}  # share of window starts labelled (CALVIN: 0.01)
 PRIOR_STEPS=${TABLE1_PRIOR_STEPS:-}  # empty: the preset's
 STEPS=${TABLE1_STEPS:-}
 SAVE_FREQ=${TABLE1_SAVE_FREQ:-}
@@ -30,6 +31,17 @@ CHAINS=${TABLE1_CHAINS:-1000}
 SEEDS=${TABLE1_SEEDS:-0}
 METHODS=${TABLE1_METHODS:-spil spil_no_base hulc}
 EVAL_BATCH=${TABLE1_EVAL_BATCH:-4}
+# Stage-2 recipe, the same for every method. "language": language windows only (32 a step), padded frames left
+# out of the loss, LR cosine-decayed to 1% (on the 500k data SPIL 0.41, HULC 0.21 on 200 chains, seed 0, against
+# 0.07-0.10 and 0.06-0.09 with "paper"; README: Table I). "paper": Algorithm 2's 16 play + 16 language windows,
+# repeat padding, constant LR, as the presets.
+RECIPE=${TABLE1_RECIPE:-language}
+case $RECIPE in
+  language) RECIPE_ARGS=(--policy.play_batch_size=0 --policy.language_batch_size=32 --policy.window_padding=mask
+                         --policy.lr_schedule=cosine) ;;
+  paper) RECIPE_ARGS=() ;;
+  *) echo "unknown TABLE1_RECIPE $RECIPE (expected language or paper)" >&2; exit 2 ;;
+esac
 DATA=$OUT/data/calvin_d_state
 REPO=local/calvin_d_state
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-2}
@@ -57,12 +69,10 @@ sys.exit(json.load(open(f"{last}/training_state/training_step.json"))["step"] < 
 }
 
 echo "== 1/4 collect $FRAMES frames of scripted play in scene D, no cameras"
-# 5% of window starts labelled: on 100k frames 3,398 language episodes (35-177 per task, but the six block turns
-# 0-21: the expert takes 110-180 steps over one; CALVIN D: 5,124 on 512k frames at ~1%); expert noise 0.05 as
-# the demo's play. Play episodes of 200 frames, each starting at CALVIN's
-# eval start pose where every chain starts: with 600-frame episodes SPIL scored 0.03, with these 0.18 at 8,000
-# steps (seed 0; seeds 1 and 2 gave 0.00 and 0.12) on a stage 1 trained on the 600-frame play. With this script's
-# own stage 1 on this play SPIL scored 0.05-0.06 in every run so far (README: Table I).
+# 1.5% of window starts labelled: on 500k frames 5,138 language episodes (CALVIN D: 5,124 on 512k frames at ~1%;
+# the six block turns get 3-20 each: the expert takes 110-180 steps over one); expert noise 0.05 as the demo's
+# play. Play episodes of 200 frames, each starting at CALVIN's eval start pose where every chain starts (with
+# 600-frame episodes SPIL scored 0.03; README: Table I). 15 min here.
 lerobot-spil-collect --scene D --frames "$FRAMES" --no-cameras --repo-id "$REPO" --root "$DATA" \
   --lang-fraction "$LANG_FRACTION" --action-noise 0.05 --episode-frames "$EPISODE_FRAMES" \
   --home-prob "$HOME_PROB" --lang-window "$LANG_WINDOW" --seed 0 $( [[ -d $DATA ]] && echo --resume )
@@ -84,7 +94,7 @@ for seed in $SEEDS; do
       hulc) args=(--config_path=configs/policy/hulc_state_cpu.yaml) ;;
       *) echo "unknown method $method (expected spil, spil_no_base, hulc)" >&2; exit 2 ;;
     esac
-    train "$OUT/$method/seed$seed" "$STEPS" "${args[@]}" --dataset.repo_id="$REPO" --dataset.root="$DATA" \
+    train "$OUT/$method/seed$seed" "$STEPS" "${args[@]}" "${RECIPE_ARGS[@]}" --dataset.repo_id="$REPO" --dataset.root="$DATA" \
       --seed="$seed" --job_name="table1_${method}_s$seed"
     stamp "$method seed $seed"
   done
