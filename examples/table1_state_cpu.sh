@@ -32,9 +32,8 @@ SEEDS=${TABLE1_SEEDS:-0}
 METHODS=${TABLE1_METHODS:-spil spil_no_base hulc}
 EVAL_BATCH=${TABLE1_EVAL_BATCH:-4}
 # Stage-2 recipe, the same for every method. "language": language windows only (32 a step), padded frames left
-# out of the loss, LR cosine-decayed to 1% (on the 500k data, seeds 0 and 1, the first 200 official chains: SPIL
-# 0.45 (0.11), HULC 0.36 (0.18); SPIL 0.39 (0.06) on all 1000; with "paper" SPIL 0.07 (0.03), HULC 0.09;
-# README: Table I). "paper": Algorithm 2's 16 play + 16 language windows, repeat padding, constant LR (the presets).
+# out of the loss, LR cosine-decayed to 1% (on the 500k data, 1000 chains, seeds 0 and 1: SPIL 0.39 (0.06),
+# SPIL w/o base skills 0.40 (seed 0), HULC 0.33 (0.14); with "paper" 0.07 (0.03), 0.06 and 0.09; README: Table I). "paper": Algorithm 2's 16 play + 16 language windows, repeat padding, constant LR (the presets).
 RECIPE=${TABLE1_RECIPE:-language}
 case $RECIPE in
   language) RECIPE_ARGS=(--policy.play_batch_size=0 --policy.language_batch_size=32 --policy.window_padding=mask
