@@ -8,7 +8,7 @@
 #   bash examples/table1_state_cpu.sh            (or: make table1-cpu)
 # Knobs (environment): TABLE1_OUT, TABLE1_FRAMES, TABLE1_EPISODE_FRAMES (play episode length, default 200),
 # TABLE1_LANG_FRACTION (share of annotation window starts labelled, default 0.015: on the default 500,000 frames
-# 5,138 language episodes of 1,910 distinct demonstrations; TABLE1_FRAMES=100000 TABLE1_LANG_FRACTION=0.05 is the
+# 5,138 language episodes of 1,913 distinct demonstrations; TABLE1_FRAMES=100000 TABLE1_LANG_FRACTION=0.05 is the
 # earlier 463-demonstration data; README: Table I), TABLE1_RECIPE (stage-2 recipe, "language" or "paper", below),
 # TABLE1_LANG_WINDOW (annotation window in frames, default CALVIN's 64; 96 labels the expert's block turns, which
 # 64 almost never does, but took SPIL from 0.18 to 0.06: README, Table I),
@@ -19,7 +19,7 @@
 # presets' step counts (skill_prior_state_cpu.yaml, spil_/hulc_state_cpu.yaml).
 set -euo pipefail
 OUT=${TABLE1_OUT:-outputs/table1_state}
-FRAMES=${TABLE1_FRAMES:-500000}  # 1,910 distinct demonstrations at 1.5% labelled (100k at 5%: 463)
+FRAMES=${TABLE1_FRAMES:-500000}  # 1,913 distinct demonstrations at 1.5% labelled (100k at 5%: 463)
 EPISODE_FRAMES=${TABLE1_EPISODE_FRAMES:-200}  # each play episode starts at CALVIN's eval start pose (README: Table I)
 HOME_PROB=${TABLE1_HOME_PROB:-0}  # > 0: tasks start there too (--home-prob); did not help at 0.8
 LANG_WINDOW=${TABLE1_LANG_WINDOW:-64}  # annotation window, frames (CALVIN's; README: Table I)
@@ -33,7 +33,8 @@ METHODS=${TABLE1_METHODS:-spil spil_no_base hulc}
 EVAL_BATCH=${TABLE1_EVAL_BATCH:-4}
 # Stage-2 recipe, the same for every method. "language": language windows only (32 a step), padded frames left
 # out of the loss, LR cosine-decayed to 1% (on the 500k data, 1000 chains, seeds 0 and 1: SPIL 0.39 (0.06),
-# SPIL w/o base skills 0.40 (seed 0), HULC 0.33 (0.14); with "paper" 0.07 (0.03), 0.06 and 0.09; README: Table I). "paper": Algorithm 2's 16 play + 16 language windows, repeat padding, constant LR (the presets).
+# SPIL w/o base skills 0.40 (seed 0), HULC 0.33 (0.14); with "paper" 0.07 (0.03), 0.06 and 0.09; README: Table I).
+# "paper": Algorithm 2's 16 play + 16 language windows, repeat padding, constant LR (the presets).
 RECIPE=${TABLE1_RECIPE:-language}
 case $RECIPE in
   language) RECIPE_ARGS=(--policy.play_batch_size=0 --policy.language_batch_size=32 --policy.window_padding=mask
@@ -71,7 +72,7 @@ echo "== 1/4 collect $FRAMES frames of scripted play in scene D, no cameras"
 # 1.5% of window starts labelled: on 500k frames 5,138 language episodes (CALVIN D: 5,124 on 512k frames at ~1%;
 # the six block turns get 3-20 each: the expert takes 110-180 steps over one); expert noise 0.05 as the demo's
 # play. Play episodes of 200 frames, each starting at CALVIN's eval start pose where every chain starts (with
-# 600-frame episodes SPIL scored 0.03; README: Table I). 15 min here.
+# 600-frame episodes SPIL scored 0.03; README: Table I). 11 min here.
 lerobot-spil-collect --scene D --frames "$FRAMES" --no-cameras --repo-id "$REPO" --root "$DATA" \
   --lang-fraction "$LANG_FRACTION" --action-noise 0.05 --episode-frames "$EPISODE_FRAMES" \
   --home-prob "$HOME_PROB" --lang-window "$LANG_WINDOW" --seed 0 $( [[ -d $DATA ]] && echo --resume )
@@ -93,8 +94,8 @@ for seed in $SEEDS; do
       hulc) args=(--config_path=configs/policy/hulc_state_cpu.yaml) ;;
       *) echo "unknown method $method (expected spil, spil_no_base, hulc)" >&2; exit 2 ;;
     esac
-    train "$OUT/$method/seed$seed" "$STEPS" "${args[@]}" "${RECIPE_ARGS[@]}" --dataset.repo_id="$REPO" --dataset.root="$DATA" \
-      --seed="$seed" --job_name="table1_${method}_s$seed"
+    train "$OUT/$method/seed$seed" "$STEPS" "${args[@]}" "${RECIPE_ARGS[@]}" --dataset.repo_id="$REPO" \
+      --dataset.root="$DATA" --seed="$seed" --job_name="table1_${method}_s$seed"
     stamp "$method seed $seed"
   done
 done
