@@ -31,6 +31,7 @@ CHAINS=${TABLE1_CHAINS:-1000}
 SEEDS=${TABLE1_SEEDS:-0}
 METHODS=${TABLE1_METHODS:-spil spil_no_base hulc}
 EVAL_BATCH=${TABLE1_EVAL_BATCH:-4}
+JOBS=${TABLE1_JOBS:-2}  # (method, seed) jobs side by side in stage 2 + eval
 # Stage-2 recipe, the same for every method. "language": language windows only (32 a step), padded frames left
 # out of the loss, LR cosine-decayed to 1% (on the 500k data, 1000 chains, seeds 0 and 1: SPIL 0.39 (0.06),
 # SPIL w/o base skills 0.40 (seed 0), HULC 0.33 (0.14); with "paper" 0.07 (0.03), 0.06 and 0.09; README: Table I).
@@ -44,7 +45,9 @@ case $RECIPE in
 esac
 DATA=$OUT/data/calvin_d_state
 REPO=local/calvin_d_state
-export OMP_NUM_THREADS=${OMP_NUM_THREADS:-2}
+CORES=$(nproc)
+export OMP_NUM_THREADS=${OMP_NUM_THREADS:-$CORES}  # collection and stage 1: every core
+THREADS=$(( CORES / JOBS > 0 ? CORES / JOBS : 1 ))  # torch threads of each stage-2 job
 SECONDS=0
 mkdir -p "$OUT"
 stamp() { echo "   [$1 done at ${SECONDS}s]"; }
@@ -84,37 +87,65 @@ train "$OUT/prior" "$PRIOR_STEPS" --config_path=configs/policy/skill_prior_state
 PRIOR=$OUT/prior/checkpoints/last/pretrained_model
 stamp "stage 1"
 
-echo "== 3/4 stage 2: ${METHODS} x seeds ${SEEDS}"
+echo "== 3/4 stage 2 + 4/4 lerobot-eval: ${METHODS} x seeds ${SEEDS}, $JOBS at a time, $CHAINS chains each"
+# One job per (method, seed): lerobot-train, then lerobot-eval on the LH-MTLC chains (--env.obs_type=state).
+# $JOBS jobs run side by side with OMP_NUM_THREADS = cores / $JOBS each: two one-thread trainings on the two cores
+# here each run as fast as one two-thread training alone (~5.5 SPIL steps/s), so the pair takes half the time.
+# Each job's output goes to $OUT/logs/<method>_s<seed>.log.
+job() {  # job <method> <seed>
+  local method=$1 seed=$2 args
+  case $method in
+    spil) args=(--config_path=configs/policy/spil_state_cpu.yaml --policy.skill_prior_path="$PRIOR") ;;
+    spil_no_base) args=(--config_path=configs/policy/spil_state_cpu.yaml --policy.skill_prior_path="$PRIOR"
+                        --policy.use_base_skills=false) ;;
+    hulc) args=(--config_path=configs/policy/hulc_state_cpu.yaml) ;;
+  esac
+  train "$OUT/$method/seed$seed" "$STEPS" "${args[@]}" "${RECIPE_ARGS[@]}" --dataset.repo_id="$REPO" \
+    --dataset.root="$DATA" --seed="$seed" --job_name="table1_${method}_s$seed"
+  stamp "train $method seed $seed"
+  local eval_dir=$OUT/eval/$method/seed$seed
+  if [[ ! -f $eval_dir/eval_info.json ]]; then
+    rm -rf "$eval_dir"
+    lerobot-eval --policy.path="$OUT/$method/seed$seed/checkpoints/last/pretrained_model" --env.type=calvin_d \
+      --env.obs_type=state --eval.n_episodes="$CHAINS" --eval.batch_size="$EVAL_BATCH" \
+      --eval.use_async_envs=false --policy.device=cpu --output_dir="$eval_dir"
+  fi
+  stamp "eval $method seed $seed"
+}
+for method in $METHODS; do
+  case $method in spil | spil_no_base | hulc) ;;
+    *) echo "unknown method $method (expected spil, spil_no_base, hulc)" >&2; exit 2 ;;
+  esac
+done
+mkdir -p "$OUT/logs"
+# HULC trains about half as fast as SPIL: start it first, so that the SPIL jobs share the other slot.
+LAUNCH=()
+for m in $METHODS; do if [[ $m == hulc ]]; then LAUNCH=("$m" "${LAUNCH[@]}"); else LAUNCH+=("$m"); fi; done
 for seed in $SEEDS; do
-  for method in $METHODS; do
-    case $method in
-      spil) args=(--config_path=configs/policy/spil_state_cpu.yaml --policy.skill_prior_path="$PRIOR") ;;
-      spil_no_base) args=(--config_path=configs/policy/spil_state_cpu.yaml --policy.skill_prior_path="$PRIOR"
-                          --policy.use_base_skills=false) ;;
-      hulc) args=(--config_path=configs/policy/hulc_state_cpu.yaml) ;;
-      *) echo "unknown method $method (expected spil, spil_no_base, hulc)" >&2; exit 2 ;;
-    esac
-    train "$OUT/$method/seed$seed" "$STEPS" "${args[@]}" "${RECIPE_ARGS[@]}" --dataset.repo_id="$REPO" \
-      --dataset.root="$DATA" --seed="$seed" --job_name="table1_${method}_s$seed"
-    stamp "$method seed $seed"
+  for method in "${LAUNCH[@]}"; do
+    while (( $(jobs -rp | wc -l) >= JOBS )); do wait -n || true; done
+    log=$OUT/logs/${method}_s$seed.log
+    echo "   start $method seed $seed (log: $log)"
+    { set +e; ( set -e; export OMP_NUM_THREADS=$THREADS; job "$method" "$seed" ) > "$log" 2>&1; echo $? > "$log.rc"; } &
   done
 done
-
-echo "== 4/4 lerobot-eval: $CHAINS LH-MTLC chains each (--env.obs_type=state)"
+wait
+failed=()
+for seed in $SEEDS; do
+  for method in $METHODS; do
+    rc=$(cat "$OUT/logs/${method}_s$seed.log.rc")
+    (( rc == 0 )) || failed+=("$method seed $seed (exit $rc, see $OUT/logs/${method}_s$seed.log)")
+  done
+done
+if (( ${#failed[@]} )); then
+  printf 'failed: %s\n' "${failed[@]}" >&2
+  echo "rerun the script to resume" >&2
+  exit 1
+fi
 rows=()
 for method in $METHODS; do
   dirs=()
-  for seed in $SEEDS; do
-    eval_dir=$OUT/eval/$method/seed$seed
-    if [[ ! -f $eval_dir/eval_info.json ]]; then
-      rm -rf "$eval_dir"
-      lerobot-eval --policy.path="$OUT/$method/seed$seed/checkpoints/last/pretrained_model" --env.type=calvin_d \
-        --env.obs_type=state --eval.n_episodes="$CHAINS" --eval.batch_size="$EVAL_BATCH" \
-        --eval.use_async_envs=false --policy.device=cpu --output_dir="$eval_dir"
-      stamp "eval $method seed $seed"
-    fi
-    dirs+=("$eval_dir")
-  done
+  for seed in $SEEDS; do dirs+=("$OUT/eval/$method/seed$seed"); done
   case $method in spil) name="SPIL" ;; spil_no_base) name="SPIL w/o base skills" ;; hulc) name="HULC" ;; esac
   rows+=(--row "$name=$(IFS=,; echo "${dirs[*]}")")
 done
