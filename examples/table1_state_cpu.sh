@@ -15,8 +15,10 @@
 # TABLE1_HOME_PROB (share of the gaps between tasks where the play returns to the eval start pose, default 0: at 0.8
 # SPIL scored 0.06 on both seeds, against 0.18 and 0.00 without; README: Table I),
 # TABLE1_CHAINS, TABLE1_SEEDS ("0 1 2" for mean (std) over seeds), TABLE1_METHODS (subset of
-# "spil spil_no_base hulc"), TABLE1_EVAL_BATCH; TABLE1_PRIOR_STEPS, TABLE1_STEPS and TABLE1_SAVE_FREQ override the
-# presets' step counts (skill_prior_state_cpu.yaml, spil_/hulc_state_cpu.yaml).
+# "spil spil_no_base hulc"), TABLE1_EVAL_BATCH, TABLE1_JOBS (train-then-eval jobs side by side, default 2: on two
+# cores, one torch thread each, each trains as fast as one two-thread job alone, so stage 2 takes half the time);
+# TABLE1_PRIOR_STEPS, TABLE1_STEPS and TABLE1_SAVE_FREQ override the presets' step counts
+# (skill_prior_state_cpu.yaml, spil_/hulc_state_cpu.yaml).
 set -euo pipefail
 OUT=${TABLE1_OUT:-outputs/table1_state}
 FRAMES=${TABLE1_FRAMES:-500000}  # 1,913 distinct demonstrations at 1.5% labelled (100k at 5%: 463)
@@ -41,8 +43,20 @@ case $RECIPE in
   language) RECIPE_ARGS=(--policy.play_batch_size=0 --policy.language_batch_size=32 --policy.window_padding=mask
                          --policy.lr_schedule=cosine) ;;
   paper) RECIPE_ARGS=() ;;
-  *) echo "unknown TABLE1_RECIPE $RECIPE (expected language or paper)" >&2; exit 2 ;;
+  *) echo "TABLE1_RECIPE: unknown recipe $RECIPE (expected language or paper)" >&2; exit 2 ;;
 esac
+# Bad knobs stop the script before anything runs.
+for method in $METHODS; do
+  case $method in spil | spil_no_base | hulc) ;;
+    *) echo "TABLE1_METHODS: unknown method $method (expected spil, spil_no_base, hulc)" >&2; exit 2 ;;
+  esac
+done
+if [[ -z ${METHODS// /} || -z ${SEEDS// /} ]]; then
+  echo "TABLE1_METHODS and TABLE1_SEEDS must each name at least one (got '$METHODS' and '$SEEDS')" >&2; exit 2
+fi
+if ! [[ $JOBS =~ ^[1-9][0-9]*$ ]]; then
+  echo "TABLE1_JOBS must be a whole number >= 1, got '$JOBS'" >&2; exit 2
+fi
 DATA=$OUT/data/calvin_d_state
 REPO=local/calvin_d_state
 CORES=$(nproc)
@@ -112,11 +126,6 @@ job() {  # job <method> <seed>
   fi
   stamp "eval $method seed $seed"
 }
-for method in $METHODS; do
-  case $method in spil | spil_no_base | hulc) ;;
-    *) echo "unknown method $method (expected spil, spil_no_base, hulc)" >&2; exit 2 ;;
-  esac
-done
 mkdir -p "$OUT/logs"
 # HULC trains about half as fast as SPIL: start it first, so that the SPIL jobs share the other slot.
 LAUNCH=()
