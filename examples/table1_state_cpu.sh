@@ -102,10 +102,8 @@ PRIOR=$OUT/prior/checkpoints/last/pretrained_model
 stamp "stage 1"
 
 echo "== 3/4 stage 2 + 4/4 lerobot-eval: ${METHODS} x seeds ${SEEDS}, $JOBS at a time, $CHAINS chains each"
-# One job per (method, seed): lerobot-train, then lerobot-eval on the LH-MTLC chains (--env.obs_type=state).
-# $JOBS jobs run side by side with OMP_NUM_THREADS = cores / $JOBS each: two one-thread trainings on the two cores
-# here each run as fast as one two-thread training alone (~5.5 SPIL steps/s), so the pair takes half the time.
-# Each job's output goes to $OUT/logs/<method>_s<seed>.log.
+# One job per (method, seed): lerobot-train, then lerobot-eval on the LH-MTLC chains (--env.obs_type=state); $JOBS
+# side by side (TABLE1_JOBS above), each logging to $OUT/logs/<method>_s<seed>.log.
 job() {  # job <method> <seed>
   local method=$1 seed=$2 args
   case $method in
