@@ -45,11 +45,17 @@ case $RECIPE in
   paper) RECIPE_ARGS=() ;;
   *) echo "TABLE1_RECIPE: unknown recipe $RECIPE (expected language or paper)" >&2; exit 2 ;;
 esac
+# The methods, the one place they are named: Table I row, stage-2 preset, and whether it takes the stage-1 prior
+# (--policy.skill_prior_path) and further lerobot-train args. The rows differ only here.
+declare -A ROW=([spil]="SPIL" [spil_no_base]="SPIL w/o base skills" [hulc]="HULC")
+declare -A PRESET=([spil]=spil_state_cpu [spil_no_base]=spil_state_cpu [hulc]=hulc_state_cpu)
+declare -A USES_PRIOR=([spil]=1 [spil_no_base]=1 [hulc]=0)
+declare -A EXTRA_ARGS=([spil]="" [spil_no_base]="--policy.use_base_skills=false" [hulc]="")
 # Bad knobs stop the script before anything runs.
 for method in $METHODS; do
-  case $method in spil | spil_no_base | hulc) ;;
-    *) echo "TABLE1_METHODS: unknown method $method (expected spil, spil_no_base, hulc)" >&2; exit 2 ;;
-  esac
+  if [[ ! -v ROW[$method] ]]; then
+    echo "TABLE1_METHODS: unknown method $method (expected one of: ${!ROW[*]})" >&2; exit 2
+  fi
 done
 if [[ -z ${METHODS// /} || -z ${SEEDS// /} ]]; then
   echo "TABLE1_METHODS and TABLE1_SEEDS must each name at least one (got '$METHODS' and '$SEEDS')" >&2; exit 2
@@ -106,12 +112,8 @@ echo "== 3/4 stage 2 + 4/4 lerobot-eval: ${METHODS} x seeds ${SEEDS}, $JOBS at a
 # side by side (TABLE1_JOBS above), each logging to $OUT/logs/<method>_s<seed>.log.
 job() {  # job <method> <seed>
   local method=$1 seed=$2 args
-  case $method in
-    spil) args=(--config_path=configs/policy/spil_state_cpu.yaml --policy.skill_prior_path="$PRIOR") ;;
-    spil_no_base) args=(--config_path=configs/policy/spil_state_cpu.yaml --policy.skill_prior_path="$PRIOR"
-                        --policy.use_base_skills=false) ;;
-    hulc) args=(--config_path=configs/policy/hulc_state_cpu.yaml) ;;
-  esac
+  args=(--config_path="configs/policy/${PRESET[$method]}.yaml" ${EXTRA_ARGS[$method]})
+  if (( USES_PRIOR[$method] )); then args+=(--policy.skill_prior_path="$PRIOR"); fi
   train "$OUT/$method/seed$seed" "$STEPS" "${args[@]}" "${RECIPE_ARGS[@]}" --dataset.repo_id="$REPO" \
     --dataset.root="$DATA" --seed="$seed" --job_name="table1_${method}_s$seed"
   stamp "train $method seed $seed"
@@ -153,8 +155,7 @@ rows=()
 for method in $METHODS; do
   dirs=()
   for seed in $SEEDS; do dirs+=("$OUT/eval/$method/seed$seed"); done
-  case $method in spil) name="SPIL" ;; spil_no_base) name="SPIL w/o base skills" ;; hulc) name="HULC" ;; esac
-  rows+=(--row "$name=$(IFS=,; echo "${dirs[*]}")")
+  rows+=(--row "${ROW[$method]}=$(IFS=,; echo "${dirs[*]}")")
 done
 lerobot-spil-report "${rows[@]}" --split "D -> D (state)" --out "$OUT"
 echo "total: ${SECONDS}s"

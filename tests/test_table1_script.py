@@ -36,6 +36,13 @@ def test_table1_script_runs_every_stage_and_resumes(tmp_path):
         assert step == 4, method
         info = json.loads((out / "eval" / method / "seed0" / "eval_info.json").read_text())
         assert info["overall"]["n_episodes"] == 2, method
+    # each method trained with its own entry of the script's method table
+    policy = {m: json.loads((out / m / "seed0" / "checkpoints" / "last" / "pretrained_model" / "config.json")
+                            .read_text()) for m in METHODS}  # fmt: skip
+    assert [policy[m]["type"] for m in METHODS] == ["spil", "spil", "hulc"]
+    assert policy["spil"]["use_base_skills"] is True and policy["spil_no_base"]["use_base_skills"] is False
+    prior = str(out / "prior" / "checkpoints" / "last" / "pretrained_model")
+    assert policy["spil"]["skill_prior_path"] == policy["spil_no_base"]["skill_prior_path"] == prior
     report = (out / "calvin_report.md").read_text()
     for name in ("| SPIL |", "| SPIL w/o base skills |", "| HULC |"):
         assert name in report, report
