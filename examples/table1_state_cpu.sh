@@ -45,8 +45,8 @@ case $RECIPE in
   paper) RECIPE_ARGS=() ;;
   *) echo "TABLE1_RECIPE: unknown recipe $RECIPE (expected language or paper)" >&2; exit 2 ;;
 esac
-# The methods, the one place they are named: Table I row, stage-2 preset, and whether it takes the stage-1 prior
-# (--policy.skill_prior_path) and further lerobot-train args. The rows differ only here.
+# The methods: Table I row, stage-2 preset, whether it takes the stage-1 prior (--policy.skill_prior_path), and
+# further lerobot-train args. The rows differ only here (the job pool below also starts hulc first, for speed).
 declare -A ROW=([spil]="SPIL" [spil_no_base]="SPIL w/o base skills" [hulc]="HULC")
 declare -A PRESET=([spil]=spil_state_cpu [spil_no_base]=spil_state_cpu [hulc]=hulc_state_cpu)
 declare -A USES_PRIOR=([spil]=1 [spil_no_base]=1 [hulc]=0)
