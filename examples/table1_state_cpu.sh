@@ -14,6 +14,9 @@
 # 64 almost never does, but took SPIL from 0.18 to 0.06: README, Table I),
 # TABLE1_HOME_PROB (share of the gaps between tasks where the play returns to the eval start pose, default 0: at 0.8
 # SPIL scored 0.06 on both seeds, against 0.18 and 0.00 without; README: Table I),
+# TABLE1_BLOCK_TURN_SPEED and TABLE1_BLOCK_TURN_RAMP (the expert's block-turn yaw rate and ramp, default the
+# collector's 1.0 and 8; 0.3 and 15 give the data of every Table I result before session 21, whose block turns were
+# too slow to be labelled: README, Table I),
 # TABLE1_CHAINS, TABLE1_SEEDS ("0 1 2" for mean (std) over seeds), TABLE1_METHODS (subset of
 # "spil spil_no_base hulc"), TABLE1_EVAL_BATCH, TABLE1_JOBS (train-then-eval jobs side by side, default 2: on two
 # cores, one torch thread each, each trains as fast as one two-thread job alone, so stage 2 takes half the time);
@@ -26,6 +29,8 @@ EPISODE_FRAMES=${TABLE1_EPISODE_FRAMES:-200}  # each play episode starts at CALV
 HOME_PROB=${TABLE1_HOME_PROB:-0}  # > 0: tasks start there too (--home-prob); did not help at 0.8
 LANG_WINDOW=${TABLE1_LANG_WINDOW:-64}  # annotation window, frames (CALVIN's; README: Table I)
 LANG_FRACTION=${TABLE1_LANG_FRACTION:-0.015}  # share of window starts labelled (CALVIN: 0.01)
+TURN_ARGS=(${TABLE1_BLOCK_TURN_SPEED:+--block-turn-speed "$TABLE1_BLOCK_TURN_SPEED"}
+           ${TABLE1_BLOCK_TURN_RAMP:+--block-turn-ramp "$TABLE1_BLOCK_TURN_RAMP"})  # empty: the collector's
 PRIOR_STEPS=${TABLE1_PRIOR_STEPS:-}  # empty: the preset's
 STEPS=${TABLE1_STEPS:-}
 SAVE_FREQ=${TABLE1_SAVE_FREQ:-}
@@ -98,7 +103,7 @@ echo "== 1/4 collect $FRAMES frames of scripted play in scene D, no cameras"
 # 600-frame episodes SPIL scored 0.03; README: Table I). 11 min here.
 lerobot-spil-collect --scene D --frames "$FRAMES" --no-cameras --repo-id "$REPO" --root "$DATA" \
   --lang-fraction "$LANG_FRACTION" --action-noise 0.05 --episode-frames "$EPISODE_FRAMES" \
-  --home-prob "$HOME_PROB" --lang-window "$LANG_WINDOW" --seed 0 $( [[ -d $DATA ]] && echo --resume )
+  --home-prob "$HOME_PROB" --lang-window "$LANG_WINDOW" "${TURN_ARGS[@]}" --seed 0 $( [[ -d $DATA ]] && echo --resume )
 stamp collect
 
 echo "== 2/4 stage 1: skill prior (eq. 2) on the play frames"

@@ -368,16 +368,20 @@ def test_killed_collector_leaves_a_loadable_dataset_and_resumes(tmp_path):
 
 
 @pytest.mark.slow
-def test_longer_annotation_window_labels_the_slow_tasks(tmp_path):
-    """The expert turns a block by 90° in more frames than a 64-frame window's cut part holds, so CALVIN's window
-    never labels a rotation here; ``--lang-window 96`` does, with windows up to 96 frames that still end with the
-    task (the same play: the window changes only the annotation)."""
+def test_block_turns_get_labelled_by_calvins_window(tmp_path):
+    """At the expert's default yaw rate a block turn fits CALVIN's 64-frame window, which labels it. At the yaw
+    rate of the collections before session 21 (``--block-turn-speed 0.3 --block-turn-ramp 15``) the turn takes
+    more frames than the window's cut part holds: the 64-frame window labels no rotation, and ``--lang-window 96``
+    does, with windows up to 96 frames that still end with the task (the same play: the window changes only the
+    annotation)."""
     common = ["--scene", "D", "--frames", "1200", "--episode-frames", "200", "--no-cameras", "--repo-id", REPO,
               "--lang-fraction", "0.1", "--seed", "0", "--tasks", "rotate_red_block_right,rotate_blue_block_left,"
               "rotate_pink_block_right,open_drawer"]  # fmt: skip
-    short, long = tmp_path / "w64", tmp_path / "w96"
-    assert main([*common, "--root", str(short)]) == 0
-    assert main([*common, "--root", str(long), "--lang-window", "96"]) == 0
+    slow = ["--block-turn-speed", "0.3", "--block-turn-ramp", "15"]
+    quick, short, long = tmp_path / "quick", tmp_path / "w64", tmp_path / "w96"
+    assert main([*common, "--root", str(quick)]) == 0
+    assert main([*common, *slow, "--root", str(short)]) == 0
+    assert main([*common, *slow, "--root", str(long), "--lang-window", "96"]) == 0
     (a, _), (b, _) = (_columns(r, [schema.STATE, schema.ACTION, "episode_index"]) for r in (short, long))
     play_a, play_b = ([p.episode_index for p in schema.load_play_records(r)] for r in (short, long))
     assert len(play_a) == len(play_b) == 6
@@ -385,12 +389,13 @@ def test_longer_annotation_window_labels_the_slow_tasks(tmp_path):
         np.testing.assert_array_equal(a[key][np.isin(a["episode_index"], play_a)],
                                       b[key][np.isin(b["episode_index"], play_b)])  # fmt: skip
     rotations = [[r for r in schema.load_language_records(root) if r.task_id.startswith("rotate")]
-                 for root in (short, long)]  # fmt: skip
-    assert not rotations[0], [(r.task_id, r.source_start, r.source_end) for r in rotations[0]]
-    assert len(rotations[1]) >= 3
-    assert all(64 < r.source_end - r.source_start + 1 <= 96 for r in rotations[1])
+                 for root in (quick, short, long)]  # fmt: skip
+    assert len(rotations[0]) >= 3 and all(r.source_end - r.source_start + 1 <= 64 for r in rotations[0])
+    assert not rotations[1], [(r.task_id, r.source_start, r.source_end) for r in rotations[1]]
+    assert len(rotations[2]) >= 3
+    assert all(64 < r.source_end - r.source_start + 1 <= 96 for r in rotations[2])
     options = json.loads((long / "meta" / "spil_collect_options.json").read_text())
-    assert options["lang_window"] == 96
+    assert options["lang_window"] == 96 and options["play"]["expert"]["block_turn_speed"] == 0.3
 
 
 @pytest.mark.slow

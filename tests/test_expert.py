@@ -69,6 +69,36 @@ def test_steps_to_success_say_what_an_annotation_window_can_hold(sim):
     assert "| **all** |  | **50%** |" in text  # 1 of the 2 successes is longer than 64 steps
 
 
+def shortest_done_span(sim, task: str, seed: int, config: ExpertConfig) -> int:
+    """Fewest steps between two states of one seeded expert episode in which the oracle sees ``task`` done:
+    what an annotation window's tail must span to label it."""
+    rng = np.random.default_rng(seed)
+    prepare_episode(sim, task, rng, config)
+    expert, oracle = ScriptedExpert(sim, config, seed=int(rng.integers(2**31))), TaskOracle()
+    infos = [sim.get_info()]
+    for action in expert.plan(task):
+        sim.step(action)
+        infos.append(sim.get_info())
+    spans = [
+        end - start
+        for end in range(len(infos))
+        for start in range(end)
+        if task in oracle.completed(infos[start], infos[end], [task])
+    ]
+    assert spans, f"{task}: the oracle never saw it done"
+    return min(spans)
+
+
+def test_block_turns_fit_the_part_of_an_annotation_window_that_labels_them(sim):
+    """CALVIN's annotator labels a task done between a window's 16–31-frame cut and its 64th frame, so within
+    33 steps at worst. The expert's block turn fits that; at the pre-session-21 yaw rate (0.3, ramp 15) it took
+    ~77 steps to reach 60° and block turns were almost never labelled."""
+    window_tail = 64 - 31
+    quick = shortest_done_span(sim, "rotate_red_block_left", 4, ExpertConfig())
+    slow = shortest_done_span(sim, "rotate_red_block_left", 4, ExpertConfig(block_turn_speed=0.3, block_turn_ramp=15))
+    assert quick <= window_tail < slow, (quick, slow)
+
+
 def test_noise_changes_the_path_but_a_seed_reproduces_it(sim):
     cfg = ExpertConfig(speed_range=(0.5, 1.0), action_noise=0.2, path_variation=0.02)
 
@@ -137,6 +167,9 @@ def test_success_is_judged_by_the_oracle(sim):
         {"action_noise": -1.0},
         {"noise_correlation": 1.0},
         {"waypoint_steps": 0},
+        {"block_turn_speed": 0.0},
+        {"block_turn_speed": 1.5},
+        {"block_turn_ramp": 0},
     ],
 )
 def test_config_validation(kwargs):

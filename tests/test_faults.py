@@ -102,6 +102,7 @@ def test_collect_resume_refuses_another_scene_or_seed(collected, tmp_path, capsy
         (("--action-noise", "0.05"), "play.expert.action_noise: collected with 0.15, this run 0.05"),
         (("--episode-frames", "10", "--lang-fraction", "0.02"), "lang_fraction: collected with 0.0, this run 0.02"),
         (("--lang-window", "96"), "lang_window: collected with 64, this run 96"),
+        (("--block-turn-speed", "0.3"), "play.expert.block_turn_speed: collected with 1.0, this run 0.3"),
     ],
 )
 def test_collect_resume_refuses_other_play_options(collected, tmp_path, capsys, option, named):
@@ -113,6 +114,25 @@ def test_collect_resume_refuses_other_play_options(collected, tmp_path, capsys, 
     assert f"{root} was collected with other options than this --resume" in err and named in err, err
     assert "Traceback" not in err and "window starts" not in out
     assert snapshot(root) == before
+
+
+def test_collect_resume_of_a_collection_from_before_the_block_turn_options(collected, tmp_path, capsys):
+    """Collections whose options file predates the block-turn options turned blocks at 0.3 with a 15-step ramp:
+    a resume with today's defaults is refused naming both, and one with the old values passes the check."""
+    root = fresh_copy(collected, tmp_path)
+    path = root / collect.OPTIONS_FILE
+    options = json.loads(path.read_text())
+    for key in ("block_turn_speed", "block_turn_ramp"):
+        del options["play"]["expert"][key]
+    path.write_text(json.dumps(options))
+    before = snapshot(root)
+    rc, out, err = collect_cli(root, capsys, "--resume", frames=40)
+    assert rc == 1 and "play.expert.block_turn_speed: collected with 0.3, this run 1.0" in err, err
+    assert "play.expert.block_turn_ramp: collected with 15, this run 8" in err, err
+    assert snapshot(root) == before
+    rc, out, err = collect_cli(root, capsys, "--resume", "--block-turn-speed", "0.3", "--block-turn-ramp", "15",
+                               frames=40)  # fmt: skip
+    assert rc == 0, err
 
 
 def test_collect_resume_with_nothing_to_collect_says_so(collected, tmp_path, capsys):

@@ -27,8 +27,11 @@ def _script(out: Path, **knobs: str) -> subprocess.CompletedProcess:
 @pytest.mark.slow
 def test_table1_script_runs_every_stage_and_resumes(tmp_path):
     out = tmp_path / "t1"
-    first = _script(out)
+    turns = {"TABLE1_BLOCK_TURN_SPEED": "0.3", "TABLE1_BLOCK_TURN_RAMP": "15"}  # the pre-session-21 data's
+    first = _script(out, **turns)
     assert first.returncode == 0, f"{first.stdout[-3000:]}\n{first.stderr[-3000:]}"
+    options = json.loads((out / "data" / "calvin_d_state" / "meta" / "spil_collect_options.json").read_text())
+    assert (options["play"]["expert"]["block_turn_speed"], options["play"]["expert"]["block_turn_ramp"]) == (0.3, 15)
     for method in METHODS:
         assert (out / "logs" / f"{method}_s0.log.rc").read_text().strip() == "0"
         step = json.loads((out / method / "seed0" / "checkpoints" / "last" / "training_state" / "training_step.json")
@@ -51,7 +54,7 @@ def test_table1_script_runs_every_stage_and_resumes(tmp_path):
     assert starts == ["hulc", "spil", "spil_no_base"], first.stdout
 
     evals = {m: (out / "eval" / m / "seed0" / "eval_info.json").stat().st_mtime_ns for m in METHODS}
-    again = _script(out)
+    again = _script(out, **turns)
     assert again.returncode == 0, f"{again.stdout[-3000:]}\n{again.stderr[-3000:]}"
     assert "nothing to collect" in again.stdout + again.stderr
     assert "prior: already trained" in again.stdout

@@ -304,6 +304,9 @@ def check_collection_options(root: Path, config: CollectConfig) -> None:
     except (OSError, json.JSONDecodeError) as e:
         raise ValueError(f"{path}: not a readable JSON file of collection options ({e})") from e
     stored.setdefault("lang_window", AnnotationConfig.window)  # collections from before --lang-window used 64
+    # collections from before the block-turn options turned blocks at 0.3 with a 15-step ramp
+    for key, before in (("block_turn_speed", 0.3), ("block_turn_ramp", 15)):
+        stored.get("play", {}).get("expert", {}).setdefault(key, before)
 
     def flat(d: dict, prefix: str = "") -> dict:
         out = {}
@@ -796,6 +799,20 @@ def parse_args(argv: Sequence[str] | None = None) -> CollectConfig:
         "simulates the next episode while this one writes)",
     )
     p.add_argument("--action-noise", type=float, default=0.15, help="expert action noise (action units)")
+    expert_defaults = ExpertConfig()
+    p.add_argument(
+        "--block-turn-speed",
+        type=float,
+        default=expert_defaults.block_turn_speed,
+        help="peak yaw rate of the expert's block turns (fraction of 0.05 rad a step); 0.3 with --block-turn-ramp "
+        "15 reproduces collections from before session 21, whose block turns were too slow to be labelled",
+    )
+    p.add_argument(
+        "--block-turn-ramp",
+        type=int,
+        default=expert_defaults.block_turn_ramp,
+        help="steps of the ramp up and down of that yaw rate",
+    )
     defaults = PlayConfig()
     p.add_argument(
         "--pause-prob",
@@ -822,7 +839,13 @@ def parse_args(argv: Sequence[str] | None = None) -> CollectConfig:
             pause_prob=args.pause_prob,
             free_motion_prob=args.free_motion_prob,
             home_prob=args.home_prob,
-            expert=ExpertConfig(speed_range=(0.5, 1.0), action_noise=args.action_noise, path_variation=0.01),
+            expert=ExpertConfig(
+                speed_range=(0.5, 1.0),
+                action_noise=args.action_noise,
+                path_variation=0.01,
+                block_turn_speed=args.block_turn_speed,
+                block_turn_ramp=args.block_turn_ramp,
+            ),
         )
         return CollectConfig(
             scenes=tuple(args.scene.split(",")),

@@ -19,8 +19,8 @@ The expert steers the controller's *target* pose (calvin_env's ``use_target_pose
 blocked by contact (a closed drawer, a pressed button) never winds up. What the plans respect, and why:
 the hand box (0.2 m along the finger axis) and wrist must stay clear of the cabinet roof, its sloped sides
 and the sliding door on the shelf; the switch sits at the edge of the reach of an upright hand (the fingers
-lean forward to work it); and the blocks' rotational inertia (calvin_env's unphysical 1 kg·m²) needs slow,
-ramped in-hand turns a few millimetres above the desk.
+lean forward to work it); and the blocks' rotational inertia (calvin_env's unphysical 1 kg·m²) needs ramped
+in-hand turns a few millimetres above the desk, yet quick enough for CALVIN's annotator to label them.
 """
 
 from __future__ import annotations
@@ -76,6 +76,12 @@ class ExpertConfig:
         pos_tol: a waypoint counts as reached within this TCP distance (m).
         yaw_tol: ... and this yaw error (rad).
         waypoint_steps: step budget of one free-motion waypoint before the plan moves on.
+        block_turn_speed: peak yaw rate of the in-hand turn of the rotate tasks, as a fraction of 0.05 rad a step.
+            At 1.0 a turn reaches CALVIN's 60° in ~25 steps, inside the 33–48 frames in which CALVIN's annotator
+            needs a task done (64-frame window minus its 16–31-frame cut): in 40,000 frames of Table I's play
+            94 block turns get labelled, against 4 at 0.3, the value before session 21 (77 steps to 60°).
+        block_turn_ramp: steps of the linear ramp up (and down) of that yaw rate, which keeps the torque on the
+            block (calvin_env's 1 kg·m² inertia) small; before session 21: 15.
     """
 
     speed: float = 1.0
@@ -87,9 +93,11 @@ class ExpertConfig:
     pos_tol: float = 0.006
     yaw_tol: float = 0.05
     waypoint_steps: int = 80
+    block_turn_speed: float = 1.0
+    block_turn_ramp: int = 8
 
     def __post_init__(self):
-        for name in ("speed", "contact_speed"):
+        for name in ("speed", "contact_speed", "block_turn_speed"):
             v = getattr(self, name)
             if not 0.0 < v <= 1.0:
                 raise ValueError(f"ExpertConfig.{name} must be in (0, 1], got {v}")
@@ -109,6 +117,8 @@ class ExpertConfig:
                 f"ExpertConfig tolerances must be > 0 and waypoint_steps >= 1, got pos_tol={self.pos_tol}, "
                 f"yaw_tol={self.yaw_tol}, waypoint_steps={self.waypoint_steps}"
             )
+        if self.block_turn_ramp < 1:
+            raise ValueError(f"ExpertConfig.block_turn_ramp must be >= 1, got {self.block_turn_ramp}")
 
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
@@ -481,10 +491,12 @@ class ScriptedExpert:
         yield from self._grasp(block, yaw_near=self.geometry.neutral_yaw - 0.5 * turn)
         pos, eul = self.tcp()
         # the block turns barely lifted (3 mm): clear of the desk's friction, yet too low for its weight to
-        # slip it out of the soft grasp; the slow, ramped turn keeps the torque of its 1 kg·m² inertia small
+        # slip it out of the soft grasp; the ramped turn keeps the torque of its 1 kg·m² inertia small, and is
+        # quick enough to end inside CALVIN's annotation window (ExpertConfig.block_turn_speed)
         p0, _ = self.tcp()
         yield from self.move(p0 + np.array([0.0, 0.0, ROTATE_LIFT]), speed=0.3, tol=0.002, max_steps=20, free=False)
-        yield from self.turn(turn, gripper=GRIPPER_CLOSE, max_speed=0.3, ramp=15)
+        cfg = self.config
+        yield from self.turn(turn, gripper=GRIPPER_CLOSE, max_speed=cfg.block_turn_speed, ramp=cfg.block_turn_ramp)
         yield from self.move(
             pos + np.array([0.0, 0.0, 0.004]), gripper=GRIPPER_CLOSE, speed=0.4, tol=0.004, max_steps=30, free=False
         )
