@@ -8,15 +8,15 @@
 #   bash examples/table1_state_cpu.sh            (or: make table1-cpu)
 # Knobs (environment): TABLE1_OUT, TABLE1_FRAMES, TABLE1_EPISODE_FRAMES (play episode length, default 200),
 # TABLE1_LANG_FRACTION (share of annotation window starts labelled, default 0.015: on the default 500,000 frames
-# 5,138 language episodes of 2,654 distinct demonstrations; TABLE1_FRAMES=100000 TABLE1_LANG_FRACTION=0.05 is the
+# 5,138 language episodes of 1,913 distinct demonstrations; TABLE1_FRAMES=100000 TABLE1_LANG_FRACTION=0.05 is the
 # earlier 463-demonstration data; README: Table I), TABLE1_RECIPE (stage-2 recipe, "language" or "paper", below),
 # TABLE1_LANG_WINDOW (annotation window in frames, default CALVIN's 64; 96 labels the expert's block turns, which
 # 64 almost never does, but took SPIL from 0.18 to 0.06: README, Table I),
 # TABLE1_HOME_PROB (share of the gaps between tasks where the play returns to the eval start pose, default 0: at 0.8
 # SPIL scored 0.06 on both seeds, against 0.18 and 0.00 without; README: Table I),
 # TABLE1_BLOCK_TURN_SPEED and TABLE1_BLOCK_TURN_RAMP (the expert's block-turn yaw rate and ramp, default the
-# collector's 1.0 and 8; 0.3 and 15 give the data of every Table I result before session 21, whose block turns were
-# too slow to be labelled: README, Table I),
+# collector's 0.3 and 15, too slow for the annotator to label many turns; 1.0 and 8 label 1,133, but SPIL scored
+# 0.11 on that data against 0.45: README, Table I),
 # TABLE1_CHAINS, TABLE1_SEEDS ("0 1 2" for mean (std) over seeds), TABLE1_METHODS (subset of
 # "spil spil_no_base hulc"), TABLE1_EVAL_BATCH, TABLE1_JOBS (train-then-eval jobs side by side, default 2: on two
 # cores, one torch thread each, each trains as fast as one two-thread job alone, so stage 2 takes half the time);
@@ -24,7 +24,7 @@
 # (skill_prior_state_cpu.yaml, spil_/hulc_state_cpu.yaml).
 set -euo pipefail
 OUT=${TABLE1_OUT:-outputs/table1_state}
-FRAMES=${TABLE1_FRAMES:-500000}  # 2,654 distinct demonstrations at 1.5% labelled
+FRAMES=${TABLE1_FRAMES:-500000}  # 1,913 distinct demonstrations at 1.5% labelled (100k at 5%: 463)
 EPISODE_FRAMES=${TABLE1_EPISODE_FRAMES:-200}  # each play episode starts at CALVIN's eval start pose (README: Table I)
 HOME_PROB=${TABLE1_HOME_PROB:-0}  # > 0: tasks start there too (--home-prob); did not help at 0.8
 LANG_WINDOW=${TABLE1_LANG_WINDOW:-64}  # annotation window, frames (CALVIN's; README: Table I)
@@ -98,7 +98,7 @@ sys.exit(json.load(open(f"{last}/training_state/training_step.json"))["step"] < 
 
 echo "== 1/4 collect $FRAMES frames of scripted play in scene D, no cameras"
 # 1.5% of window starts labelled: on 500k frames 5,138 language episodes (CALVIN D: 5,124 on 512k frames at ~1%;
-# the six block turns 166-223 each; with the pre-session-21 turns, TABLE1_BLOCK_TURN_* above, 3-20); expert noise 0.05 as the demo's
+# the six block turns get 3-20 each: the expert takes 110-180 steps over one); expert noise 0.05 as the demo's
 # play. Play episodes of 200 frames, each starting at CALVIN's eval start pose where every chain starts (with
 # 600-frame episodes SPIL scored 0.03; README: Table I). 11 min here.
 lerobot-spil-collect --scene D --frames "$FRAMES" --no-cameras --repo-id "$REPO" --root "$DATA" \

@@ -368,20 +368,18 @@ def test_killed_collector_leaves_a_loadable_dataset_and_resumes(tmp_path):
 
 
 @pytest.mark.slow
-def test_block_turns_get_labelled_by_calvins_window(tmp_path):
-    """At the expert's default yaw rate a block turn fits CALVIN's 64-frame window, which labels it. At the yaw
-    rate of the collections before session 21 (``--block-turn-speed 0.3 --block-turn-ramp 15``) the turn takes
-    more frames than the window's cut part holds: the 64-frame window labels no rotation, and ``--lang-window 96``
-    does, with windows up to 96 frames that still end with the task (the same play: the window changes only the
-    annotation)."""
+def test_slow_tasks_get_labelled_by_a_longer_window_or_a_quicker_turn(tmp_path):
+    """At the expert's default yaw rate a block turn takes more frames than CALVIN's 64-frame window's cut part
+    holds: that window labels no rotation, and ``--lang-window 96`` does, with windows up to 96 frames that still
+    end with the task (the same play: the window changes only the annotation). With ``--block-turn-speed 1.0
+    --block-turn-ramp 8`` the turn fits, and the 64-frame window labels it."""
     common = ["--scene", "D", "--frames", "1200", "--episode-frames", "200", "--no-cameras", "--repo-id", REPO,
               "--lang-fraction", "0.1", "--seed", "0", "--tasks", "rotate_red_block_right,rotate_blue_block_left,"
               "rotate_pink_block_right,open_drawer"]  # fmt: skip
-    slow = ["--block-turn-speed", "0.3", "--block-turn-ramp", "15"]
     quick, short, long = tmp_path / "quick", tmp_path / "w64", tmp_path / "w96"
-    assert main([*common, "--root", str(quick)]) == 0
-    assert main([*common, *slow, "--root", str(short)]) == 0
-    assert main([*common, *slow, "--root", str(long), "--lang-window", "96"]) == 0
+    assert main([*common, "--root", str(quick), "--block-turn-speed", "1.0", "--block-turn-ramp", "8"]) == 0
+    assert main([*common, "--root", str(short)]) == 0
+    assert main([*common, "--root", str(long), "--lang-window", "96"]) == 0
     (a, _), (b, _) = (_columns(r, [schema.STATE, schema.ACTION, "episode_index"]) for r in (short, long))
     play_a, play_b = ([p.episode_index for p in schema.load_play_records(r)] for r in (short, long))
     assert len(play_a) == len(play_b) == 6

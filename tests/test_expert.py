@@ -89,13 +89,13 @@ def shortest_done_span(sim, task: str, seed: int, config: ExpertConfig) -> int:
     return min(spans)
 
 
-def test_block_turns_fit_the_part_of_an_annotation_window_that_labels_them(sim):
+def test_quick_block_turns_fit_the_part_of_an_annotation_window_that_labels_them(sim):
     """CALVIN's annotator labels a task done between a window's 16–31-frame cut and its 64th frame, so within
-    33 steps at worst. The expert's block turn fits that; at the pre-session-21 yaw rate (0.3, ramp 15) it took
-    ~77 steps to reach 60° and block turns were almost never labelled."""
+    33 steps at worst. The expert's default block turn (0.3, ramp 15) needs more than that to reach 60°, so it is
+    rarely labelled; the quick turn (1.0, ramp 8) fits."""
     window_tail = 64 - 31
-    quick = shortest_done_span(sim, "rotate_red_block_left", 4, ExpertConfig())
-    slow = shortest_done_span(sim, "rotate_red_block_left", 4, ExpertConfig(block_turn_speed=0.3, block_turn_ramp=15))
+    slow = shortest_done_span(sim, "rotate_red_block_left", 4, ExpertConfig())
+    quick = shortest_done_span(sim, "rotate_red_block_left", 4, ExpertConfig(block_turn_speed=1.0, block_turn_ramp=8))
     assert quick <= window_tail < slow, (quick, slow)
 
 

@@ -102,7 +102,7 @@ def test_collect_resume_refuses_another_scene_or_seed(collected, tmp_path, capsy
         (("--action-noise", "0.05"), "play.expert.action_noise: collected with 0.15, this run 0.05"),
         (("--episode-frames", "10", "--lang-fraction", "0.02"), "lang_fraction: collected with 0.0, this run 0.02"),
         (("--lang-window", "96"), "lang_window: collected with 64, this run 96"),
-        (("--block-turn-speed", "0.3"), "play.expert.block_turn_speed: collected with 1.0, this run 0.3"),
+        (("--block-turn-speed", "1.0"), "play.expert.block_turn_speed: collected with 0.3, this run 1.0"),
     ],
 )
 def test_collect_resume_refuses_other_play_options(collected, tmp_path, capsys, option, named):
@@ -118,7 +118,7 @@ def test_collect_resume_refuses_other_play_options(collected, tmp_path, capsys, 
 
 def test_collect_resume_of_a_collection_from_before_the_block_turn_options(collected, tmp_path, capsys):
     """Collections whose options file predates the block-turn options turned blocks at 0.3 with a 15-step ramp:
-    a resume with today's defaults is refused naming both, and one with the old values passes the check."""
+    a resume with the quick turns is refused naming both, and one with those values (the defaults) resumes."""
     root = fresh_copy(collected, tmp_path)
     path = root / collect.OPTIONS_FILE
     options = json.loads(path.read_text())
@@ -126,12 +126,12 @@ def test_collect_resume_of_a_collection_from_before_the_block_turn_options(colle
         del options["play"]["expert"][key]
     path.write_text(json.dumps(options))
     before = snapshot(root)
-    rc, out, err = collect_cli(root, capsys, "--resume", frames=40)
+    rc, out, err = collect_cli(root, capsys, "--resume", "--block-turn-speed", "1.0", "--block-turn-ramp", "8",
+                               frames=40)  # fmt: skip
     assert rc == 1 and "play.expert.block_turn_speed: collected with 0.3, this run 1.0" in err, err
     assert "play.expert.block_turn_ramp: collected with 15, this run 8" in err, err
     assert snapshot(root) == before
-    rc, out, err = collect_cli(root, capsys, "--resume", "--block-turn-speed", "0.3", "--block-turn-ramp", "15",
-                               frames=40)  # fmt: skip
+    rc, out, err = collect_cli(root, capsys, "--resume", frames=40)
     assert rc == 0, err
 
 

@@ -51,10 +51,8 @@ def language_windows(tmp_path_factory) -> tuple[dict, list[dict]]:
     root = tmp_path_factory.mktemp("replay") / "play"
     # Noise-free expert: the test-size stage-1 prior (N_z = 8, 32 hidden units) cannot encode the collector's
     # default OU action noise finely enough for a few-millimetre replay (measured: one episode 25 mm off).
-    # Seed 3 since the expert's quicker block turns (session 21) changed the play: seed 2's episodes now hold a
-    # lift whose grasp this tiny policy replays 51 mm off (the other three: 2-4 mm).
     assert collect_main(["--scene", "D", "--frames", "1200", "--episode-frames", "300", "--repo-id", REPO,
-                         "--root", str(root), "--lang-fraction", "0.01", "--no-videos", "--seed", "3",
+                         "--root", str(root), "--lang-fraction", "0.01", "--no-videos", "--seed", "2",
                          "--action-noise", "0", "--static-size", str(STATIC),
                          "--gripper-size", str(IMAGE)]) == 0  # fmt: skip
     # one language episode per task: different motions, scene states and instructions

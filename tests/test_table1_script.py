@@ -27,11 +27,11 @@ def _script(out: Path, **knobs: str) -> subprocess.CompletedProcess:
 @pytest.mark.slow
 def test_table1_script_runs_every_stage_and_resumes(tmp_path):
     out = tmp_path / "t1"
-    turns = {"TABLE1_BLOCK_TURN_SPEED": "0.3", "TABLE1_BLOCK_TURN_RAMP": "15"}  # the pre-session-21 data's
+    turns = {"TABLE1_BLOCK_TURN_SPEED": "1.0", "TABLE1_BLOCK_TURN_RAMP": "8"}  # the quick turns reach the collector
     first = _script(out, **turns)
     assert first.returncode == 0, f"{first.stdout[-3000:]}\n{first.stderr[-3000:]}"
     options = json.loads((out / "data" / "calvin_d_state" / "meta" / "spil_collect_options.json").read_text())
-    assert (options["play"]["expert"]["block_turn_speed"], options["play"]["expert"]["block_turn_ramp"]) == (0.3, 15)
+    assert (options["play"]["expert"]["block_turn_speed"], options["play"]["expert"]["block_turn_ramp"]) == (1.0, 8)
     for method in METHODS:
         assert (out / "logs" / f"{method}_s0.log.rc").read_text().strip() == "0"
         step = json.loads((out / method / "seed0" / "checkpoints" / "last" / "training_state" / "training_step.json")

@@ -804,8 +804,8 @@ def parse_args(argv: Sequence[str] | None = None) -> CollectConfig:
         "--block-turn-speed",
         type=float,
         default=expert_defaults.block_turn_speed,
-        help="peak yaw rate of the expert's block turns (fraction of 0.05 rad a step); 0.3 with --block-turn-ramp "
-        "15 reproduces collections from before session 21, whose block turns were too slow to be labelled",
+        help="peak yaw rate of the expert's block turns (fraction of 0.05 rad a step); at the default the turns "
+        "are too slow for CALVIN's 64-frame annotation window, 1.0 with --block-turn-ramp 8 labels them",
     )
     p.add_argument(
         "--block-turn-ramp",

@@ -20,7 +20,7 @@ blocked by contact (a closed drawer, a pressed button) never winds up. What the 
 the hand box (0.2 m along the finger axis) and wrist must stay clear of the cabinet roof, its sloped sides
 and the sliding door on the shelf; the switch sits at the edge of the reach of an upright hand (the fingers
 lean forward to work it); and the blocks' rotational inertia (calvin_env's unphysical 1 kg·m²) needs ramped
-in-hand turns a few millimetres above the desk, yet quick enough for CALVIN's annotator to label them.
+in-hand turns a few millimetres above the desk (slow by default: ``ExpertConfig.block_turn_speed``).
 """
 
 from __future__ import annotations
@@ -77,11 +77,12 @@ class ExpertConfig:
         yaw_tol: ... and this yaw error (rad).
         waypoint_steps: step budget of one free-motion waypoint before the plan moves on.
         block_turn_speed: peak yaw rate of the in-hand turn of the rotate tasks, as a fraction of 0.05 rad a step.
-            At 1.0 a turn reaches CALVIN's 60° in ~25 steps, inside the 33–48 frames in which CALVIN's annotator
-            needs a task done (64-frame window minus its 16–31-frame cut): in 40,000 frames of Table I's play
-            94 block turns get labelled, against 4 at 0.3, the value before session 21 (77 steps to 60°).
+            At 0.3 a turn takes ~70 steps to reach CALVIN's 60°, more than the 33–48 frames in which CALVIN's
+            annotator needs a task done (64-frame window minus its 16–31-frame cut), so block turns are rarely
+            labelled. 1.0 (with ``block_turn_ramp`` 8) reaches 60° in ~20 steps and labels them (1,133 of Table
+            I's 5,138 language episodes), but SPIL trained on that data scored 0.11 against 0.45 (README, Table I).
         block_turn_ramp: steps of the linear ramp up (and down) of that yaw rate, which keeps the torque on the
-            block (calvin_env's 1 kg·m² inertia) small; before session 21: 15.
+            block (calvin_env's 1 kg·m² inertia) small.
     """
 
     speed: float = 1.0
@@ -93,8 +94,8 @@ class ExpertConfig:
     pos_tol: float = 0.006
     yaw_tol: float = 0.05
     waypoint_steps: int = 80
-    block_turn_speed: float = 1.0
-    block_turn_ramp: int = 8
+    block_turn_speed: float = 0.3
+    block_turn_ramp: int = 15
 
     def __post_init__(self):
         for name in ("speed", "contact_speed", "block_turn_speed"):
@@ -491,8 +492,8 @@ class ScriptedExpert:
         yield from self._grasp(block, yaw_near=self.geometry.neutral_yaw - 0.5 * turn)
         pos, eul = self.tcp()
         # the block turns barely lifted (3 mm): clear of the desk's friction, yet too low for its weight to
-        # slip it out of the soft grasp; the ramped turn keeps the torque of its 1 kg·m² inertia small, and is
-        # quick enough to end inside CALVIN's annotation window (ExpertConfig.block_turn_speed)
+        # slip it out of the soft grasp; the ramped turn keeps the torque of its 1 kg·m² inertia small
+        # (ExpertConfig.block_turn_speed: how fast, and what that does to the annotation)
         p0, _ = self.tcp()
         yield from self.move(p0 + np.array([0.0, 0.0, ROTATE_LIFT]), speed=0.3, tol=0.002, max_steps=20, free=False)
         cfg = self.config
