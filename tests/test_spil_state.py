@@ -118,8 +118,8 @@ def test_lerobot_train_on_a_no_camera_dataset(tmp_path):
             "--dataset.repo_id=local/state_synthetic",
             f"--dataset.root={tmp_path / 'data'}",
             f"--output_dir={tmp_path / 'out'}",
-            "--steps=60",
-            "--save_freq=60",
+            "--steps=120",
+            "--save_freq=120",
         ],
         tmp_path,
     )
