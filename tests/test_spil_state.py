@@ -118,7 +118,7 @@ def test_lerobot_train_on_a_no_camera_dataset(tmp_path):
             "--dataset.repo_id=local/state_synthetic",
             f"--dataset.root={tmp_path / 'data'}",
             f"--output_dir={tmp_path / 'out'}",
-            "--steps=120",
+            "--steps=120",  # at 60 the loss fell only to 0.72x its start on session 21's install (torch 2.11)
             "--save_freq=120",
         ],
         tmp_path,
