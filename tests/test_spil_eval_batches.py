@@ -60,7 +60,9 @@ def test_batch_of_2_gives_every_chain_what_a_batch_of_1_gives(checkpoint, tmp_pa
     for video in videos:
         a, b = video_frames(video), video_frames(out2 / video.relative_to(out1))
         assert a.shape == b.shape and len(a) >= SUBTASK_STEPS
-        assert np.abs(a.astype(int) - b.astype(int)).max() <= 2, video.name  # lossy video; the same rollout
+        # lossy video of the same rollout: codec noise reached 4 in one of two full runs here (session 21); other
+        # rollouts differ by > 50 (below)
+        assert np.abs(a.astype(int) - b.astype(int)).max() <= 8, video.name
         chains.append(a)
     # The comparison can fail: the chains' rollouts differ from one another (other scenes, other motion).
     assert np.abs(chains[0][-1].astype(int) - chains[1][-1].astype(int)).max() > 50
