@@ -65,9 +65,9 @@ def test_batch_of_2_gives_every_chain_what_a_batch_of_1_gives(checkpoint, tmp_pa
     for video in videos:
         a, b = video_frames(video), video_frames(out2 / video.relative_to(out1))
         assert a.shape == b.shape and len(a) >= SUBTASK_STEPS
-        # The same rollout up to float rounding: batched and unbatched torch kernels may round differently, and
-        # libx264's rate control spreads a few changed edge pixels over the clip (session 22, in one of three full
-        # runs: max 50 on 0.03% of the pixels; session 21: max 4). A different action moves the arm (below).
+        # The same rollout, up to a few edge pixels: in one of three full runs (session 22) one chain's clips
+        # differed by up to 50 on at most 0.08% of a frame's pixels, rewards equal (session 21: max 4); the cause
+        # is not known, and a rerun gave identical clips. A different rollout moves the arm (below).
         assert moved_share(a, b).max() < 0.005, video.name
         chains.append(a)
     # The comparison can fail: the chains' rollouts differ from one another (other scenes, other motion: 11% of
