@@ -13,7 +13,8 @@
 # TABLE1_LANG_WINDOW (annotation window in frames, default CALVIN's 64; 96 labels the expert's block turns, which
 # 64 almost never does, but took SPIL from 0.18 to 0.06: README, Table I),
 # TABLE1_HOME_PROB (share of the gaps between tasks where the play returns to the eval start pose, default 0: at 0.8
-# SPIL scored 0.06 on both seeds, against 0.18 and 0.00 without; README: Table I),
+# under the old recipe SPIL scored 0.06 on both seeds, against 0.18 and 0.00 without; at 0.5 under today's, 16,000
+# steps, 0.25 (0.11) against 0.55 (0.05); README: Table I),
 # TABLE1_BLOCK_TURN_SPEED and TABLE1_BLOCK_TURN_RAMP (the expert's block-turn yaw rate and ramp, default the
 # collector's 0.3 and 15, too slow for the annotator to label many turns; 1.0 and 8 label 1,133, but SPIL scored
 # 0.11 on that data against 0.45: README, Table I),
@@ -26,7 +27,7 @@ set -euo pipefail
 OUT=${TABLE1_OUT:-outputs/table1_state}
 FRAMES=${TABLE1_FRAMES:-500000}  # 1,913 distinct demonstrations at 1.5% labelled (100k at 5%: 463)
 EPISODE_FRAMES=${TABLE1_EPISODE_FRAMES:-200}  # each play episode starts at CALVIN's eval start pose (README: Table I)
-HOME_PROB=${TABLE1_HOME_PROB:-0}  # > 0: tasks start there too (--home-prob); did not help at 0.8
+HOME_PROB=${TABLE1_HOME_PROB:-0}  # > 0: tasks start there too (--home-prob); made SPIL worse at 0.8 and 0.5
 LANG_WINDOW=${TABLE1_LANG_WINDOW:-64}  # annotation window, frames (CALVIN's; README: Table I)
 LANG_FRACTION=${TABLE1_LANG_FRACTION:-0.015}  # share of window starts labelled (CALVIN: 0.01)
 TURN_ARGS=(${TABLE1_BLOCK_TURN_SPEED:+--block-turn-speed "$TABLE1_BLOCK_TURN_SPEED"}
