@@ -17,7 +17,7 @@
 # steps, 0.25 (0.11) against 0.55 (0.05); README: Table I),
 # TABLE1_BLOCK_TURN_SPEED and TABLE1_BLOCK_TURN_RAMP (the expert's block-turn yaw rate and ramp, default the
 # collector's 0.3 and 15, too slow for the annotator to label many turns; 1.0 and 8 label 1,133, but SPIL scored
-# 0.11 on that data against 0.45: README, Table I),
+# 0.11 (0.02) on that data over three seeds against 0.43 (0.08): README, Table I),
 # TABLE1_CHAINS, TABLE1_SEEDS ("0 1 2" for mean (std) over seeds), TABLE1_METHODS (subset of
 # "spil spil_no_base hulc"), TABLE1_EVAL_BATCH, TABLE1_JOBS (train-then-eval jobs side by side, default 2: on two
 # cores, one torch thread each, each trains as fast as one two-thread job alone, so stage 2 takes half the time);
